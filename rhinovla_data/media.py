@@ -1,0 +1,39 @@
+"""Process-wide settings for the native media libraries (FFmpeg via PyAV, SVT-AV1, x265).
+
+The encoders print configuration banners to stderr on every file; a converter writing
+thousands of episodes must not. Errors still come through.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import os
+
+import av
+
+
+def quiet_media_logs() -> None:
+    os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1: errors only
+    av.logging.set_level(av.logging.ERROR)
+
+
+def depth_encoder():
+    """lerobot's lossless 12-bit HEVC depth encoder, with x265's banner silenced."""
+    from lerobot.configs.video import DepthEncoderConfig
+
+    return DepthEncoderConfig(extra_options={"x265-params": "lossless=1:log-level=error"})
+
+
+def video_backend() -> str:
+    """The decoder lerobot should use: torchcodec when its FFmpeg libraries load, else PyAV.
+
+    Chosen here, silently, because lerobot's own probe logs a full traceback when the system
+    FFmpeg shared libraries that torchcodec needs are absent (the common case on CPU boxes).
+    """
+    try:
+        importlib.import_module("torchcodec.decoders")
+        return "torchcodec"
+    except (ImportError, OSError, RuntimeError):
+        logging.getLogger(__name__).debug("torchcodec unavailable, decoding with PyAV")
+        return "pyav"

@@ -1,0 +1,277 @@
+"""The LeRobot v3.0 writer of the slot contract (SPEC section 3), through the lerobot package.
+
+    with SlotDatasetWriter(out_dir, mapping) as w:
+        for ep in episodes:
+            try:
+                w.write(ep)
+            except EpisodeError as err:
+                w.quarantine(err)
+    summary = w.summary
+
+Per-frame features (the contract): `observation.state` (72,) float32, `action` (72,) float32,
+`observation.state_mask` / `action_mask` (72,) bool, `instance_id` int64,
+`observation.images.{role}_{modality}` videos (rgb: (H, W, 3) uint8; depth: (H, W, 1) uint16 mm).
+Sidecar `meta/rhinovla.json` and `meta/quarantine.json` are written at the end.
+
+Output is atomic: everything is written into a hidden sibling directory and renamed onto
+OUT_DIR only when complete, so a killed run never leaves a half dataset under OUT_DIR, and
+`overwrite=True` replaces an existing OUT_DIR only once the new one is finished.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rhinovla_data.episode import SlotEpisode
+from rhinovla_data.errors import EpisodeError, RhinoVLAError
+from rhinovla_data.frames import FrameSourceError, Probe
+from rhinovla_data.mapping import RobotMapping
+from rhinovla_data.media import depth_encoder, quiet_media_logs, video_backend
+from rhinovla_data.schema import SLOT_DIM, slot_space, view_registry
+from rhinovla_data.stats import dataset_norm_stats
+
+log = logging.getLogger(__name__)
+
+SIDECAR = "meta/rhinovla.json"
+QUARANTINE = "meta/quarantine.json"
+SIDECAR_FORMAT = "rhinovla-sidecar/1"
+EXPECTED_DTYPE = {"rgb": ("uint8", 3), "depth": ("uint16", 1), "rgbd": ("uint16", 4)}
+
+
+def contract_features(mapping: RobotMapping, probes: dict[str, Probe]) -> dict[str, dict]:
+    """LeRobot feature spec of a dataset for this robot; `probes` gives each view's frame size."""
+    names = [s.name for s in slot_space().slots]
+    feats: dict[str, dict] = {
+        "observation.state": {"dtype": "float32", "shape": (SLOT_DIM,), "names": names},
+        "observation.state_mask": {"dtype": "bool", "shape": (SLOT_DIM,), "names": names},
+        "action": {"dtype": "float32", "shape": (SLOT_DIM,), "names": names},
+        "action_mask": {"dtype": "bool", "shape": (SLOT_DIM,), "names": names},
+        "instance_id": {"dtype": "int64", "shape": (1,), "names": None},
+    }
+    for view in mapping.views:
+        p = probes[view.key]
+        ft: dict[str, Any] = {"dtype": "video", "shape": (p.height, p.width, p.channels), "names": ["height", "width", "channels"]}
+        if view.modality == "depth":
+            ft["info"] = {"is_depth_map": True}
+        feats[view.key] = ft
+    return feats
+
+
+@dataclass
+class Quarantined:
+    episode: str
+    file: str | None
+    reasons: list[str]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"episode": self.episode, "file": self.file, "reasons": self.reasons}
+
+
+@dataclass
+class WriteSummary:
+    out_dir: str
+    robot: str
+    episodes: int = 0
+    frames: int = 0
+    quarantined: list[Quarantined] = field(default_factory=list)
+    warnings: int = 0
+    seconds: float = 0.0
+    active_state_slots: list[int] = field(default_factory=list)
+    active_action_slots: list[int] = field(default_factory=list)
+
+
+class SlotDatasetWriter:
+    def __init__(self, out_dir: str | Path, mapping: RobotMapping, *, overwrite: bool = False, repo_id: str | None = None):
+        self.out_dir = Path(out_dir).absolute()
+        self.mapping = mapping
+        self.overwrite = overwrite
+        self.repo_id = repo_id or f"rhinovla/{mapping.robot}"
+        self._tmp = self.out_dir.parent / f".{self.out_dir.name}.partial-{uuid.uuid4().hex[:8]}"
+        self._ds = None  # LeRobotDataset, created on the first valid episode (frame sizes come from it)
+        self._features: dict[str, dict] | None = None
+        self._episodes: list[dict[str, Any]] = []
+        self._active_state = np.zeros(SLOT_DIM, bool)
+        self._active_action = np.zeros(SLOT_DIM, bool)
+        self.summary = WriteSummary(out_dir=str(self.out_dir), robot=mapping.robot)
+        self._t0 = 0.0
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def __enter__(self) -> SlotDatasetWriter:
+        if self.out_dir.exists() and not self.overwrite:
+            raise RhinoVLAError(f"{self.out_dir}: output exists; refusing to write over it (pass --overwrite to replace it)")
+        try:
+            self.out_dir.parent.mkdir(parents=True, exist_ok=True)
+            probe = self.out_dir.parent / f".{self.out_dir.name}.write-test-{uuid.uuid4().hex[:8]}"
+            probe.touch()
+            probe.unlink()
+        except OSError as err:
+            raise RhinoVLAError(f"{self.out_dir.parent}: cannot write output here ({err.strerror})") from err
+        quiet_media_logs()
+        self._t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self._finish()
+        else:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+
+    # -- episodes --------------------------------------------------------------------------
+    def quarantine(self, err: EpisodeError) -> None:
+        self.summary.quarantined.append(Quarantined(err.episode, err.file, err.reasons))
+        log.debug("quarantined %s", err)
+
+    def _check_views(self, ep: SlotEpisode) -> dict[str, Probe]:
+        reasons, probes = [], {}
+        have = {v.spec.key for v in ep.views}
+        for spec in self.mapping.views:
+            if spec.key not in have:
+                reasons.append(f"view {spec.key} (camera {spec.camera}): source missing")
+        for view in ep.views:
+            try:
+                p = view.source.probe()
+            except FrameSourceError as err:
+                reasons.append(str(err))
+                continue
+            probes[view.spec.key] = p
+            want_dtype, want_ch = EXPECTED_DTYPE[view.spec.modality]
+            if (p.dtype, p.channels) != (want_dtype, want_ch):
+                reasons.append(
+                    f"{view.source.path}: {p.channels}-channel {p.dtype} frames, a {view.spec.modality} view needs {want_ch}-channel {want_dtype}"
+                )
+            if p.n_frames != ep.n_frames:
+                reasons.append(
+                    f"{view.source.path}: frame count mismatch: video has {p.n_frames} frames, proprio has {ep.n_frames}"
+                )
+            if self._features is not None:
+                want = tuple(self._features[view.spec.key]["shape"])
+                if (p.height, p.width, p.channels) != want:
+                    reasons.append(f"{view.source.path}: frame size {(p.height, p.width, p.channels)} != dataset {want}")
+        if reasons:
+            raise EpisodeError(ep.source_id, reasons, file=ep.source_file)
+        return probes
+
+    def _dataset(self, probes: dict[str, Probe]):
+        if self._ds is None:
+            from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+            self._features = contract_features(self.mapping, probes)
+            self._ds = LeRobotDataset.create(
+                self.repo_id,
+                fps=self.mapping.fps,
+                features=self._features,
+                root=self._tmp,
+                robot_type=self.mapping.robot,
+                use_videos=True,
+                streaming_encoding=True,
+                depth_encoder=depth_encoder(),
+                video_backend=video_backend(),
+            )
+        return self._ds
+
+    def write(self, ep: SlotEpisode) -> int:
+        """Append one episode; returns its episode_index. Raises EpisodeError (nothing written) on bad views."""
+        if ep.n_frames == 0:
+            raise EpisodeError(ep.source_id, ["episode has 0 frames"], file=ep.source_file)
+        probes = self._check_views(ep)
+        ds = self._dataset(probes)
+        a = ep.arrays
+        iid = np.array([self.mapping.instance_id], dtype=np.int64)
+        iters = {v.spec.key: iter(v.source.frames()) for v in ep.views}
+        try:
+            for i in range(ep.n_frames):
+                frame: dict[str, Any] = {
+                    "observation.state": a.state[i],
+                    "observation.state_mask": a.state_mask[i],
+                    "action": a.action[i],
+                    "action_mask": a.action_mask[i],
+                    "instance_id": iid,
+                    "task": ep.task,
+                }
+                for key, it in iters.items():
+                    img = next(it, None)
+                    if img is None:
+                        raise FrameSourceError(f"view {key}: source ended at frame {i} of {ep.n_frames}")
+                    frame[key] = img
+                ds.add_frame(frame)
+            ds.save_episode()
+        except FrameSourceError as err:
+            ds.clear_episode_buffer()
+            raise EpisodeError(ep.source_id, [str(err)], file=ep.source_file) from err
+        index = len(self._episodes)
+        self._active_state |= a.state_mask.any(axis=0)
+        self._active_action |= a.action_mask.any(axis=0)
+        self._episodes.append(
+            {
+                "episode_index": index,
+                "source": ep.source_id,
+                "length": ep.n_frames,
+                "task": ep.task,
+                "subtasks": [s.as_dict() for s in ep.subtasks],
+                "warnings": ep.warnings + a.warnings,
+                "fields": a.sources,
+                **({"metadata": ep.metadata} if ep.metadata else {}),
+            }
+        )
+        self.summary.episodes += 1
+        self.summary.frames += ep.n_frames
+        self.summary.warnings += len(ep.warnings) + len(a.warnings)
+        return index
+
+    # -- finish ----------------------------------------------------------------------------
+    def _sidecar(self, views: list[str]) -> dict[str, Any]:
+        space, registry = slot_space(), view_registry()
+        m = self.mapping
+        return {
+            "format": SIDECAR_FORMAT,
+            "slot_schema_version": space.version,
+            "slot_schema_sha256": space.sha256,
+            "view_registry_version": registry.version,
+            "robot": m.robot,
+            "instance_id": m.instance_id,
+            "converter": m.converter,
+            "fps": m.fps,
+            "view_map": {
+                v.key: {"camera": v.camera, "source": v.source, "role": v.role, "modality": v.modality}
+                for v in m.views
+                if v.key in views
+            },
+            "prompt_template": {"header": registry.header, "view_line": registry.view_line, "image_token": registry.image_token},
+            "mapping": {"file": Path(m.path).name, "sha256": m.sha256, "document": m.document},
+            "active_state_slots": [int(i) for i in np.flatnonzero(self._active_state)],
+            "active_action_slots": [int(i) for i in np.flatnonzero(self._active_action)],
+            "norm_stats": {str(m.instance_id): dataset_norm_stats(self._tmp)},
+            "episodes": self._episodes,
+            "quarantined": len(self.summary.quarantined),
+        }
+
+    def _finish(self) -> None:
+        s = self.summary
+        if self._ds is not None:
+            self._ds.finalize()
+            sidecar = self._sidecar(list(self._features or {}))
+            (self._tmp / SIDECAR).write_text(json.dumps(sidecar, indent=1))
+            s.active_state_slots = sidecar["active_state_slots"]
+            s.active_action_slots = sidecar["active_action_slots"]
+        (self._tmp / "meta").mkdir(parents=True, exist_ok=True)
+        (self._tmp / QUARANTINE).write_text(
+            json.dumps({"count": len(s.quarantined), "episodes": [q.as_dict() for q in s.quarantined]}, indent=1)
+        )
+        old = None
+        if self.out_dir.exists():  # only with overwrite (checked on enter); replace after the new one is complete
+            old = self.out_dir.parent / f".{self.out_dir.name}.old-{uuid.uuid4().hex[:8]}"
+            os.rename(self.out_dir, old)
+        os.rename(self._tmp, self.out_dir)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+        s.seconds = time.perf_counter() - self._t0

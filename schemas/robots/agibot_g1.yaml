@@ -1,0 +1,108 @@
+# AgiBot G1 with two parallel grippers, AgiBot World Beta raw trees (SPEC section 4).
+# Raw field -> slot mapping, read by converters/agibot.py. Validated on load against
+# schemas/slots72.yaml and schemas/views.yaml.
+robot: agibot_g1
+description: AgiBot G1, bimanual 7-DoF arms, parallel grippers, 2-DoF head, waist pitch + lift, wheeled base
+instance_id: 0
+converter: agibot
+slot_schema_version: 1
+fps: 30
+
+state:
+  - name: left_arm
+    sources: [{field: state/joint/position, index: [0, 1, 2, 3, 4, 5, 6]}]
+    slots: [arm0_joint0, arm0_joint1, arm0_joint2, arm0_joint3, arm0_joint4, arm0_joint5, arm0_joint6]
+    unit: rad
+  - name: right_arm
+    sources: [{field: state/joint/position, index: [7, 8, 9, 10, 11, 12, 13]}]
+    slots: [arm1_joint0, arm1_joint1, arm1_joint2, arm1_joint3, arm1_joint4, arm1_joint5, arm1_joint6]
+    unit: rad
+  # Gripper state: documented as "open range in mm" but recordings rise from about 0 (open)
+  # to about 120 (closed), in the same sense as the 0 = open / 1 = closed command. The
+  # converter verifies the polarity per episode against the action stream and masks the state
+  # gripper slot (with a warning) when they disagree; it never inverts silently.
+  - name: left_gripper
+    sources:
+      - {field: state/effector/position, index: [0]}
+      - {field: state/left_effector/position, index: [0]}
+    slots: [gripper_0]
+    unit: mm
+    conversion: {kind: closed_ratio, open: 0.0, closed: 120.0}
+    verify_polarity_with: left_gripper
+  - name: right_gripper
+    sources:
+      - {field: state/effector/position, index: [1]}
+      - {field: state/right_effector/position, index: [0]}
+    slots: [gripper_1]
+    unit: mm
+    conversion: {kind: closed_ratio, open: 0.0, closed: 120.0}
+    verify_polarity_with: right_gripper
+  # Head: raw (yaw, pitch); roll is not recorded and stays masked.
+  - name: head
+    sources: [{field: state/head/position, index: [1, 0]}]
+    slots: [head_pitch, head_yaw]
+    unit: rad
+    required: false
+  # Waist: raw (pitch rad, lift m) is the torso pitch / lift mechanism of G1.
+  - name: torso_pitch
+    sources: [{field: state/waist/position, index: [0]}]
+    slots: [torso_pitch]
+    unit: rad
+    required: false
+  - name: torso_lift
+    sources: [{field: state/waist/position, index: [1]}]
+    slots: [torso_lift]
+    unit: m
+    required: false
+  # The base state is a pose (state/robot/*), not a velocity: base slots stay masked in state.
+
+action:
+  - name: left_arm
+    sources: [{field: action/joint/position, index: [0, 1, 2, 3, 4, 5, 6], index_field: action/joint/index}]
+    slots: [arm0_joint0, arm0_joint1, arm0_joint2, arm0_joint3, arm0_joint4, arm0_joint5, arm0_joint6]
+    unit: rad
+  - name: right_arm
+    sources: [{field: action/joint/position, index: [7, 8, 9, 10, 11, 12, 13], index_field: action/joint/index}]
+    slots: [arm1_joint0, arm1_joint1, arm1_joint2, arm1_joint3, arm1_joint4, arm1_joint5, arm1_joint6]
+    unit: rad
+  - name: left_gripper
+    sources:
+      - {field: action/effector/position, index: [0], index_field: action/effector/index}
+      - {field: action/left_effector/position, index: [0], index_field: action/left_effector/index}
+    slots: [gripper_0]
+    unit: closed_ratio
+  - name: right_gripper
+    sources:
+      - {field: action/effector/position, index: [1], index_field: action/effector/index}
+      - {field: action/right_effector/position, index: [0], index_field: action/right_effector/index}
+    slots: [gripper_1]
+    unit: closed_ratio
+  - name: head
+    sources: [{field: action/head/position, index: [1, 0], index_field: action/head/index}]
+    slots: [head_pitch, head_yaw]
+    unit: rad
+    required: false
+  - name: torso_pitch
+    sources: [{field: action/waist/position, index: [0], index_field: action/waist/index}]
+    slots: [torso_pitch]
+    unit: rad
+    required: false
+  - name: torso_lift
+    sources: [{field: action/waist/position, index: [1], index_field: action/waist/index}]
+    slots: [torso_lift]
+    unit: m
+    required: false
+  # Base command is (vx, yaw rate); vy is not commanded on G1 and stays masked.
+  - name: base_velocity
+    sources: [{field: action/robot/velocity, index: [0, 1], index_field: action/robot/index}]
+    slots: [base_vx, base_yaw_rate]
+    unit: [m/s, rad/s]
+    required: false
+
+views:
+  - {camera: head_color, source: videos/head_color.mp4, role: head, modality: rgb}
+  - {camera: hand_left_color, source: videos/hand_left_color.mp4, role: left_wrist, modality: rgb}
+  - {camera: hand_right_color, source: videos/hand_right_color.mp4, role: right_wrist, modality: rgb}
+  - {camera: head_depth, source: "depth/head_depth_{frame:06d}.png", role: head, modality: depth}
+# Not mapped: head_{center,left,right}_fisheye_color (no free role: `head` is the head colour
+# camera) and back_{left,right}_fisheye_color (enable by adding back_left / back_right views).

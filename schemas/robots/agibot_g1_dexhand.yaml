@@ -1,0 +1,98 @@
+# AgiBot G1 with two 6-actuator dexterous hands instead of grippers (AgiBot World Beta).
+robot: agibot_g1_dexhand
+description: AgiBot G1 with 6-DoF dexterous hands (12 actuators), otherwise as agibot_g1
+instance_id: 1
+converter: agibot
+slot_schema_version: 1
+fps: 30
+
+state:
+  - name: left_arm
+    sources: [{field: state/joint/position, index: [0, 1, 2, 3, 4, 5, 6]}]
+    slots: [arm0_joint0, arm0_joint1, arm0_joint2, arm0_joint3, arm0_joint4, arm0_joint5, arm0_joint6]
+    unit: rad
+  - name: right_arm
+    sources: [{field: state/joint/position, index: [7, 8, 9, 10, 11, 12, 13]}]
+    slots: [arm1_joint0, arm1_joint1, arm1_joint2, arm1_joint3, arm1_joint4, arm1_joint5, arm1_joint6]
+    unit: rad
+  # Dexterous hands: 12 angles in rad, 6 motor-actuated DoF per hand in the raw order
+  # (little, ring, middle, index, thumb bend, thumb rotation). Each finger actuator drives the
+  # MCP flexion (its PIP is coupled, so it never occupies a slot); the thumb bend drives the
+  # thumb MCP flexion and the rotation is the thumb opposition. Abduction joints do not exist.
+  - name: left_hand
+    sources: [{field: state/effector/position, index: [0, 1, 2, 3, 4, 5]}]
+    slots: [hand0_little_mcp, hand0_ring_mcp, hand0_middle_mcp, hand0_index_mcp, hand0_thumb_mcp, hand0_thumb_opp]
+    unit: rad
+  - name: right_hand
+    sources: [{field: state/effector/position, index: [6, 7, 8, 9, 10, 11]}]
+    slots: [hand1_little_mcp, hand1_ring_mcp, hand1_middle_mcp, hand1_index_mcp, hand1_thumb_mcp, hand1_thumb_opp]
+    unit: rad
+  # Head: raw (yaw, pitch); roll is not recorded and stays masked.
+  - name: head
+    sources: [{field: state/head/position, index: [1, 0]}]
+    slots: [head_pitch, head_yaw]
+    unit: rad
+    required: false
+  # Waist: raw (pitch rad, lift m) is the torso pitch / lift mechanism of G1.
+  - name: torso_pitch
+    sources: [{field: state/waist/position, index: [0]}]
+    slots: [torso_pitch]
+    unit: rad
+    required: false
+  - name: torso_lift
+    sources: [{field: state/waist/position, index: [1]}]
+    slots: [torso_lift]
+    unit: m
+    required: false
+  # The base state is a pose (state/robot/*), not a velocity: base slots stay masked in state.
+
+action:
+  - name: left_arm
+    sources: [{field: action/joint/position, index: [0, 1, 2, 3, 4, 5, 6], index_field: action/joint/index}]
+    slots: [arm0_joint0, arm0_joint1, arm0_joint2, arm0_joint3, arm0_joint4, arm0_joint5, arm0_joint6]
+    unit: rad
+  - name: right_arm
+    sources: [{field: action/joint/position, index: [7, 8, 9, 10, 11, 12, 13], index_field: action/joint/index}]
+    slots: [arm1_joint0, arm1_joint1, arm1_joint2, arm1_joint3, arm1_joint4, arm1_joint5, arm1_joint6]
+    unit: rad
+  # Dexterous hands: 12 angles in rad, 6 motor-actuated DoF per hand in the raw order
+  # (little, ring, middle, index, thumb bend, thumb rotation). Each finger actuator drives the
+  # MCP flexion (its PIP is coupled, so it never occupies a slot); the thumb bend drives the
+  # thumb MCP flexion and the rotation is the thumb opposition. Abduction joints do not exist.
+  - name: left_hand
+    sources: [{field: action/effector/position, index: [0, 1, 2, 3, 4, 5], index_field: action/effector/index}]
+    slots: [hand0_little_mcp, hand0_ring_mcp, hand0_middle_mcp, hand0_index_mcp, hand0_thumb_mcp, hand0_thumb_opp]
+    unit: rad
+  - name: right_hand
+    sources: [{field: action/effector/position, index: [6, 7, 8, 9, 10, 11], index_field: action/effector/index}]
+    slots: [hand1_little_mcp, hand1_ring_mcp, hand1_middle_mcp, hand1_index_mcp, hand1_thumb_mcp, hand1_thumb_opp]
+    unit: rad
+  - name: head
+    sources: [{field: action/head/position, index: [1, 0], index_field: action/head/index}]
+    slots: [head_pitch, head_yaw]
+    unit: rad
+    required: false
+  - name: torso_pitch
+    sources: [{field: action/waist/position, index: [0], index_field: action/waist/index}]
+    slots: [torso_pitch]
+    unit: rad
+    required: false
+  - name: torso_lift
+    sources: [{field: action/waist/position, index: [1], index_field: action/waist/index}]
+    slots: [torso_lift]
+    unit: m
+    required: false
+  # Base command is (vx, yaw rate); vy is not commanded on G1 and stays masked.
+  - name: base_velocity
+    sources: [{field: action/robot/velocity, index: [0, 1], index_field: action/robot/index}]
+    slots: [base_vx, base_yaw_rate]
+    unit: [m/s, rad/s]
+    required: false
+
+views:
+  - {camera: head_color, source: videos/head_color.mp4, role: head, modality: rgb}
+  - {camera: hand_left_color, source: videos/hand_left_color.mp4, role: left_wrist, modality: rgb}
+  - {camera: hand_right_color, source: videos/hand_right_color.mp4, role: right_wrist, modality: rgb}
+  - {camera: head_depth, source: "depth/head_depth_{frame:06d}.png", role: head, modality: depth}
+# Not mapped: head_{center,left,right}_fisheye_color (no free role: `head` is the head colour
+# camera) and back_{left,right}_fisheye_color (enable by adding back_left / back_right views).

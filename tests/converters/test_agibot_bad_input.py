@@ -1,0 +1,107 @@
+"""Bad raw input: each bad episode is quarantined with a reason naming file and rule; the rest convert."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from converters.cli import main as convert_main
+from rhinovla_data.validate import validate_dataset
+from tests.conftest import convert_tree, small, write_raw_tree
+
+BAD = {
+    "corrupt_mp4": small(4001, corrupt_video="hand_left_color"),
+    "missing_key": small(4002, drop_keys=("state/joint/position",)),
+    "empty_required": small(4003, empty_datasets=("state/joint/position",)),
+    "action_longer": small(4004, action_extra_rows=3),
+    "frame_mismatch": small(4005, video_extra_frames={"head_color": 2}),
+    "not_in_task_info": small(4006, in_task_info=False),
+    "no_timestamp": small(4007, drop_keys=("timestamp",)),
+}
+GOOD = [small(4100), small(4101, sparse_actions=True)]
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("bad")
+    raw = write_raw_tree(tmp / "raw", GOOD + list(BAD.values()))
+    summary = convert_tree(raw, tmp / "out")
+    quarantine = json.loads((tmp / "out" / "meta" / "quarantine.json").read_text())
+    reasons = {q["episode"]: " ".join(q["reasons"]) for q in quarantine["episodes"]}
+    return summary, quarantine, reasons, tmp
+
+
+def reason(result, case: str) -> str:
+    ep = BAD[case]
+    return result[2][f"task_{ep.task_id}/episode_{ep.episode_id}"]
+
+
+def test_good_episodes_convert_and_every_bad_one_is_quarantined(result):
+    summary, quarantine, reasons, tmp = result
+    assert summary.episodes == len(GOOD)
+    assert quarantine["count"] == len(BAD) == len(reasons)
+    assert validate_dataset(tmp / "out").ok
+    for q in quarantine["episodes"]:
+        assert q["file"] and q["reasons"], q
+
+
+def test_corrupt_mp4(result):
+    r = reason(result, "corrupt_mp4")
+    assert "observations/327/4001/videos/hand_left_color.mp4: corrupt or unreadable video" in r
+
+
+def test_hdf5_with_a_missing_key(result):
+    r = reason(result, "missing_key")
+    assert "state[left_arm]: required field missing: tried state/joint/position (absent)" in r
+    assert "state[right_arm]" in r  # every problem of the episode is reported at once
+
+
+def test_empty_zero_length_required_dataset(result):
+    assert "required field missing: tried state/joint/position (empty (0,))" in reason(result, "empty_required")
+
+
+def test_action_longer_than_state(result):
+    r = reason(result, "action_longer")
+    assert "field action/joint/position: 15 rows but the episode has 12 frames (action length exceeds state length)" in r
+
+
+def test_frame_count_mismatch_between_video_and_proprio(result):
+    r = reason(result, "frame_mismatch")
+    assert "videos/head_color.mp4: frame count mismatch: video has 14 frames, proprio has 12" in r
+
+
+def test_task_info_without_the_episode(result):
+    assert "task_info/task_327.json: task_info has no entry for episode 4006" in reason(result, "not_in_task_info")
+
+
+def test_missing_timestamp(result):
+    assert "field timestamp: missing or empty" in reason(result, "no_timestamp")
+
+
+def test_quarantine_is_in_the_cli_summary(tmp_path, capsys):
+    raw = write_raw_tree(tmp_path / "raw", [small(4200), BAD["corrupt_mp4"]])
+    code = convert_main(["agibot", str(raw), "--out", str(tmp_path / "out"), "--quiet"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "quarantined task_327/episode_4001" in out and "corrupt or unreadable video" in out
+    assert "| agibot_g1" in out and "VALID" in out
+    assert convert_main(["agibot", str(raw), "--out", str(tmp_path / "out2"), "--quiet", "--strict"]) == 1
+
+
+def test_a_mapping_error_stops_before_any_writing(tmp_path, capsys):
+    raw = write_raw_tree(tmp_path / "raw", [small(4300)])
+    bad = tmp_path / "bad_robot.yaml"
+    text = (Path_robots() / "agibot_g1.yaml").read_text().replace("slots: [gripper_0]", "slots: [reserved_61]", 1)
+    bad.write_text(text)
+    code = convert_main(["agibot", str(raw), "--robot", str(bad), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert f"{bad}: state[left_gripper].slots[0]: 'reserved_61' is reserved" in err
+    assert not (tmp_path / "out").exists() and not list(tmp_path.glob(".out*"))
+
+
+def Path_robots():
+    from rhinovla_data.schema import schema_dir
+
+    return schema_dir() / "robots"
