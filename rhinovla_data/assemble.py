@@ -174,7 +174,7 @@ def assemble(mapping: RobotMapping, get: FieldGetter, n: int, space: SlotSpace |
                     if over.any():
                         f = int(np.argmax(over))
                         problems.append(
-                            f"field {src.field} column {src.index[j]} frame {f}: raw {raw[f, j]!r} gives closed ratio "
+                            f"field {src.field} column {src.index[j]} frame {f}: raw {float(raw[f, j])!r} gives closed ratio "
                             f"{col[f]:.3f} outside [0, 1] (check open/closed in {mapping.path})"
                         )
                         continue

@@ -88,10 +88,10 @@ def _check_vectors(report: ValidationReport, cols: dict[str, np.ndarray], episod
             report.add("reserved slots masked", where(r, reserved[d], kind), "reserved slot is marked active")
         leak = ~m & (v != 0)
         for r, d in np.argwhere(leak)[: MAX_EXAMPLES + 1]:
-            report.add("masked slots hold zero", where(r, d, kind), f"masked slot carries {v[r, d]!r} (would leak into a loss)")
+            report.add("masked slots hold zero", where(r, d, kind), f"masked slot carries {float(v[r, d])!r} (would leak into a loss)")
         bad = m & ~np.isfinite(v)
         for r, d in np.argwhere(bad)[: MAX_EXAMPLES + 1]:
-            report.add("active slots finite", where(r, d, kind), f"active slot is {v[r, d]!r}")
+            report.add("active slots finite", where(r, d, kind), f"active slot is {float(v[r, d])!r}")
         g = m[:, grippers] & ((v[:, grippers] < 0) | (v[:, grippers] > 1))
         for r, d in np.argwhere(g)[: MAX_EXAMPLES + 1]:
             report.add("grippers in [0, 1]", where(r, grippers[d], kind), f"closed ratio {v[r, grippers[d]]:.4g}")

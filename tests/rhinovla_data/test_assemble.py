@@ -1,0 +1,81 @@
+"""Semantic placement and masks, on raw arrays given directly (no files)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rhinovla_data.assemble import assemble
+from rhinovla_data.mapping import get_robot_mapping
+from rhinovla_data.schema import slot_space
+
+S = slot_space()
+N = 10
+
+
+def raw(**overrides):
+    t = np.linspace(0, 1, N)
+    fields = {
+        "state/joint/position": np.tile(np.linspace(-1, 1, 14), (N, 1)),
+        "state/effector/position": np.stack([120 * t, 120 * t[::-1]], axis=1),
+        "action/joint/position": np.tile(np.linspace(-1, 1, 14), (N, 1)),
+        "action/effector/position": np.stack([t, t[::-1]], axis=1),
+    }
+    fields.update(overrides)
+    return lambda key: fields.get(key)
+
+
+def test_missing_optional_parts_stay_masked_and_nothing_shifts():
+    arrays, problems = assemble(get_robot_mapping("agibot_g1"), raw(), N)
+    assert problems == []
+    active = np.flatnonzero(arrays.state_mask.all(axis=0)).tolist()
+    assert active == list(range(16))  # arms + grippers only: no head/waist fields given
+    # right arm column 7 lands on arm1_joint0 (D7), never on a free lower slot
+    assert arrays.state[0, S.index("arm1_joint0")] == np.float32(np.linspace(-1, 1, 14)[7])
+    assert (arrays.state[:, 16:] == 0).all() and not arrays.action_mask[:, 16:].any()
+
+
+def test_a_missing_right_arm_column_does_not_shift_later_slots():
+    # A 6-column right arm in the raw file: the mapping reads column 13, so the entry fails loudly
+    arrays, problems = assemble(get_robot_mapping("agibot_g1"), raw(**{"state/joint/position": np.zeros((N, 13))}), N)
+    assert any("shape (10, 13) has 13 columns, mapping reads column 13" in p for p in problems)
+
+
+def test_non_finite_raw_values_are_masked_per_frame():
+    j = np.zeros((N, 14))
+    j[3, 2] = np.nan
+    arrays, problems = assemble(get_robot_mapping("agibot_g1"), raw(**{"state/joint/position": j}), N)
+    assert problems == []
+    assert not arrays.state_mask[3, 2] and arrays.state_mask[4, 2] and arrays.state[3, 2] == 0
+    assert any("1 non-finite value(s) masked" in w for w in arrays.warnings)
+
+
+def test_values_outside_slot_limits_are_rejected_naming_the_frame():
+    j = np.zeros((N, 14))
+    j[4, 1] = 90.0  # degrees in a radian field
+    _, problems = assemble(get_robot_mapping("agibot_g1"), raw(**{"state/joint/position": j}), N)
+    assert any("field state/joint/position column 1 frame 4: value 90 rad outside the limits" in p and "D1 arm0_joint1 rad" in p for p in problems)
+
+
+def test_a_gripper_far_outside_its_declared_stroke_is_rejected():
+    e = np.full((N, 2), 60.0)
+    e[2, 0] = 200.0
+    _, problems = assemble(get_robot_mapping("agibot_g1"), raw(**{"state/effector/position": e}), N)
+    assert any("column 0 frame 2: raw 200.0 gives closed ratio 1.667 outside [0, 1]" in p for p in problems)
+
+
+def test_near_constant_grippers_use_the_level_to_check_polarity():
+    closed = np.full((N, 2), 0.9)
+    ok, _ = assemble(get_robot_mapping("agibot_g1"), raw(**{"state/effector/position": 120 * closed, "action/effector/position": closed}), N)
+    assert ok.state_mask[:, 14].all() and not ok.warnings
+    flipped, _ = assemble(get_robot_mapping("agibot_g1"), raw(**{"state/effector/position": 120 * (1 - closed), "action/effector/position": closed}), N)
+    assert not flipped.state_mask[:, 14].any()
+    assert any("near-constant signal" in w for w in flipped.warnings)
+
+
+def test_sparse_index_must_be_increasing_and_inside_the_episode():
+    mapping = get_robot_mapping("agibot_g1")
+    vals = np.zeros((3, 14))
+    _, problems = assemble(mapping, raw(**{"action/joint/position": vals, "action/joint/index": np.array([2, 1, 5])}), N)
+    assert any("action/joint/index: frame indices must be strictly increasing within [0, 10)" in p for p in problems)
+    _, problems = assemble(mapping, raw(**{"action/joint/position": vals}), N)
+    assert any("3 rows < 10 frames and action/joint/index is missing" in p for p in problems)

@@ -1,0 +1,157 @@
+"""The slot table, the View Registry and robot mappings are data validated on load."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import yaml
+
+from rhinovla_data.errors import SchemaError
+from rhinovla_data.mapping import get_robot_mapping, parse_robot_mapping, robot_mappings
+from rhinovla_data.schema import load_yaml, parse_slot_space, parse_view_registry, schema_dir, slot_space, view_registry
+
+
+def test_slot_table_matches_the_spec():
+    s = slot_space()
+    assert s.dim == 72
+    assert [s.slots[i].name for i in (0, 6, 7, 13, 14, 15)] == [
+        "arm0_joint0", "arm0_joint6", "arm1_joint0", "arm1_joint6", "gripper_0", "gripper_1",
+    ]
+    assert [s.slots[i].name for i in range(48, 61)] == [
+        "head_roll", "head_pitch", "head_yaw", "torso_pitch", "torso_lift", "leg_fold_0", "leg_fold_1",
+        "waist_roll", "waist_pitch", "waist_yaw", "base_vx", "base_vy", "base_yaw_rate",
+    ]
+    assert s.reserved_indices == tuple(range(61, 72))
+    assert s.slot("gripper_0").unit == "closed_ratio" and s.slot("gripper_0").limits == (0.0, 1.0)
+    assert s.slot("torso_lift").unit == "m" and s.slot("base_vx").unit == "m/s" and s.slot("base_yaw_rate").unit == "rad/s"
+    assert s.slot("gripper_0").label == "D14 gripper_0 closed_ratio"
+
+
+def test_hand_allocation_is_4_3_3_3_3_thumb_to_little():
+    s = slot_space()
+    for start, h in ((16, 0), (32, 1)):
+        names = [s.slots[start + k].name for k in range(16)]
+        assert names[:4] == [f"hand{h}_thumb_abd", f"hand{h}_thumb_opp", f"hand{h}_thumb_mcp", f"hand{h}_thumb_ip"]
+        for k, finger in enumerate(["index", "middle", "ring", "little"]):
+            assert names[4 + 3 * k : 7 + 3 * k] == [f"hand{h}_{finger}_abd", f"hand{h}_{finger}_mcp", f"hand{h}_{finger}_pip"]
+
+
+def _slots_doc():
+    return load_yaml(schema_dir() / "slots72.yaml")
+
+
+def test_slot_table_errors_name_file_and_key():
+    doc = _slots_doc()
+    doc["slots"][5]["name"] = "arm0_joint4"
+    doc["slots"][20]["unit"] = "furlong"
+    doc["slots"][3]["limits"] = [1.0, -1.0]
+    with pytest.raises(SchemaError) as e:
+        parse_slot_space(doc, "slots.yaml")
+    msg = str(e.value)
+    assert "slots.yaml: slots[5].name: duplicate slot 'arm0_joint4' (also slots[4])" in msg
+    assert "slots.yaml: slots[20].unit: unknown unit 'furlong'" in msg
+    assert "slots.yaml: slots[3].limits: expected [low, high] with low < high, got [1.0, -1.0]" in msg
+
+
+def test_view_registry_renders_the_tag_before_each_image():
+    v = view_registry()
+    assert set(v.roles) == {"head", "front", "overhead", "left_wrist", "right_wrist", "wrist", "back_left", "back_right", "third_person"}
+    assert set(v.modalities) == {"rgb", "depth", "rgbd"}
+    prompt = v.render_prompt("Fold the towel.", [("head", "rgb"), ("left_wrist", "rgb"), ("head", "depth")])
+    assert prompt == "Task: Fold the towel.\nViews:\n[head | rgb] <image>\n[left_wrist | rgb] <image>\n[head | depth] <image>"
+    assert v.feature_key("right_wrist", "rgb") == "observation.images.right_wrist_rgb"
+    assert v.parse_feature_key("observation.images.back_left_depth") == ("back_left", "depth")
+    with pytest.raises(KeyError, match="unknown view role 'chest'; known roles: head"):
+        v.feature_key("chest", "rgb")
+
+
+def test_view_registry_errors():
+    doc = load_yaml(schema_dir() / "views.yaml")
+    doc["prompt"]["view_line"] = "{image_token} [{role} | {modality}]"
+    doc["roles"]["Left Wrist"] = "x"
+    with pytest.raises(SchemaError) as e:
+        parse_view_registry(doc, "views.yaml")
+    assert "views.yaml: prompt.view_line: the [role | modality] tag must come before {image_token}" in str(e.value)
+    assert "views.yaml: roles.Left Wrist: names are lower_snake_case identifiers" in str(e.value)
+
+
+def test_shipped_robots_load_with_unique_instance_ids():
+    robots = robot_mappings()
+    assert {"agibot_g1", "agibot_g1_dexhand"} <= set(robots)
+    assert len({m.instance_id for m in robots.values()}) == len(robots)
+    with pytest.raises(KeyError, match="unknown robot 'agibot_g9'; known robots: agibot_g1, agibot_g1_dexhand"):
+        get_robot_mapping("agibot_g9")
+
+
+def _g1():
+    return copy.deepcopy(get_robot_mapping("agibot_g1").document)
+
+
+def _problems(doc) -> str:
+    with pytest.raises(SchemaError) as e:
+        parse_robot_mapping(doc, "robot.yaml")
+    return str(e.value)
+
+
+def test_unknown_slot_name_suggests_the_closest():
+    doc = _g1()
+    doc["state"][0]["slots"][3] = "arm0_jont3"
+    assert "robot.yaml: state[left_arm].slots[3]: unknown slot 'arm0_jont3' (did you mean 'arm0_joint3'?)" in _problems(doc)
+
+
+def test_duplicate_slot():
+    doc = _g1()
+    doc["state"][1]["slots"][0] = "arm0_joint0"
+    assert "robot.yaml: state[right_arm].slots[0]: duplicate slot 'arm0_joint0' (already written by state[left_arm])" in _problems(doc)
+
+
+def test_unit_mismatch():
+    doc = _g1()
+    head = next(e for e in doc["state"] if e["name"] == "head")
+    head["unit"] = "deg"
+    msg = _problems(doc)
+    assert "robot.yaml: state[head].unit[0]: unit mismatch: raw 'deg' with conversion 'identity' gives 'deg', slot 'head_pitch' is 'rad'" in msg
+    head["conversion"] = {"kind": "deg_to_rad"}
+    parse_robot_mapping(doc, "robot.yaml")  # declaring the conversion fixes it
+
+
+def test_a_mapping_may_not_write_a_reserved_slot():
+    doc = _g1()
+    doc["action"][-1]["slots"][1] = "reserved_61"
+    assert "robot.yaml: action[base_velocity].slots[1]: 'reserved_61' is reserved (D61-D71 are always masked and never written)" in _problems(doc)
+
+
+def test_other_mapping_rules_are_all_reported_at_once():
+    doc = _g1()
+    doc["slot_schema_version"] = 99
+    doc["instance_id"] = -1
+    doc["state"][0]["sources"][0]["index"] = [0, 1, 2]
+    doc["state"][2]["conversion"] = {"kind": "closed_ratio", "open": 0.0}
+    doc["views"][0]["role"] = "chest"
+    doc["views"][2]["role"] = "left_wrist"
+    doc["colour"] = "red"
+    msg = _problems(doc)
+    for expected in (
+        "slot_schema_version: 99 but slots72.yaml is version 1",
+        "instance_id: expected an integer >= 0, got -1",
+        "state[left_arm].sources[0].index: expected 7 column indices >= 0 (one per slot), got [0, 1, 2]",
+        "state[left_gripper].conversion.closed: missing (required by 'closed_ratio')",
+        "views[head_color]: unknown view role 'chest'",
+        "views[hand_right_color]: view 'observation.images.left_wrist_rgb' already used by camera 'hand_left_color'",
+        "colour: unknown key",
+    ):
+        assert f"robot.yaml: {expected}" in msg, (expected, msg)
+
+
+def test_invalid_yaml_names_the_file(tmp_path):
+    p = tmp_path / "broken.yaml"
+    p.write_text("robot: [unclosed\n")
+    with pytest.raises(SchemaError, match="broken.yaml: not valid YAML"):
+        get_robot_mapping(str(p))
+
+
+def test_the_mapping_documents_round_trip_through_yaml():
+    for m in robot_mappings().values():
+        again = parse_robot_mapping(yaml.safe_load(yaml.safe_dump(m.document)), m.path)
+        assert again.declared_slots("state") == m.declared_slots("state")
