@@ -21,10 +21,12 @@ import h5py
 import numpy as np
 
 from rhinovla_data.assemble import assemble
+from rhinovla_data.conversion import run_conversion
 from rhinovla_data.episode import SlotEpisode, Subtask, View
 from rhinovla_data.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.frames import FrameSource, PngSequence, VideoFile
-from rhinovla_data.mapping import RobotMapping
+from rhinovla_data.mapping import RobotMapping, get_robot_mapping
+from rhinovla_data.writer import WriteSummary
 
 from converters.registry import Converter, register
 
@@ -191,34 +193,59 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--demo", action="store_true", help="generate the built-in raw demo tree and convert it")
 
 
+def convert(
+    raw_root: str | Path,
+    out_dir: str | Path,
+    robot: str = "agibot_g1",
+    *,
+    tasks: list[str] | None = None,
+    episodes: list[str] | None = None,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> WriteSummary:
+    """Convert an AgiBot World Beta raw tree into one LeRobot v3.0 dataset at `out_dir`.
+
+    `robot` is a shipped robot name or a mapping YAML path; a schema error raises before anything
+    is written. Bad episodes are quarantined (see the returned summary and meta/quarantine.json).
+    """
+    mapping = get_robot_mapping(robot)
+    refs, errors = discover(raw_root, tasks, episodes)
+    return run_conversion(
+        refs,
+        lambda ref: load_episode(raw_root, ref, mapping),
+        mapping,
+        out_dir,
+        overwrite=overwrite,
+        progress=progress,
+        describe=lambda ref: ref.source_id,
+        pre_quarantined=errors,
+    )
+
+
 def _run(args: argparse.Namespace) -> int:
     from converters import agibot_fixtures
     from converters.cli import finish_conversion
-    from rhinovla_data.conversion import run_conversion
-    from rhinovla_data.mapping import get_robot_mapping
 
-    robot = args.robot
-    mapping = get_robot_mapping(robot)  # a schema error stops here, before anything is written
+    get_robot_mapping(args.robot)  # a schema error stops here, before anything is generated or written
     with tempfile.TemporaryDirectory(prefix="rhinovla-agibot-demo-") as tmp:
         if args.demo:
             if args.raw_root:
                 raise RhinoVLAError("--demo generates its own raw tree; do not pass RAW_ROOT with it")
-            raw_root = agibot_fixtures.write_raw_tree(tmp, agibot_fixtures.demo_episodes(robot))
-            print(f"demo: generated a raw AgiBot World tree with {len(agibot_fixtures.demo_episodes(robot))} episodes at {raw_root}")
+            demo = agibot_fixtures.demo_episodes(args.robot)
+            raw_root = agibot_fixtures.write_raw_tree(tmp, demo)
+            print(f"demo: generated a raw AgiBot World tree with {len(demo)} episodes at {raw_root}")
         elif not args.raw_root:
             raise RhinoVLAError("give RAW_ROOT (an AgiBot World Beta raw tree) or --demo")
         else:
             raw_root = Path(args.raw_root)
-        refs, errors = discover(raw_root, args.tasks, args.episodes)
-        summary = run_conversion(
-            refs,
-            lambda ref: load_episode(raw_root, ref, mapping),
-            mapping,
+        summary = convert(
+            raw_root,
             args.out,
+            args.robot,
+            tasks=args.tasks,
+            episodes=args.episodes,
             overwrite=args.overwrite,
             progress=not args.quiet,
-            describe=lambda ref: ref.source_id,
-            pre_quarantined=errors,
         )
     return finish_conversion(summary, args)
 

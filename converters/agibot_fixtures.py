@@ -64,6 +64,11 @@ class RawEpisode:
     subtasks: tuple[tuple[int, int, str, str], ...] | None = None  # (start, end_exclusive, text, skill)
 
 
+def small_episode(episode_id: int, **quirks) -> RawEpisode:
+    """A test-sized episode (12 frames of 48x64 video); keyword arguments set quirks."""
+    return RawEpisode(episode_id=episode_id, **{"n_frames": 12, "height": 48, "width": 64, **quirks})
+
+
 # -- ground truth -------------------------------------------------------------------------
 
 

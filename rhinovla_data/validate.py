@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow.parquet as pq
+from tqdm import tqdm
 
 from rhinovla_data.media import video_backend
 from rhinovla_data.schema import SLOT_DIM, slot_space, view_registry
@@ -103,10 +104,11 @@ def _check_vectors(report: ValidationReport, cols: dict[str, np.ndarray], episod
             )
 
 
-def validate_dataset(root: str | Path, *, decode_frames: bool = True) -> ValidationReport:
+def validate_dataset(root: str | Path, *, decode_frames: bool = True, progress: bool = False) -> ValidationReport:
     """Check a dataset directory against the contract; returns a report listing every violation.
 
     decode_frames: decode the first and last frame of every episode through LeRobotDataset.
+    progress: show a progress bar while decoding.
     """
     root = Path(root)
     report = ValidationReport(str(root))
@@ -143,7 +145,7 @@ def validate_dataset(root: str | Path, *, decode_frames: bool = True) -> Validat
         if decode_frames and len(ds):
             ep_meta = ds.meta.episodes
             rows = sorted({int(i) for e in range(len(ep_meta)) for i in (ep_meta[e]["dataset_from_index"], ep_meta[e]["dataset_to_index"] - 1)})
-            for r in rows:
+            for r in tqdm(rows, desc="validate: decode first/last frames", unit="frame", disable=not progress, leave=False):
                 ds[r]
     except Exception as err:  # the rule is exactly "lerobot can load and decode it"
         report.add("loadable by LeRobotDataset", str(root), f"{type(err).__name__}: {err}")

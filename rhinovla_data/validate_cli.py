@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     rows, ok = [], True
     for d in args.datasets:
-        report = validate_dataset(d, decode_frames=not args.no_decode)
+        report = validate_dataset(d, decode_frames=not args.no_decode, progress=sys.stderr.isatty())
         print(report.format())
         ok &= report.ok
         rows.append([d, report.episodes, report.frames, len(report.violations), "VALID" if report.ok else "INVALID"])

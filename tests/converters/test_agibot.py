@@ -13,7 +13,9 @@ from converters.agibot_fixtures import GRIPPER_MM, expected_depth_mm, expected_r
 from rhinovla_data.errors import RhinoVLAError
 from rhinovla_data.schema import slot_space
 from rhinovla_data.validate import validate_dataset
-from tests.conftest import convert_tree, small, write_raw_tree
+from converters.agibot import convert as convert_tree
+from converters.agibot_fixtures import small_episode as small
+from converters.agibot_fixtures import write_raw_tree
 
 S = slot_space()
 ARM0 = [S.index(f"arm0_joint{j}") for j in range(7)]

@@ -8,7 +8,9 @@ import pytest
 
 from converters.cli import main as convert_main
 from rhinovla_data.validate import validate_dataset
-from tests.conftest import convert_tree, small, write_raw_tree
+from converters.agibot import convert as convert_tree
+from converters.agibot_fixtures import small_episode as small
+from converters.agibot_fixtures import write_raw_tree
 
 BAD = {
     "corrupt_mp4": small(4001, corrupt_video="hand_left_color"),

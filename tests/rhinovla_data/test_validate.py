@@ -12,7 +12,9 @@ import pytest
 
 from rhinovla_data.validate import validate_dataset
 from rhinovla_data.validate_cli import main as validate_main
-from tests.conftest import convert_tree, small, write_raw_tree
+from converters.agibot import convert as convert_tree
+from converters.agibot_fixtures import small_episode as small
+from converters.agibot_fixtures import write_raw_tree
 
 
 @pytest.fixture(scope="module")
