@@ -20,6 +20,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from converters.registry import Converter, register
 from rhinovla_data.assemble import assemble
 from rhinovla_data.conversion import run_conversion
 from rhinovla_data.episode import SlotEpisode, Subtask, View
@@ -27,8 +28,6 @@ from rhinovla_data.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.frames import FrameSource, PngSequence, VideoFile
 from rhinovla_data.mapping import RobotMapping, get_robot_mapping
 from rhinovla_data.writer import WriteSummary
-
-from converters.registry import Converter, register
 
 ROBOTS = ("agibot_g1", "agibot_g1_dexhand")
 H5_NAME = "proprio_stats.h5"

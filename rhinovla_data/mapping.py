@@ -18,7 +18,15 @@ from typing import Any
 
 from rhinovla_data.conversions import RAW_UNITS, check_conversion
 from rhinovla_data.errors import SchemaError
-from rhinovla_data.schema import SlotSpace, ViewRegistry, file_sha256, load_yaml, schema_dir, slot_space, view_registry
+from rhinovla_data.schema import (
+    SlotSpace,
+    ViewRegistry,
+    file_sha256,
+    load_yaml,
+    schema_dir,
+    slot_space,
+    view_registry,
+)
 
 TOP_KEYS = {
     "robot": True,

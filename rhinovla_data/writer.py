@@ -267,6 +267,12 @@ class SlotDatasetWriter:
         (self._tmp / QUARANTINE).write_text(
             json.dumps({"count": len(s.quarantined), "episodes": [q.as_dict() for q in s.quarantined]}, indent=1)
         )
+        if self._ds is None and self.out_dir.exists():
+            # Nothing converted: never replace an existing dataset with an empty one.
+            log.error("no episode converted; %s left unchanged", self.out_dir)
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            s.seconds = time.perf_counter() - self._t0
+            return
         old = None
         if self.out_dir.exists():  # only with overwrite (checked on enter); replace after the new one is complete
             old = self.out_dir.parent / f".{self.out_dir.name}.old-{uuid.uuid4().hex[:8]}"

@@ -9,13 +9,19 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from converters.agibot import compose_task
-from converters.agibot_fixtures import GRIPPER_MM, expected_depth_mm, expected_rgb, sparse_index, truth
+from converters.agibot import convert as convert_tree
+from converters.agibot_fixtures import (
+    GRIPPER_MM,
+    expected_depth_mm,
+    expected_rgb,
+    sparse_index,
+    truth,
+    write_raw_tree,
+)
+from converters.agibot_fixtures import small_episode as small
 from rhinovla_data.errors import RhinoVLAError
 from rhinovla_data.schema import slot_space
 from rhinovla_data.validate import validate_dataset
-from converters.agibot import convert as convert_tree
-from converters.agibot_fixtures import small_episode as small
-from converters.agibot_fixtures import write_raw_tree
 
 S = slot_space()
 ARM0 = [S.index(f"arm0_joint{j}") for j in range(7)]
@@ -227,3 +233,12 @@ def test_the_fixture_gripper_stroke_is_the_one_the_mapping_declares():
 
     entry = get_robot_mapping("agibot_g1").entry("state", "left_gripper")
     assert entry.conversion == {"kind": "closed_ratio", "open": 0.0, "closed": GRIPPER_MM}
+
+
+def test_tasks_and_episodes_select_what_is_converted(tmp_path):
+    raw = write_raw_tree(tmp_path / "raw", [small(6001), small(6002), small(6003, task_id=351)])
+    summary = convert_tree(raw, tmp_path / "a", tasks=["327"], episodes=["6002"], progress=False)
+    side = json.loads((tmp_path / "a" / "meta" / "rhinovla.json").read_text())
+    assert summary.episodes == 1 and [e["source"] for e in side["episodes"]] == ["task_327/episode_6002"]
+    with pytest.raises(RhinoVLAError, match="unknown task id\\(s\\) 999; known: 327, 351"):
+        convert_tree(raw, tmp_path / "b", tasks=["999"])

@@ -6,11 +6,12 @@ import json
 
 import pytest
 
-from converters.cli import main as convert_main
-from rhinovla_data.validate import validate_dataset
 from converters.agibot import convert as convert_tree
 from converters.agibot_fixtures import small_episode as small
 from converters.agibot_fixtures import write_raw_tree
+from converters.cli import main as convert_main
+from rhinovla_data.schema import schema_dir
+from rhinovla_data.validate import validate_dataset
 
 BAD = {
     "corrupt_mp4": small(4001, corrupt_video="hand_left_color"),
@@ -94,7 +95,7 @@ def test_quarantine_is_in_the_cli_summary(tmp_path, capsys):
 def test_a_mapping_error_stops_before_any_writing(tmp_path, capsys):
     raw = write_raw_tree(tmp_path / "raw", [small(4300)])
     bad = tmp_path / "bad_robot.yaml"
-    text = (Path_robots() / "agibot_g1.yaml").read_text().replace("slots: [gripper_0]", "slots: [reserved_61]", 1)
+    text = (schema_dir() / "robots" / "agibot_g1.yaml").read_text().replace("slots: [gripper_0]", "slots: [reserved_61]", 1)
     bad.write_text(text)
     code = convert_main(["agibot", str(raw), "--robot", str(bad), "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err
@@ -103,7 +104,10 @@ def test_a_mapping_error_stops_before_any_writing(tmp_path, capsys):
     assert not (tmp_path / "out").exists() and not list(tmp_path.glob(".out*"))
 
 
-def Path_robots():
-    from rhinovla_data.schema import schema_dir
-
-    return schema_dir() / "robots"
+def test_overwrite_never_replaces_a_dataset_with_an_empty_one(tmp_path):
+    good = write_raw_tree(tmp_path / "good", [small(4400)])
+    bad = write_raw_tree(tmp_path / "bad", [BAD["missing_key"]])
+    convert_tree(good, tmp_path / "out", progress=False)
+    summary = convert_tree(bad, tmp_path / "out", overwrite=True, progress=False)
+    assert summary.episodes == 0 and len(summary.quarantined) == 1
+    assert validate_dataset(tmp_path / "out").ok  # the earlier dataset is intact
