@@ -111,3 +111,16 @@ def test_overwrite_never_replaces_a_dataset_with_an_empty_one(tmp_path):
     summary = convert_tree(bad, tmp_path / "out", overwrite=True, progress=False)
     assert summary.episodes == 0 and len(summary.quarantined) == 1
     assert validate_dataset(tmp_path / "out").ok  # the earlier dataset is intact
+
+
+def test_an_image_that_fails_mid_episode_quarantines_only_that_episode(tmp_path):
+    eps = [small(4500), small(4501), small(4502)]
+    raw = write_raw_tree(tmp_path / "raw", eps)
+    (raw / "observations/327/4501/depth/head_depth_000005.png").write_bytes(b"not a png")
+    summary = convert_tree(raw, tmp_path / "out", progress=False)
+    assert summary.episodes == 2
+    [q] = summary.quarantined
+    assert q.episode == "task_327/episode_4501"
+    assert "head_depth_000005.png: image missing or fails to decode" in q.reasons[0]
+    report = validate_dataset(tmp_path / "out")
+    assert report.ok, report.format()
