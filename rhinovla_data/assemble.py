@@ -27,6 +27,17 @@ from rhinovla_data.schema import SLOT_DIM, SlotSpace, slot_space
 FieldGetter = Callable[[str], "np.ndarray | None"]
 """Returns the raw array of a field, or None when the field does not exist."""
 
+ColumnNames = Callable[[str, "str | None"], "list[str] | None"]
+"""(field, subfield) -> the column names of that field (or of its subfield), None when unknown.
+
+Sources that select columns by `names`, or narrow a field by `subfield`, need it. A converter
+builds it from the source's metadata: LeRobot feature names, AgiBot G2 field_descriptions,
+JointState.name, ...
+"""
+
+SubfieldColumns = Callable[[str, str], "list[int] | None"]
+"""(field, subfield) -> positions of the subfield's columns inside the field, None when absent."""
+
 # A state/action gripper pair counts as the same polarity when their correlation exceeds this.
 POLARITY_MIN_CORRELATION = 0.3
 # Below this standard deviation (closed ratio) a gripper signal counts as constant.
@@ -82,22 +93,62 @@ def _hold_sparse(values: np.ndarray, index: np.ndarray, n: int) -> tuple[np.ndar
     return out, valid
 
 
-def _read_entry(kind: str, entry: Entry, get: FieldGetter, n: int, problems: list[str]):
-    """Returns (values (n, k) float64 raw, valid (n,) bool, source) or None when masked/failed."""
+def _columns(src: Source, shape: tuple[int, ...], subfields: SubfieldColumns | None, names: ColumnNames | None, problems: list[str]) -> list[int] | None:
+    """Positions inside the field's (T, width) array that this source reads, or None (problem added)."""
+    width = shape[1]
+    base = list(range(width))
+    if src.subfield is not None:
+        found = subfields(src.field, src.subfield) if subfields else None
+        if found is None:
+            problems.append(f"field {src.field}: no sub-field {src.subfield!r} in the source's field descriptions")
+            return None
+        base = list(found)
+    if src.names is not None:
+        have = names(src.field, src.subfield) if names else None
+        if have is None:
+            problems.append(f"field {src.describe()}: the source does not name its columns, cannot select {list(src.names)}")
+            return None
+        missing = [n for n in src.names if n not in have]
+        if missing:
+            problems.append(f"field {src.describe()}: no column named {', '.join(map(repr, missing))} (has: {', '.join(have)})")
+            return None
+        picked = [have.index(n) for n in src.names]
+    else:
+        picked = list(src.index)
+    if max(picked) >= len(base):
+        what = f"sub-field {src.subfield!r} has {len(base)}" if src.subfield else f"shape {shape} has {width}"
+        problems.append(f"field {src.field}: {what} columns, mapping reads column {max(picked)}")
+        return None
+    cols = [base[i] for i in picked]
+    if max(cols) >= width:
+        problems.append(f"field {src.field}: {width} columns, sub-field {src.subfield!r} claims column {max(cols)}")
+        return None
+    return cols
+
+
+def _read_entry(
+    kind: str,
+    entry: Entry,
+    get: FieldGetter,
+    n: int,
+    problems: list[str],
+    subfields: SubfieldColumns | None = None,
+    names: ColumnNames | None = None,
+):
+    """Returns (values (n, k) float64 raw, valid (n,) bool, source, raw columns) or None when masked/failed."""
     src, arr, tried = _pick_source(entry, get)
     if src is None:
         if entry.required:
             problems.append(f"{kind}[{entry.name}]: required field missing: tried {', '.join(tried)}")
         return None
     arr = _as_2d(np.asarray(arr))
-    cols = max(src.index) + 1
-    if arr.shape[1] < cols:
-        problems.append(f"field {src.field}: shape {arr.shape} has {arr.shape[1]} columns, mapping reads column {cols - 1}")
+    cols = _columns(src, arr.shape, subfields, names, problems)
+    if cols is None:
         return None
-    values = arr[:, list(src.index)].astype(np.float64)
+    values = arr[:, cols].astype(np.float64)
     m = values.shape[0]
     if m == n:
-        return values, np.ones(n, dtype=bool), src
+        return values, np.ones(n, dtype=bool), src, cols
     if m > n:
         problems.append(
             f"field {src.field}: {m} rows but the episode has {n} frames "
@@ -124,7 +175,7 @@ def _read_entry(kind: str, entry: Entry, get: FieldGetter, n: int, problems: lis
         problems.append(f"field {src.index_field}: frame indices must be strictly increasing within [0, {n})")
         return None
     held, valid = _hold_sparse(values, index, n)
-    return held, valid, src
+    return held, valid, src, cols
 
 
 def _polarity(state: np.ndarray, action: np.ndarray) -> tuple[bool, str]:
@@ -137,8 +188,19 @@ def _polarity(state: np.ndarray, action: np.ndarray) -> tuple[bool, str]:
     return same <= flipped, f"near-constant signal: mean |s - a| = {same:.2f}, mean |s - (1 - a)| = {flipped:.2f}"
 
 
-def assemble(mapping: RobotMapping, get: FieldGetter, n: int, space: SlotSpace | None = None) -> tuple[SlotArrays, list[str]]:
+def assemble(
+    mapping: RobotMapping,
+    get: FieldGetter,
+    n: int,
+    space: SlotSpace | None = None,
+    *,
+    subfields: SubfieldColumns | None = None,
+    names: ColumnNames | None = None,
+) -> tuple[SlotArrays, list[str]]:
     """Map one episode's raw fields to slot space.
+
+    get(field) gives raw arrays; `subfields` / `names` resolve sources that select columns by
+    sub-field or by name (see ColumnNames / SubfieldColumns).
 
     Returns (arrays, problems). A non-empty `problems` means the episode must be quarantined;
     the caller raises it as one EpisodeError so every problem is reported at once.
@@ -155,10 +217,10 @@ def assemble(mapping: RobotMapping, get: FieldGetter, n: int, space: SlotSpace |
     for kind in ("state", "action"):
         values_out, mask_out = out[kind]
         for entry in getattr(mapping, kind):
-            read = _read_entry(kind, entry, get, n, problems)
+            read = _read_entry(kind, entry, get, n, problems, subfields, names)
             if read is None:
                 continue
-            raw, valid, src = read
+            raw, valid, src, cols = read
             sources[f"{kind}.{entry.name}"] = src.field
             vals = apply_conversion(entry.conversion, raw)
             finite = np.isfinite(vals)
@@ -174,7 +236,7 @@ def assemble(mapping: RobotMapping, get: FieldGetter, n: int, space: SlotSpace |
                     if over.any():
                         f = int(np.argmax(over))
                         problems.append(
-                            f"field {src.field} column {src.index[j]} frame {f}: raw {float(raw[f, j])!r} gives closed ratio "
+                            f"field {src.field} column {cols[j]} frame {f}: raw {float(raw[f, j])!r} gives closed ratio "
                             f"{col[f]:.3f} outside [0, 1] (check open/closed in {mapping.path})"
                         )
                         continue
@@ -184,7 +246,7 @@ def assemble(mapping: RobotMapping, get: FieldGetter, n: int, space: SlotSpace |
                 if out_of.any():
                     f = int(np.argmax(out_of))
                     problems.append(
-                        f"field {src.field} column {src.index[j]} frame {f}: value {col[f]:.4g} {slot.unit} outside "
+                        f"field {src.field} column {cols[j]} frame {f}: value {col[f]:.4g} {slot.unit} outside "
                         f"the limits [{lo}, {hi}] of slot {slot.label} (rule: values inside nominal slot limits; check the unit)"
                     )
                     continue

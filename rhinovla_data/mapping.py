@@ -40,17 +40,28 @@ TOP_KEYS = {
     "views": True,
 }
 ENTRY_KEYS = {"name", "sources", "slots", "unit", "conversion", "required", "verify_polarity_with"}
-SOURCE_KEYS = {"field", "index", "index_field"}
+SOURCE_KEYS = {"field", "subfield", "index", "names", "index_field"}
 VIEW_KEYS = {"camera", "source", "role", "modality"}
 
 
 @dataclass(frozen=True)
 class Source:
-    """One place a raw value can come from: `field` columns `index`, optionally sparse at `index_field`."""
+    """One place a raw value can come from, optionally sparse at the frames in `index_field`.
+
+    Columns are chosen by position (`index`) or by name (`names`, resolved by the converter from
+    the source's own metadata, e.g. JointState.name or LeRobot feature names). `subfield` first
+    narrows `field` to a named group of columns (e.g. an AgiBot G2 `field_descriptions` entry),
+    so a mapping never depends on where that group sits in a given archive.
+    """
 
     field: str
-    index: tuple[int, ...]
+    index: tuple[int, ...] | None = None
     index_field: str | None = None
+    subfield: str | None = None
+    names: tuple[str, ...] | None = None
+
+    def describe(self) -> str:
+        return f"{self.field}[{self.subfield}]" if self.subfield else self.field
 
 
 @dataclass(frozen=True)
@@ -183,8 +194,17 @@ def _parse_entries(kind: str, rows: Any, space: SlotSpace, problems: list[str]) 
                 continue
             for key in sorted(set(src) - SOURCE_KEYS):
                 problems.append(f"{swhere}.{key}: unknown key (known: {', '.join(sorted(SOURCE_KEYS))})")
-            index = src.get("index")
-            if (
+            index, col_names = src.get("index"), src.get("names")
+            if (index is None) == (col_names is None):
+                problems.append(f"{swhere}: give exactly one of `index` (column positions) or `names` (column names)")
+                ok = False
+                continue
+            if col_names is not None:
+                if not isinstance(col_names, list) or len(col_names) != len(slots) or not all(isinstance(x, str) for x in col_names):
+                    problems.append(f"{swhere}.names: expected {len(slots)} column names (one per slot), got {col_names!r}")
+                    ok = False
+                    continue
+            elif (
                 not isinstance(index, list)
                 or len(index) != len(slots)
                 or not all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in index)
@@ -192,7 +212,20 @@ def _parse_entries(kind: str, rows: Any, space: SlotSpace, problems: list[str]) 
                 problems.append(f"{swhere}.index: expected {len(slots)} column indices >= 0 (one per slot), got {index!r}")
                 ok = False
                 continue
-            sources.append(Source(src["field"], tuple(index), src.get("index_field")))
+            subfield = src.get("subfield")
+            if subfield is not None and not isinstance(subfield, str):
+                problems.append(f"{swhere}.subfield: expected a name, got {subfield!r}")
+                ok = False
+                continue
+            sources.append(
+                Source(
+                    src["field"],
+                    tuple(index) if index is not None else None,
+                    src.get("index_field"),
+                    subfield,
+                    tuple(col_names) if col_names is not None else None,
+                )
+            )
         required = row.get("required", True)
         if not isinstance(required, bool):
             problems.append(f"{where}.required: expected true/false, got {required!r}")

@@ -79,3 +79,45 @@ def test_sparse_index_must_be_increasing_and_inside_the_episode():
     assert any("action/joint/index: frame indices must be strictly increasing within [0, 10)" in p for p in problems)
     _, problems = assemble(mapping, raw(**{"action/joint/position": vals}), N)
     assert any("3 rows < 10 frames and action/joint/index is missing" in p for p in problems)
+
+
+def _named_mapping():
+    from rhinovla_data.mapping import parse_robot_mapping
+
+    doc = {
+        "robot": "named", "instance_id": 90, "converter": "test", "slot_schema_version": 1, "fps": 30,
+        "state": [
+            {"name": "arm", "sources": [{"field": "observation.state", "subfield": "left_arm", "index": [0, 1]}],
+             "slots": ["arm0_joint0", "arm0_joint1"], "unit": "rad"},
+            {"name": "finger", "sources": [{"field": "/joint_states/position", "names": ["finger_joint"]}],
+             "slots": ["gripper_0"], "unit": "m", "conversion": {"kind": "closed_ratio", "open": 0.04, "closed": 0.0}},
+        ],
+        "action": [],
+        "views": [{"camera": "cam", "source": "cam", "role": "head", "modality": "rgb"}],
+    }
+    return parse_robot_mapping(doc, "named.yaml")
+
+
+def test_sources_select_columns_by_subfield_and_by_name_wherever_they_sit():
+    state = np.arange(N * 5, dtype=float).reshape(N, 5) / 100  # left_arm lives in columns 3-4 of this archive
+    joints = np.stack([np.full(N, 0.3), np.full(N, 0.01)], axis=1)  # JointState order: other, finger_joint
+    fields = {"observation.state": state, "/joint_states/position": joints}
+    arrays, problems = assemble(
+        _named_mapping(),
+        fields.get,
+        N,
+        subfields=lambda f, sub: {"left_arm": [3, 4]}.get(sub) if f == "observation.state" else None,
+        names=lambda f, sub: ["other", "finger_joint"] if f == "/joint_states/position" else None,
+    )
+    assert problems == []
+    np.testing.assert_allclose(arrays.state[:, [0, 1]], state[:, [3, 4]], atol=1e-6)
+    np.testing.assert_allclose(arrays.state[:, 14], 0.75, atol=1e-6)  # 0.01 m of a 0.04 m stroke open -> 0.75 closed
+
+
+def test_a_missing_subfield_or_column_name_is_a_problem_naming_what_exists():
+    fields = {"observation.state": np.zeros((N, 5)), "/joint_states/position": np.zeros((N, 1))}
+    _, problems = assemble(
+        _named_mapping(), fields.get, N, subfields=lambda f, sub: None, names=lambda f, sub: ["wrist"]
+    )
+    assert "field observation.state: no sub-field 'left_arm' in the source's field descriptions" in problems
+    assert "field /joint_states/position: no column named 'finger_joint' (has: wrist)" in problems
