@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
+import pkgutil
 import sys
 import time
 
-import converters.agibot  # noqa: F401  (registers the agibot family)
+import converters
 from converters.registry import CONVERTERS
 from rhinovla_data.errors import RhinoVLAError
 from rhinovla_data.mapping import robot_mappings
@@ -90,7 +92,15 @@ def _list() -> int:
     return 0
 
 
+def load_converters() -> None:
+    """Import every module of the `converters` package; each registers its family on import."""
+    for info in pkgutil.iter_modules(converters.__path__):
+        if info.name not in ("cli", "registry") and not info.name.endswith("_fixtures"):
+            importlib.import_module(f"converters.{info.name}")
+
+
 def build_parser() -> argparse.ArgumentParser:
+    load_converters()
     p = argparse.ArgumentParser(
         prog="rhinovla-convert", description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
     )
