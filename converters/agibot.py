@@ -11,6 +11,7 @@ how the raw tree is laid out and how task text and sub-task annotations are stor
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import tempfile
 from dataclasses import dataclass
@@ -22,7 +23,7 @@ import numpy as np
 
 from converters.registry import Converter, register
 from rhinovla_data.assemble import assemble
-from rhinovla_data.conversion import run_conversion
+from rhinovla_data.parallel import convert_sharded
 from rhinovla_data.episode import SlotEpisode, Subtask, View
 from rhinovla_data.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.frames import FrameSource, PngSequence, VideoFile
@@ -192,6 +193,10 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--demo", action="store_true", help="generate the built-in raw demo tree and convert it")
 
 
+def _describe(ref: EpisodeRef) -> str:
+    return ref.source_id
+
+
 def convert(
     raw_root: str | Path,
     out_dir: str | Path,
@@ -201,23 +206,34 @@ def convert(
     episodes: list[str] | None = None,
     overwrite: bool = False,
     progress: bool = True,
+    workers: int = 1,
+    executor: str = "local",
+    resume: bool = False,
+    shard_size: int | None = None,
+    reencode: bool = False,
 ) -> WriteSummary:
     """Convert an AgiBot World Beta raw tree into one LeRobot v3.0 dataset at `out_dir`.
 
     `robot` is a shipped robot name or a mapping YAML path; a schema error raises before anything
     is written. Bad episodes are quarantined (see the returned summary and meta/quarantine.json).
+    Runs sharded (rhinovla_data.parallel): `workers` processes or Ray, resumable with `resume`.
     """
     mapping = get_robot_mapping(robot)
     refs, errors = discover(raw_root, tasks, episodes)
-    return run_conversion(
+    return convert_sharded(
         refs,
-        lambda ref: load_episode(raw_root, ref, mapping),
+        functools.partial(load_episode, str(Path(raw_root).absolute())),
         mapping,
         out_dir,
+        workers=workers,
+        executor=executor,
+        resume=resume,
         overwrite=overwrite,
+        shard_size=shard_size,
         progress=progress,
-        describe=lambda ref: ref.source_id,
+        describe=_describe,
         pre_quarantined=errors,
+        reencode=reencode,
     )
 
 
@@ -245,6 +261,11 @@ def _run(args: argparse.Namespace) -> int:
             episodes=args.episodes,
             overwrite=args.overwrite,
             progress=not args.quiet,
+            workers=args.workers,
+            executor=args.executor,
+            resume=args.resume,
+            shard_size=args.shard_size,
+            reencode=args.reencode,
         )
     return finish_conversion(summary, args)
 

@@ -26,6 +26,8 @@ import cv2
 import h5py
 import numpy as np
 
+from rhinovla_data.media import quiet_media_logs
+
 FPS = 30
 COLOR_CAMERAS = ("head_color", "hand_left_color", "hand_right_color")
 FISHEYE_CAMERAS = (
@@ -246,6 +248,7 @@ def write_episode(root: Path, ep: RawEpisode) -> None:
 
 def write_raw_tree(root: str | Path, episodes: list[RawEpisode]) -> Path:
     """Write a raw AgiBot World Beta tree with these episodes; returns the root."""
+    quiet_media_logs()
     root = Path(root)
     by_task: dict[int, list[dict]] = {}
     for ep in episodes:

@@ -13,6 +13,7 @@ import converters
 from converters.registry import CONVERTERS
 from rhinovla_data.errors import RhinoVLAError
 from rhinovla_data.mapping import robot_mappings
+from rhinovla_data.parallel import EXECUTORS
 from rhinovla_data.schema import slot_space
 from rhinovla_data.table import format_table
 from rhinovla_data.validate import validate_dataset
@@ -22,6 +23,8 @@ EPILOG = """examples:
   rhinovla-convert agibot --demo --out out/agibot_demo
   rhinovla-convert agibot /data/agibot_world_beta --out out/g1 --tasks 327 351
   rhinovla-convert agibot /data/agibot_world_beta --out out/g1_dex --robot agibot_g1_dexhand --overwrite
+  rhinovla-convert agibot /data/agibot_world_beta --out out/g1 --workers 2      # killed? add --resume
+  rhinovla-convert agibot /data/agibot_world_beta --out out/g1 --executor ray    # RAY_ADDRESS or local Ray
   rhinovla-convert --list
 
 Bad episodes are quarantined (OUT_DIR/meta/quarantine.json) and the rest convert. Exit status
@@ -114,6 +117,11 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--strict", action="store_true", help="exit non-zero if any episode was quarantined")
         sp.add_argument("--no-validate", action="store_true", help="skip validating the output at the end")
         sp.add_argument("--quiet", action="store_true", help="no progress bar")
+        sp.add_argument("--workers", type=int, default=1, metavar="N", help="worker processes, each writing its own shard (default 1)")
+        sp.add_argument("--executor", choices=EXECUTORS, default="local", help="run shards on a local process pool or on Ray (RAY_ADDRESS, else local Ray)")
+        sp.add_argument("--resume", action="store_true", help="finish an interrupted run of the same command (finished shards are kept)")
+        sp.add_argument("--shard-size", type=int, default=None, metavar="EPISODES", help="episodes per shard (default: about 4 shards per worker, at most 16 episodes)")
+        sp.add_argument("--reencode", action="store_true", help="decode and re-encode every video instead of stream-copying source mp4s")
     return p
 
 

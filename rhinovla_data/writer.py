@@ -34,7 +34,8 @@ import numpy as np
 
 from rhinovla_data.episode import SlotEpisode
 from rhinovla_data.errors import EpisodeError, RhinoVLAError
-from rhinovla_data.frames import FrameSourceError, Probe
+from rhinovla_data.encoding import ConversionEncoder, RemuxError, StreamSignature, check_remuxable, mark_stream_copied
+from rhinovla_data.frames import FrameSourceError, Probe, VideoFile
 from rhinovla_data.mapping import RobotMapping
 from rhinovla_data.media import depth_encoder, quiet_media_logs, video_backend
 from rhinovla_data.schema import SLOT_DIM, slot_space, view_registry
@@ -88,11 +89,25 @@ class WriteSummary:
     seconds: float = 0.0
     active_state_slots: list[int] = field(default_factory=list)
     active_action_slots: list[int] = field(default_factory=list)
+    shards: int = 1
+    resumed_shards: int = 0  # shards a --resume run found finished and kept
 
 
 class SlotDatasetWriter:
-    def __init__(self, out_dir: str | Path, mapping: RobotMapping, *, overwrite: bool = False, repo_id: str | None = None):
+    def __init__(
+        self,
+        out_dir: str | Path,
+        mapping: RobotMapping,
+        *,
+        overwrite: bool = False,
+        repo_id: str | None = None,
+        reencode: bool = False,
+    ):
+        """reencode: decode and re-encode every view even when its source mp4 could be stream-copied."""
         self.out_dir = Path(out_dir).absolute()
+        self.reencode = reencode
+        self._signatures: dict[str, StreamSignature] = {}  # view -> stream of its copied episodes
+        self._copied_views: set[str] = set()
         self.mapping = mapping
         self.overwrite = overwrite
         self.repo_id = repo_id or f"rhinovla/{mapping.robot}"
@@ -173,11 +188,34 @@ class SlotDatasetWriter:
                 root=self._tmp,
                 robot_type=self.mapping.robot,
                 use_videos=True,
-                streaming_encoding=True,
                 depth_encoder=depth_encoder(),
                 video_backend=video_backend(),
             )
+            # lerobot's writer runs its streaming path with our encoder: no dropped frames, stream copy
+            self._encoder = ConversionEncoder(self.mapping.fps, depth_encoder=depth_encoder())
+            self._ds.writer._streaming_encoder = self._encoder
         return self._ds
+
+    def _plan_copies(self, ep: SlotEpisode) -> dict[str, str]:
+        """Views of this episode whose source mp4 is copied as is (the rest are encoded)."""
+        if self.reencode:
+            return {}
+        plan = {}
+        for view in ep.views:
+            key = view.spec.key
+            if not isinstance(view.source, VideoFile) or view.spec.modality != "rgb":
+                continue
+            if self._ds is not None and self._ds.meta.total_episodes > 0 and key not in self._copied_views:
+                continue  # the dataset's first episode encoded this view; keep encoding it
+            try:
+                sig = check_remuxable(view.source.path, self.mapping.fps, ep.n_frames, self._signatures.get(key))
+            except RemuxError as err:
+                if key in self._copied_views:  # the shared mp4 holds copied streams: they must match
+                    raise EpisodeError(ep.source_id, [str(err)], file=ep.source_file) from err
+                continue
+            plan[key] = view.source.path
+            self._signatures.setdefault(key, sig)
+        return plan
 
     def write(self, ep: SlotEpisode) -> int:
         """Append one episode; returns its episode_index. Raises EpisodeError (nothing written) on bad views."""
@@ -185,29 +223,44 @@ class SlotDatasetWriter:
             raise EpisodeError(ep.source_id, ["episode has 0 frames"], file=ep.source_file)
         probes = self._check_views(ep)
         ds = self._dataset(probes)
+        copies = self._plan_copies(ep)
         a = ep.arrays
-        iid = np.array([self.mapping.instance_id], dtype=np.int64)
-        iters = {v.spec.key: iter(v.source.frames()) for v in ep.views}
+        n = ep.n_frames
+        video_keys = list(ds.meta.video_keys)
+        buf = ds.writer._create_episode_buffer()
+        buf.update(
+            {
+                "size": n,
+                "task": [ep.task] * n,
+                "frame_index": list(range(n)),
+                "timestamp": [i / ds.meta.fps for i in range(n)],
+                "observation.state": a.state,
+                "observation.state_mask": a.state_mask,
+                "action": a.action,
+                "action_mask": a.action_mask,
+                "instance_id": np.full((n, 1), self.mapping.instance_id, dtype=np.int64),
+                **{k: [None] * n for k in video_keys},
+            }
+        )
+        self._encoder.remux_next(copies)
+        self._encoder.start_episode(video_keys=video_keys, temp_dir=self._tmp, depth_video_keys=list(ds.meta.depth_keys))
         try:
-            for i in range(ep.n_frames):
-                frame: dict[str, Any] = {
-                    "observation.state": a.state[i],
-                    "observation.state_mask": a.state_mask[i],
-                    "action": a.action[i],
-                    "action_mask": a.action_mask[i],
-                    "instance_id": iid,
-                    "task": ep.task,
-                }
+            # frames of all encoded views in lockstep, so every view's encoder thread stays busy
+            iters = {v.spec.key: iter(v.source.frames()) for v in ep.views if v.spec.key not in copies}
+            for i in range(n):
                 for key, it in iters.items():
                     img = next(it, None)
                     if img is None:
-                        raise FrameSourceError(f"view {key}: source ended at frame {i} of {ep.n_frames}")
-                    frame[key] = img
-                ds.add_frame(frame)
-            ds.save_episode()
+                        raise FrameSourceError(f"view {key}: source ended at frame {i} of {n}")
+                    self._encoder.feed_frame(key, img)
+            for key, it in iters.items():
+                if next(it, None) is not None:
+                    raise FrameSourceError(f"view {key}: source has more than {n} frames")
+            ds.save_episode(episode_data=buf)
         except FrameSourceError as err:
-            ds.clear_episode_buffer()
+            self._encoder.cancel_episode()
             raise EpisodeError(ep.source_id, [str(err)], file=ep.source_file) from err
+        self._copied_views |= set(copies)
         index = len(self._episodes)
         self._active_state |= a.state_mask.any(axis=0)
         self._active_action |= a.action_mask.any(axis=0)
@@ -259,6 +312,8 @@ class SlotDatasetWriter:
         s = self.summary
         if self._ds is not None:
             self._ds.finalize()
+            if self._copied_views:
+                mark_stream_copied(self._tmp / "meta" / "info.json", sorted(self._copied_views))
             sidecar = self._sidecar(list(self._features or {}))
             (self._tmp / SIDECAR).write_text(json.dumps(sidecar, indent=1))
             s.active_state_slots = sidecar["active_state_slots"]

@@ -1,0 +1,148 @@
+"""Video output for conversion: stream-copy (remux) source mp4s, or encode frames without loss.
+
+lerobot's StreamingVideoEncoder is built for live recording: when its queue is full it DROPS
+frames. A converter must never drop a frame, so `ConversionEncoder` blocks instead. It also
+stream-copies views whose source is already an mp4 lerobot can decode, so the common case
+(AgiBot's AV1 camera files) is written without decoding or re-encoding a single frame; lerobot
+still concatenates the per-episode files into its v3.0 shared mp4s and records the
+from/to timestamps, exactly as for files it encoded itself.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import tempfile
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import av
+import numpy as np
+from lerobot.datasets.video_utils import StreamingVideoEncoder
+
+# Codecs lerobot's decoders (PyAV / torchcodec) read; a stream in one of these can be copied.
+REMUXABLE_CODECS = frozenset({"av1", "h264", "hevc", "vp9", "mpeg4"})
+# info.json video keys that describe an encoder run, not the stream; wrong for copied streams.
+ENCODER_ONLY_INFO = ("video.g", "video.crf", "video.preset", "video.fast_decode", "video.extra_options", "video.video_backend")
+
+
+class RemuxError(Exception):
+    """A source stream cannot be copied into the dataset; the message says why."""
+
+
+@dataclass(frozen=True)
+class StreamSignature:
+    """What must be identical for stream-copied episodes to concatenate into one mp4."""
+
+    codec: str
+    width: int
+    height: int
+    pix_fmt: str
+    fps: Fraction
+
+    def __str__(self) -> str:
+        return f"{self.codec} {self.width}x{self.height} {self.pix_fmt} {float(self.fps):g} fps"
+
+
+def stream_signature(path: str | Path) -> tuple[StreamSignature, int]:
+    """(signature, frame count) of the first video stream of an mp4. Raises RemuxError."""
+    try:
+        with av.open(str(path)) as c:
+            s = c.streams.video[0]
+            fps = s.average_rate or s.guessed_rate
+            n = s.frames or sum(1 for p in c.demux(s) if p.size)
+            sig = StreamSignature(s.codec_context.codec.canonical_name, s.codec_context.width, s.codec_context.height, s.codec_context.pix_fmt or "", Fraction(fps) if fps else Fraction(0))
+            return sig, int(n)
+    except (av.error.FFmpegError, OSError, IndexError, ValueError) as err:
+        raise RemuxError(f"{path}: cannot read the stream ({err})") from err
+
+
+def check_remuxable(path: str | Path, fps: int, n_frames: int, reference: StreamSignature | None) -> StreamSignature:
+    """Can this mp4 be copied as the episode's view? Returns its signature or raises RemuxError."""
+    sig, n = stream_signature(path)
+    if sig.codec not in REMUXABLE_CODECS:
+        raise RemuxError(f"{path}: codec {sig.codec} is not one lerobot decodes ({', '.join(sorted(REMUXABLE_CODECS))})")
+    if sig.fps != fps:
+        raise RemuxError(f"{path}: {float(sig.fps):g} fps, the dataset is {fps} fps")
+    if n != n_frames:
+        raise RemuxError(f"{path}: frame count mismatch: video has {n} frames, proprio has {n_frames}")
+    if reference is not None and sig != reference:
+        raise RemuxError(f"{path}: stream {sig} differs from the dataset's {reference} (stream copy needs identical streams; use --reencode)")
+    return sig
+
+
+def remux(src: str | Path, dst: Path) -> None:
+    """Copy the first video stream of `src` into a new mp4 at `dst`, timestamps starting at 0."""
+    with av.open(str(src)) as inp, av.open(str(dst), "w") as out:
+        s_in = inp.streams.video[0]
+        s_out = out.add_stream_from_template(s_in, opaque=True)
+        offset = None
+        for packet in inp.demux(s_in):
+            if packet.dts is None:  # the demuxer's flush packet
+                continue
+            if offset is None:
+                offset = packet.dts
+            packet.dts -= offset
+            if packet.pts is not None:
+                packet.pts -= offset
+            packet.stream = s_out
+            out.mux(packet)
+
+
+class ConversionEncoder(StreamingVideoEncoder):
+    """StreamingVideoEncoder that never drops frames and stream-copies the views set by `remux_next`."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._remux: dict[str, str] = {}
+        self._remux_dirs: list[Path] = []
+        self._temp_dir: Path | None = None
+
+    def remux_next(self, sources: dict[str, str]) -> None:
+        """Views of the next episode to copy from these mp4 files instead of encoding frames."""
+        self._remux = dict(sources)
+
+    def start_episode(self, video_keys: list[str], temp_dir: Path, depth_video_keys: list[str] | None = None) -> None:
+        self._temp_dir = Path(temp_dir)
+        encode = [k for k in video_keys if k not in self._remux]
+        super().start_episode(encode, temp_dir, [k for k in (depth_video_keys or []) if k in encode])
+
+    def feed_frame(self, video_key: str, image: np.ndarray) -> None:
+        thread = self._threads[video_key]
+        while True:  # back-pressure: wait for the encoder, never drop
+            if not thread.is_alive():
+                return super().feed_frame(video_key, image)  # raises with the thread's error
+            try:
+                self._frame_queues[video_key].put(np.ascontiguousarray(image).copy(), timeout=1.0)
+                return
+            except queue.Full:
+                continue
+
+    def finish_episode(self) -> dict[str, tuple[Path, dict | None]]:
+        results = super().finish_episode()
+        for key, src in self._remux.items():
+            d = Path(tempfile.mkdtemp(dir=self._temp_dir))
+            dst = d / f"{key}_remux.mp4"
+            remux(src, dst)
+            results[key] = (dst, None)  # no pixel statistics: the frames were never decoded
+        self._remux = {}
+        return results
+
+    def cancel_episode(self) -> None:
+        super().cancel_episode()
+        self._remux = {}
+
+
+def mark_stream_copied(info_path: Path, keys: list[str]) -> None:
+    """Record in info.json that these video features hold copied source streams."""
+    info = json.loads(info_path.read_text())
+    for key in keys:
+        vi = info["features"][key].setdefault("info", {})
+        for k in ENCODER_ONLY_INFO:
+            vi.pop(k, None)
+        vi["rhinovla.stream_copied"] = True
+    tmp = info_path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(info, indent=4))
+    tmp.replace(info_path)
+

@@ -1,0 +1,249 @@
+"""rhinovla-inspect: .rrd files written from a real converted dataset, read back with rerun's own reader."""
+
+from __future__ import annotations
+
+import json
+import re
+import tomllib
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from rerun.chunk import RrdReader
+
+from converters.agibot import convert
+from converters.agibot_fixtures import small_episode, write_raw_tree
+from rhinovla_data.errors import RhinoVLAError
+from rhinovla_data.inspect import (
+    COMPARE_ENTITY,
+    compare_datasets,
+    hamming_matrix,
+    inspect_dataset,
+    open_dataset,
+    slot_entity,
+)
+from rhinovla_data.inspect_cli import main
+from rhinovla_data.schema import slot_space
+from rhinovla_data.stats import read_vector_columns
+
+S = slot_space()
+G0 = S.index("gripper_0")
+CLEAN, INVERTED = 0, 1  # episode indices in the gripper dataset (conversion keeps source order)
+VIEWS = ["views/head_rgb", "views/left_wrist_rgb", "views/right_wrist_rgb", "views/head_depth"]
+
+
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("inspect")
+    g1 = tmp / "g1"
+    raw = write_raw_tree(tmp / "raw_g1", [small_episode(1001), small_episode(1005, gripper_state="inverted")])
+    convert(raw, g1, progress=False)
+    dex = tmp / "g1_dex"
+    raw = write_raw_tree(tmp / "raw_dex", [small_episode(2001, effector="dexhand")])
+    convert(raw, dex, robot="agibot_g1_dexhand", progress=False)
+    return tmp, g1, dex
+
+
+def episode_masks(root: Path, episode: int) -> dict[str, np.ndarray]:
+    cols = read_vector_columns(root, ["observation.state_mask", "action_mask"])
+    ep = np.concatenate([pq.read_table(f, columns=["episode_index"]).column(0).to_numpy() for f in sorted((root / "data").glob("chunk-*/file-*.parquet"))])
+    rows = ep == episode
+    return {"state": cols["observation.state_mask"][rows].astype(bool), "action": cols["action_mask"][rows].astype(bool)}
+
+
+class Rrd:
+    """What a recording holds, per entity path, read back with rerun.chunk.RrdReader."""
+
+    def __init__(self, path: Path, recording: int = 0):
+        reader = RrdReader(path)
+        self.recordings = reader.recordings()
+        self.blueprints = reader.blueprints()
+        self.rows: dict[str, int] = defaultdict(int)  # temporal rows per entity
+        self.static: dict[str, dict[str, list]] = defaultdict(dict)  # static components per entity
+        self.columns: dict[str, set[str]] = defaultdict(set)
+        for chunk in reader.stream(store=self.recordings[recording]).to_chunks():
+            path_, batch = chunk.entity_path.lstrip("/"), chunk.to_record_batch()
+            comps = [n for n in batch.schema.names if ":" in n]
+            self.columns[path_].update(comps)
+            if chunk.is_static:
+                for n in comps:
+                    self.static[path_][n] = batch.column(n).to_pylist()
+            else:
+                assert {"frame", "time"} <= set(chunk.timeline_names), chunk.entity_path
+                self.rows[path_] += chunk.num_rows
+        self.entities = set(self.columns)
+        names = []
+        if self.blueprints:
+            for chunk in reader.stream(store=self.blueprints[0]).to_chunks():
+                batch = chunk.to_record_batch()
+                if "ViewBlueprint:display_name" in batch.schema.names:
+                    names += [v[0] if isinstance(v, list) else v for v in batch.column("ViewBlueprint:display_name").to_pylist()]
+        self.view_names = set(names)
+
+    def tensor(self, entity: str) -> tuple[np.ndarray, list[str]]:
+        (data,) = self.static[entity]["Tensor:data"]
+        value = data[0] if isinstance(data, list) else data
+        return np.asarray(value["buffer"]).reshape(value["shape"]), list(value["names"])
+
+    def series_names(self) -> dict[str, str]:
+        out = {}
+        for e, comps in self.static.items():
+            if "SeriesLines:names" in comps:
+                (v,) = comps["SeriesLines:names"]
+                out[e] = v[0] if isinstance(v, list) else v
+        return out
+
+
+@pytest.fixture(scope="module")
+def saved(datasets):
+    tmp, g1, _ = datasets
+    out = {}
+    for ep in (CLEAN, INVERTED):
+        rows, _, _ = inspect_dataset(g1, [ep], save=tmp / f"ep{ep}.rrd")
+        assert [r.episode for r in rows] == [ep]
+        out[ep] = Rrd(tmp / f"ep{ep}.rrd")
+    return out
+
+
+def test_rrd_has_the_views_masks_and_text_entities(saved):
+    rrd = saved[CLEAN]
+    assert len(rrd.recordings) == 1 and rrd.recordings[0].application_id == "rhinovla-inspect"
+    for e in [*VIEWS, "masks/state", "masks/action", "task", "subtasks", "summary"]:
+        assert e in rrd.entities, f"{e} missing; got {sorted(rrd.entities)}"
+    assert "Image:buffer" in rrd.columns["views/head_rgb"]
+    assert "DepthImage:buffer" in rrd.columns["views/head_depth"] and rrd.static["views/head_depth"] == {}
+    assert rrd.static["views/left_wrist_rgb/label"]["TextDocument:text"] == [["[left_wrist | rgb]"]]
+    assert rrd.static["views/head_depth/label"]["TextDocument:text"] == [["[head | depth]"]]
+    assert rrd.rows["task"] == 1 and rrd.rows["subtasks"] == 2  # the fixture's two sub-task segments
+
+
+def test_one_image_per_frame_in_every_view(saved):
+    for rrd in saved.values():
+        for e in VIEWS:
+            assert rrd.rows[e] == small_episode(1001).n_frames, e
+
+
+def test_only_active_slots_have_series_named_by_slot_label(datasets, saved):
+    _, g1, _ = datasets
+    for ep, rrd in saved.items():
+        masks = episode_masks(g1, ep)
+        names = rrd.series_names()
+        for kind in ("state", "action"):
+            active = masks[kind].any(axis=0)
+            for d in range(S.dim):
+                e = slot_entity(kind, d)
+                if active[d]:
+                    assert names.get(e) == S.slots[d].label, e
+                    assert rrd.rows[e] == masks[kind][:, d].sum(), f"{e}: masked frames must be gaps"
+                else:
+                    assert e not in rrd.entities, f"{e} logged but never active"
+    assert "state/grippers/gripper_0" in saved[CLEAN].entities
+    assert saved[CLEAN].series_names()["state/grippers/gripper_0"] == "D14 gripper_0 closed_ratio"
+    assert "state/grippers/gripper_0" not in saved[INVERTED].entities  # state gripper masked (polarity)
+    assert "action/grippers/gripper_0" in saved[INVERTED].entities
+    for rrd in saved.values():
+        assert not any(e.startswith(("state/hand_0", "action/hand_0")) for e in rrd.entities)
+
+
+def test_mask_tensors_equal_the_dataset_masks(datasets, saved):
+    _, g1, _ = datasets
+    for ep, rrd in saved.items():
+        masks = episode_masks(g1, ep)
+        for kind in ("state", "action"):
+            tensor, dims = rrd.tensor(f"masks/{kind}")
+            assert dims == ["slot", "frame"]
+            assert tensor.shape == (72, masks[kind].shape[0])
+            np.testing.assert_array_equal(tensor.astype(bool), masks[kind].T)
+    assert rrd.tensor("masks/state")[0][G0].sum() == 0  # INVERTED: gripper state masked in every frame
+
+
+def test_blueprint_lays_out_views_series_masks_and_text(saved):
+    rrd = saved[CLEAN]
+    assert len(rrd.blueprints) == 1
+    assert {"[head | rgb]", "[left_wrist | rgb]", "[right_wrist | rgb]", "[head | depth]"} <= rrd.view_names
+    assert {"state grippers", "action grippers", "action base", "state mask (slot x frame)", "action mask (slot x frame)"} <= rrd.view_names
+    assert {"task / sub-tasks", "summary"} <= rrd.view_names
+    assert "state grippers" not in saved[INVERTED].view_names and not any("hand_0" in n for n in rrd.view_names)
+
+
+def test_cli_saves_one_recording_per_episode_with_the_same_paths(datasets, capsys):
+    tmp, g1, _ = datasets
+    out = tmp / "both.rrd"
+    assert main([str(g1), "--episode", "0", "1", "--save", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "task_327/episode_1001" in printed and "task_327/episode_1005" in printed and "state slots" in printed
+    ids = sorted(r.recording_id for r in RrdReader(out).recordings())
+    assert ids == ["agibot_g1/g1/episode_0", "agibot_g1/g1/episode_1"]
+    second = Rrd(out, recording=[r.recording_id for r in RrdReader(out).recordings()].index("agibot_g1/g1/episode_1"))
+    assert set(VIEWS) <= second.entities and "state/grippers/gripper_0" not in second.entities
+
+
+def test_compare_hamming_matrix_and_png(datasets, capsys):
+    tmp, g1, dex = datasets
+    png, rrd_path = tmp / "cmp.png", tmp / "cmp.rrd"
+    assert main(["--compare", str(g1), str(dex), "--png", str(png), "--save", str(rrd_path)]) == 0
+    assert "agibot_g1_dexhand" in capsys.readouterr().out
+    union = [read_vector_columns(r, ["action_mask"])["action_mask"].astype(bool).any(axis=0) for r in (g1, dex)]
+    differing = int((union[0] != union[1]).sum())
+    assert differing > 0
+    rrd = Rrd(rrd_path)
+    h, dims = rrd.tensor(COMPARE_ENTITY)
+    assert h.shape == (2, 2) and len(dims) == 2
+    np.testing.assert_array_equal(h, h.T)
+    assert (np.diag(h) == 0).all() and h[0, 1] == differing
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 1000
+    cmp, _, _ = compare_datasets([g1, dex])
+    assert cmp.names == ["agibot_g1", "agibot_g1_dexhand"]
+    np.testing.assert_array_equal(cmp.hamming, h)
+    assert hamming_matrix(np.array([[1, 0, 1], [0, 0, 1], [1, 1, 0]], bool)).tolist() == [[0, 1, 2], [1, 0, 3], [2, 3, 0]]
+
+
+def test_error_dataset_without_sidecar(datasets, capsys):
+    tmp, _, _ = datasets
+    bare = tmp / "bare"
+    (bare / "meta").mkdir(parents=True)
+    with pytest.raises(RhinoVLAError, match=re.escape(f"{bare}: no meta/rhinovla.json; not a dataset written by rhinovla-convert")):
+        open_dataset(bare)
+    assert main([str(bare), "--save", str(tmp / "x.rrd")]) == 2
+    assert capsys.readouterr().err == f"error: {bare}: no meta/rhinovla.json; not a dataset written by rhinovla-convert\n"
+    assert not (tmp / "x.rrd").exists()
+
+
+def test_error_unknown_schema_version(datasets, capsys):
+    tmp, g1, _ = datasets
+    other = tmp / "future"
+    (other / "meta").mkdir(parents=True)
+    sidecar = json.loads((g1 / "meta" / "rhinovla.json").read_text())
+    sidecar["slot_schema_version"] = S.version + 1
+    (other / "meta" / "rhinovla.json").write_text(json.dumps(sidecar))
+    msg = f"{other}/meta/rhinovla.json: schema version {S.version + 1} not known, this toolkit knows {S.version}"
+    with pytest.raises(RhinoVLAError, match=re.escape(msg)):
+        open_dataset(other)
+    assert main(["--compare", str(g1), str(other), "--png", str(tmp / "y.png")]) == 2
+    assert capsys.readouterr().err == f"error: {msg}\n"
+
+
+def test_error_episode_out_of_range(datasets, capsys):
+    tmp, g1, _ = datasets
+    msg = f"{g1}: episode 2 out of range; valid episode indices: 0..1"
+    with pytest.raises(RhinoVLAError, match=re.escape(msg)):
+        inspect_dataset(g1, [2], save=tmp / "z.rrd")
+    assert main([str(g1), "--episode", "0", "2", "--save", str(tmp / "z.rrd")]) == 2
+    assert capsys.readouterr().err == f"error: {msg}\n"
+    assert not (tmp / "z.rrd").exists()
+
+
+def test_usage_errors_exit_2(datasets, capsys):
+    _, g1, _ = datasets
+    with pytest.raises(SystemExit) as exc:
+        main([str(g1)])  # no output chosen
+    assert exc.value.code == 2
+    assert main(["--compare", str(g1), "--png", "x.png"]) == 2
+    assert "at least two datasets" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0 and "examples:" in capsys.readouterr().out
+    pyproject = tomllib.loads((Path(__file__).resolve().parents[2] / "pyproject.toml").read_text())
+    assert pyproject["project"]["scripts"]["rhinovla-inspect"] == "rhinovla_data.inspect_cli:main"
