@@ -120,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--workers", type=int, default=1, metavar="N", help="worker processes, each writing its own shard (default 1)")
         sp.add_argument("--executor", choices=EXECUTORS, default="local", help="run shards on a local process pool or on Ray (RAY_ADDRESS, else local Ray)")
         sp.add_argument("--resume", action="store_true", help="finish an interrupted run of the same command (finished shards are kept)")
-        sp.add_argument("--shard-size", type=int, default=None, metavar="EPISODES", help="episodes per shard (default: about 4 shards per worker, at most 16 episodes)")
+        sp.add_argument("--shard-size", type=int, default=None, metavar="EPISODES", help="episodes per shard, the unit of --resume (default 16 with one worker, else about 4 shards per worker)")
         sp.add_argument("--reencode", action="store_true", help="decode and re-encode every video instead of stream-copying source mp4s")
     return p
 

@@ -24,6 +24,7 @@ recording the episode it is on, so a second crash names the episode.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import errno
 import hashlib
 import json
 import logging
@@ -42,8 +43,7 @@ from tqdm import tqdm
 from rhinovla_data.episode import SlotEpisode
 from rhinovla_data.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.mapping import RobotMapping, load_robot_mapping
-from rhinovla_data.stats import dataset_norm_stats
-from rhinovla_data.writer import QUARANTINE, SIDECAR, Quarantined, SlotDatasetWriter, WriteSummary
+from rhinovla_data.writer import QUARANTINE, SIDECAR, Quarantined, SlotDatasetWriter, WriteSummary, write_sidecar
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +70,17 @@ class ShardTask:
 
 def run_shard(task: ShardTask) -> WriteSummary:
     """Convert one shard into its own dataset directory (runs inside a worker)."""
+    try:
+        return _run_shard(task)
+    except OSError as err:
+        if err.errno in (errno.ENOSPC, errno.EACCES, errno.EROFS, errno.EDQUOT):
+            raise RhinoVLAError(
+                f"{task.shard_dir}: {err.strerror} while writing (finished shards are kept; fix it and re-run with --resume)"
+            ) from err
+        raise
+
+
+def _run_shard(task: ShardTask) -> WriteSummary:
     mapping = load_robot_mapping(task.mapping_path)
     with SlotDatasetWriter(task.shard_dir, mapping, reencode=task.reencode) as writer:
         for ref in task.refs:
@@ -117,7 +128,7 @@ class _LocalPool:
 
     def run(self, tasks: list[ShardTask], on_done: Callable[[ShardTask, WriteSummary], None]) -> list[ShardTask]:
         """Run tasks; returns the tasks whose worker crashed (the pool broke under them)."""
-        if self.workers <= 1 and len(tasks) <= 1:
+        if self.workers <= 1:  # in this process: no spawn cost; a crash stops the run (resume finishes it)
             for t in tasks:
                 on_done(t, run_shard(t))
             return []
@@ -195,7 +206,9 @@ def convert_sharded(
         raise RhinoVLAError(f"{out}: output exists; refusing to write over it (pass --overwrite to replace it)")
     work = out.parent / f".{out.name}.work"
     shards_dir = work / "shards"
-    shard_size = shard_size or max(1, min(16, -(-len(refs) // max(1, 4 * workers))))
+    # Shards are the unit of resume and of parallelism: ~4 per worker to balance load, at most 16
+    # episodes so a killed run loses little; one worker needs no balancing.
+    shard_size = shard_size or (16 if workers <= 1 else max(1, min(16, -(-len(refs) // (4 * workers)))))
     plan = _plan_doc(refs, describe, mapping, shard_size, reencode)
     if work.exists():
         if not resume:
@@ -292,23 +305,21 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
         )
     if with_data:
         sides = [json.loads(((tmp if len(with_data) == 1 else p) / SIDECAR).read_text()) for p in with_data]
-        side = dict(sides[0])
         episodes = [e for s in sides for e in s["episodes"]]
         for i, e in enumerate(episodes):
             e["episode_index"] = i
-        side["episodes"] = episodes
-        side["active_state_slots"] = sorted({i for s in sides for i in s["active_state_slots"]})
-        side["active_action_slots"] = sorted({i for s in sides for i in s["active_action_slots"]})
-        side["norm_stats"] = {str(mapping.instance_id): dataset_norm_stats(tmp)}
-        side["quarantined"] = len(total.quarantined)
         infos = [tmp] if len(with_data) == 1 else with_data
         copied = sorted(
-            k for p in infos for k, ft in json.loads((p / "meta" / "info.json").read_text())["features"].items()
-            if (ft.get("info") or {}).get("rhinovla.stream_copied")
+            {
+                k
+                for p in infos
+                for k, ft in json.loads((p / "meta" / "info.json").read_text())["features"].items()
+                if (ft.get("info") or {}).get("rhinovla.stream_copied")
+            }
         )
         if copied:
-            mark_stream_copied(tmp / "meta" / "info.json", sorted(set(copied)))
-        (tmp / SIDECAR).write_text(json.dumps(side, indent=1))
+            mark_stream_copied(tmp / "meta" / "info.json", copied)
+        side = write_sidecar(tmp, mapping, episodes, len(total.quarantined))
         total.episodes = len(episodes)
         total.frames = sum(e["length"] for e in episodes)
         total.active_state_slots = side["active_state_slots"]

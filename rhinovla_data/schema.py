@@ -24,6 +24,7 @@ import yaml
 from rhinovla_data.errors import SchemaError
 
 SLOT_DIM = 72
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when the wheel has it: ~10x faster
 
 
 def schema_dir() -> Path:
@@ -35,7 +36,7 @@ def load_yaml(path: Path) -> Any:
     """Parse one YAML file; a syntax error becomes a SchemaError naming the file."""
     try:
         with open(path, encoding="utf-8") as f:
-            return yaml.safe_load(f)
+            return yaml.load(f, Loader=_SAFE_LOADER)
     except FileNotFoundError as err:
         raise SchemaError(str(path), ["file not found"]) from err
     except yaml.YAMLError as err:

@@ -68,6 +68,41 @@ def contract_features(mapping: RobotMapping, probes: dict[str, Probe]) -> dict[s
     return feats
 
 
+def write_sidecar(root: Path, mapping: RobotMapping, episodes: list[dict[str, Any]], quarantined: int) -> dict[str, Any]:
+    """Write `meta/rhinovla.json` for a finalized dataset at `root`; returns the document.
+
+    Active slots and the masked statistics are computed from the written data, so the sidecar
+    always describes exactly what is on disk.
+    """
+    space, registry = slot_space(), view_registry()
+    info = json.loads((Path(root) / "meta" / "info.json").read_text())
+    stats = dataset_norm_stats(Path(root))
+    doc = {
+        "format": SIDECAR_FORMAT,
+        "slot_schema_version": space.version,
+        "slot_schema_sha256": space.sha256,
+        "view_registry_version": registry.version,
+        "robot": mapping.robot,
+        "instance_id": mapping.instance_id,
+        "converter": mapping.converter,
+        "fps": mapping.fps,
+        "view_map": {
+            v.key: {"camera": v.camera, "source": v.source, "role": v.role, "modality": v.modality}
+            for v in mapping.views
+            if v.key in info["features"]
+        },
+        "prompt_template": {"header": registry.header, "view_line": registry.view_line, "image_token": registry.image_token},
+        "mapping": {"file": Path(mapping.path).name, "sha256": mapping.sha256, "document": mapping.document},
+        "active_state_slots": [d for d, c in enumerate(stats["state"]["count"]) if c],
+        "active_action_slots": [d for d, c in enumerate(stats["action"]["count"]) if c],
+        "norm_stats": {str(mapping.instance_id): stats},
+        "episodes": episodes,
+        "quarantined": quarantined,
+    }
+    (Path(root) / SIDECAR).write_text(json.dumps(doc, indent=1))
+    return doc
+
+
 @dataclass
 class Quarantined:
     episode: str
@@ -115,8 +150,6 @@ class SlotDatasetWriter:
         self._ds = None  # LeRobotDataset, created on the first valid episode (frame sizes come from it)
         self._features: dict[str, dict] | None = None
         self._episodes: list[dict[str, Any]] = []
-        self._active_state = np.zeros(SLOT_DIM, bool)
-        self._active_action = np.zeros(SLOT_DIM, bool)
         self.summary = WriteSummary(out_dir=str(self.out_dir), robot=mapping.robot)
         self._t0 = 0.0
 
@@ -262,8 +295,6 @@ class SlotDatasetWriter:
             raise EpisodeError(ep.source_id, [str(err)], file=ep.source_file) from err
         self._copied_views |= set(copies)
         index = len(self._episodes)
-        self._active_state |= a.state_mask.any(axis=0)
-        self._active_action |= a.action_mask.any(axis=0)
         self._episodes.append(
             {
                 "episode_index": index,
@@ -282,40 +313,13 @@ class SlotDatasetWriter:
         return index
 
     # -- finish ----------------------------------------------------------------------------
-    def _sidecar(self, views: list[str]) -> dict[str, Any]:
-        space, registry = slot_space(), view_registry()
-        m = self.mapping
-        return {
-            "format": SIDECAR_FORMAT,
-            "slot_schema_version": space.version,
-            "slot_schema_sha256": space.sha256,
-            "view_registry_version": registry.version,
-            "robot": m.robot,
-            "instance_id": m.instance_id,
-            "converter": m.converter,
-            "fps": m.fps,
-            "view_map": {
-                v.key: {"camera": v.camera, "source": v.source, "role": v.role, "modality": v.modality}
-                for v in m.views
-                if v.key in views
-            },
-            "prompt_template": {"header": registry.header, "view_line": registry.view_line, "image_token": registry.image_token},
-            "mapping": {"file": Path(m.path).name, "sha256": m.sha256, "document": m.document},
-            "active_state_slots": [int(i) for i in np.flatnonzero(self._active_state)],
-            "active_action_slots": [int(i) for i in np.flatnonzero(self._active_action)],
-            "norm_stats": {str(m.instance_id): dataset_norm_stats(self._tmp)},
-            "episodes": self._episodes,
-            "quarantined": len(self.summary.quarantined),
-        }
-
     def _finish(self) -> None:
         s = self.summary
         if self._ds is not None:
             self._ds.finalize()
             if self._copied_views:
                 mark_stream_copied(self._tmp / "meta" / "info.json", sorted(self._copied_views))
-            sidecar = self._sidecar(list(self._features or {}))
-            (self._tmp / SIDECAR).write_text(json.dumps(sidecar, indent=1))
+            sidecar = write_sidecar(self._tmp, self.mapping, self._episodes, len(s.quarantined))
             s.active_state_slots = sidecar["active_state_slots"]
             s.active_action_slots = sidecar["active_action_slots"]
         (self._tmp / "meta").mkdir(parents=True, exist_ok=True)

@@ -117,3 +117,24 @@ def test_sigkill_mid_run_then_resume_finishes_every_episode_exactly_once(raw, tm
     assert sources == [f"task_327/episode_{e.episode_id}" for e in EPISODES]  # no duplicates, no gaps, in order
     assert validate_dataset(out).ok
     assert not (tmp_path / ".out.work").exists()
+
+
+@pytest.mark.slow
+def test_the_same_shards_run_on_a_local_ray_cluster(raw, single, tmp_path):
+    ray = pytest.importorskip("ray")
+    try:
+        summary = convert(raw, tmp_path / "ray", workers=2, executor="ray", shard_size=2, progress=False)
+    finally:
+        ray.shutdown()
+    assert summary.shards == 3 and summary.episodes == len(EPISODES)
+    assert validate_dataset(tmp_path / "ray").ok
+    a, b = read_vector_columns(single, COLS), read_vector_columns(tmp_path / "ray", COLS)
+    for c in COLS:
+        np.testing.assert_array_equal(a[c], b[c])
+
+
+def test_an_output_location_that_cannot_be_written_is_a_clear_error(raw, tmp_path):
+    blocker = tmp_path / "not_a_dir"
+    blocker.write_text("")
+    with pytest.raises(RhinoVLAError, match="not_a_dir: cannot write output here"):
+        convert(raw, blocker / "out", progress=False)

@@ -1,0 +1,212 @@
+"""Conversion throughput: the usual lerobot loops vs ours, on one generated raw AgiBot tree.
+
+    uv run python bench/convert.py                       # default size, writes bench/results/convert.md
+    uv run python bench/convert.py --episodes 20 --frames 600 --height 480 --width 640
+
+Methods (each runs in its own process, on the same raw tree, in the same run):
+  a  baseline lerobot loop: decode every source frame, add_frame per frame (PNG staging),
+     save_episode (re-encode, lerobot's default libsvtav1), finalize
+  b  any4lerobot-style: source mp4s copied unchanged, add_frame per frame for the numeric columns
+  c1 ours, 1 worker: whole-episode columnar writes + stream copy (rhinovla-convert)
+  c2 ours, 2 workers: the same, two shard processes, merged with lerobot's aggregate_datasets
+All methods write the same slot arrays (the same mapping code) and every output is validated.
+Peak RSS is the largest resident set of the method's processes (the process or a worker).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+METHODS = {"a": "lerobot loop (decode, add_frame, re-encode)", "b": "any4lerobot-style (copy mp4, add_frame numeric)", "c1": "ours, 1 worker", "c2": "ours, 2 workers"}
+
+
+def bench_mapping(tmp: Path) -> Path:
+    """agibot_g1 without the depth view: the benchmark is about the 3 colour cameras."""
+    from rhinovla_data.schema import schema_dir
+
+    doc = yaml.safe_load((schema_dir() / "robots" / "agibot_g1.yaml").read_text())
+    doc["robot"] = "agibot_g1_bench"
+    doc["instance_id"] = 99
+    doc["views"] = [v for v in doc["views"] if v["modality"] == "rgb"]
+    path = tmp / "agibot_g1_bench.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def _lerobot_loop(raw: Path, out: Path, mapping_path: Path, copy_videos: bool) -> int:
+    """Methods a and b: the per-frame LeRobotDataset API, as published converters use it."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from converters.agibot import discover, load_episode
+    from rhinovla_data.encoding import ConversionEncoder, mark_stream_copied
+    from rhinovla_data.frames import VideoFile
+    from rhinovla_data.mapping import load_robot_mapping
+    from rhinovla_data.media import quiet_media_logs
+    from rhinovla_data.writer import contract_features, write_sidecar
+
+    quiet_media_logs()
+    mapping = load_robot_mapping(mapping_path)
+    refs, _ = discover(raw)
+    ds, frames, episodes = None, 0, []
+    for ref in refs:
+        ep = load_episode(raw, ref, mapping)
+        if ds is None:
+            probes = {v.spec.key: v.source.probe() for v in ep.views}
+            ds = LeRobotDataset.create("bench/x", fps=mapping.fps, features=contract_features(mapping, probes), root=out, robot_type=mapping.robot)
+            if copy_videos:
+                enc = ConversionEncoder(mapping.fps)
+                ds.writer._streaming_encoder = enc
+        a = ep.arrays
+        iters = {} if copy_videos else {v.spec.key: iter(v.source.frames()) for v in ep.views}
+        if copy_videos:
+            enc.remux_next({v.spec.key: v.source.path for v in ep.views if isinstance(v.source, VideoFile)})
+        for i in range(ep.n_frames):
+            frame = {
+                "observation.state": a.state[i], "observation.state_mask": a.state_mask[i],
+                "action": a.action[i], "action_mask": a.action_mask[i],
+                "instance_id": np.array([mapping.instance_id], dtype=np.int64), "task": ep.task,
+            }
+            for key, it in iters.items():
+                frame[key] = next(it)
+            if copy_videos:  # numeric columns only; the video features are given as copied files
+                for v in ep.views:
+                    frame[v.spec.key] = None
+                _add_numeric_frame(ds, frame)
+            else:
+                ds.add_frame(frame)
+        ds.save_episode()
+        frames += ep.n_frames
+        episodes.append({"episode_index": len(episodes), "source": ep.source_id, "length": ep.n_frames, "task": ep.task,
+                         "subtasks": [s.as_dict() for s in ep.subtasks], "warnings": ep.warnings + a.warnings})
+    ds.finalize()
+    if copy_videos:
+        mark_stream_copied(out / "meta" / "info.json", list(ds.meta.video_keys))
+    write_sidecar(out, mapping, episodes, 0)  # the same sidecar as ours, so every output validates
+    return frames
+
+
+def _add_numeric_frame(ds, frame: dict) -> None:
+    """add_frame for the numeric columns while lerobot's video features come from copied files."""
+    w = ds.writer
+    if w.episode_buffer is None:
+        w.episode_buffer = w._create_episode_buffer()
+    buf = w.episode_buffer
+    i = buf["size"]
+    if i == 0:
+        w._streaming_encoder.start_episode(video_keys=list(ds.meta.video_keys), temp_dir=w._root)
+    buf["frame_index"].append(i)
+    buf["timestamp"].append(i / ds.meta.fps)
+    buf["task"].append(frame.pop("task"))
+    for k, v in frame.items():
+        buf[k].append(v)
+    buf["size"] += 1
+
+
+def _ours(raw: Path, out: Path, mapping_path: Path, workers: int) -> int:
+    from converters.agibot import convert
+
+    summary = convert(raw, out, str(mapping_path), workers=workers, progress=False)
+    return summary.frames
+
+
+def child(args: argparse.Namespace) -> None:
+    raw, out, mapping = Path(args.raw), Path(args.out), Path(args.mapping)
+    import converters.agibot  # noqa: F401  (imports are not what is measured; they cost the same for all)
+    import lerobot.datasets.lerobot_dataset  # noqa: F401
+
+    t0 = time.perf_counter()
+    if args.child == "a":
+        frames = _lerobot_loop(raw, out, mapping, copy_videos=False)
+    elif args.child == "b":
+        frames = _lerobot_loop(raw, out, mapping, copy_videos=True)
+    else:
+        frames = _ours(raw, out, mapping, workers=int(args.child[1:]))
+    seconds = time.perf_counter() - t0
+    rss = max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
+    print(json.dumps({"frames": frames, "seconds": seconds, "peak_rss_mb": rss / 1024}))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--episodes", type=int, default=6)
+    p.add_argument("--frames", type=int, default=150)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--methods", default="a,b,c1,c2")
+    p.add_argument("--results", default=str(ROOT / "bench" / "results" / "convert.md"))
+    p.add_argument("--child", help=argparse.SUPPRESS)
+    p.add_argument("--raw", help=argparse.SUPPRESS)
+    p.add_argument("--out", help=argparse.SUPPRESS)
+    p.add_argument("--mapping", help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.child:
+        return child(args)
+
+    from converters.agibot_fixtures import RawEpisode, write_raw_tree
+    from rhinovla_data.validate import validate_dataset
+
+    with tempfile.TemporaryDirectory(prefix="rhinovla-bench-") as tmp:
+        tmp = Path(tmp)
+        t0 = time.perf_counter()
+        eps = [RawEpisode(episode_id=900000 + i, n_frames=args.frames, height=args.height, width=args.width, depth=False) for i in range(args.episodes)]
+        raw = write_raw_tree(tmp / "raw", eps)
+        gen_s = time.perf_counter() - t0
+        mapping = bench_mapping(tmp)
+        rows = {}
+        for m in args.methods.split(","):
+            out = tmp / f"out_{m}"
+            r = subprocess.run(
+                [sys.executable, __file__, "--child", m, "--raw", str(raw), "--out", str(out), "--mapping", str(mapping)],
+                capture_output=True, text=True, env={**os.environ, "SVT_LOG": "1"},
+            )
+            if r.returncode != 0:
+                raise SystemExit(f"method {m} failed:\n{r.stderr[-3000:]}")
+            res = json.loads(r.stdout.strip().splitlines()[-1])
+            report = validate_dataset(out)
+            res["valid"] = report.ok
+            if not report.ok:
+                print(report.format())
+            rows[m] = res
+            print(m, res, flush=True)
+    base = rows.get("a")
+    any4 = rows.get("b")
+    total_frames = args.episodes * args.frames
+    lines = [
+        "# Conversion benchmark",
+        "",
+        f"Command: `uv run python bench/convert.py --episodes {args.episodes} --frames {args.frames} --height {args.height} --width {args.width}`",
+        "",
+        f"Raw tree: {args.episodes} AgiBot episodes x {args.frames} frames x 3 colour cameras {args.height}x{args.width} AV1 "
+        f"({total_frames} frames per camera, {3 * total_frames} images); generated in {gen_s:.1f} s.",
+        f"Machine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}, Python {platform.python_version()}; "
+        "other processes may have shared the cores. Times exclude interpreter start and imports (the same for all methods); c2 includes its worker processes' start.",
+        "",
+        "| method | seconds | frames/s | vs (a) lerobot loop | vs (b) any4lerobot-style | peak RSS (MB) | validates |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for m, res in rows.items():
+        fps = res["frames"] / res["seconds"]
+        ra = f"{base['seconds'] / res['seconds']:.1f}x" if base else "-"
+        rb = f"{any4['seconds'] / res['seconds']:.1f}x" if any4 else "-"
+        lines.append(f"| {m}: {METHODS[m]} | {res['seconds']:.1f} | {fps:.0f} | {ra} | {rb} | {res['peak_rss_mb']:.0f} | {'yes' if res['valid'] else 'NO'} |")
+    Path(args.results).write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
