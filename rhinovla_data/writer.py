@@ -20,6 +20,7 @@ OUT_DIR only when complete, so a killed run never leaves a half dataset under OU
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -30,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import datasets
 import numpy as np
 
 from rhinovla_data.episode import SlotEpisode
@@ -47,6 +49,36 @@ SIDECAR = "meta/rhinovla.json"
 QUARANTINE = "meta/quarantine.json"
 SIDECAR_FORMAT = "rhinovla-sidecar/1"
 EXPECTED_DTYPE = {"rgb": ("uint8", 3), "depth": ("uint16", 1), "rgbd": ("uint16", 4)}
+
+
+SKIP_NOOP_IMAGE_EMBEDDING = True  # False runs lerobot's own path (tests compare both)
+
+
+@contextlib.contextmanager
+def _no_noop_image_embedding():
+    """Skip lerobot's per-row `embed_images` pass when no feature is an image.
+
+    lerobot runs `dataset.map(embed_table_storage)` row by row on every episode before writing
+    its parquet; with no `image` features it changes nothing but costs ~half of a whole
+    episode write. Our datasets store cameras as videos, so the pass is skipped; the parquet
+    bytes are identical (tests/rhinovla_data/test_parallel.py compares them with lerobot's own path).
+    """
+    import lerobot.datasets.dataset_writer as dw
+
+    if not SKIP_NOOP_IMAGE_EMBEDDING:
+        yield
+        return
+    original = dw.embed_images
+
+    def embed_if_images(dataset):
+        has_images = any(isinstance(f, datasets.Image) for f in dataset.features.values())
+        return original(dataset) if has_images else dataset
+
+    dw.embed_images = embed_if_images
+    try:
+        yield
+    finally:
+        dw.embed_images = original
 
 
 def contract_features(mapping: RobotMapping, probes: dict[str, Probe]) -> dict[str, dict]:
@@ -289,7 +321,8 @@ class SlotDatasetWriter:
             for key, it in iters.items():
                 if next(it, None) is not None:
                     raise FrameSourceError(f"view {key}: source has more than {n} frames")
-            ds.save_episode(episode_data=buf)
+            with _no_noop_image_embedding():
+                ds.save_episode(episode_data=buf)
         except FrameSourceError as err:
             self._encoder.cancel_episode()
             raise EpisodeError(ep.source_id, [str(err)], file=ep.source_file) from err

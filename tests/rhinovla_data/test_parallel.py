@@ -138,3 +138,18 @@ def test_an_output_location_that_cannot_be_written_is_a_clear_error(raw, tmp_pat
     blocker.write_text("")
     with pytest.raises(RhinoVLAError, match="not_a_dir: cannot write output here"):
         convert(raw, blocker / "out", progress=False)
+
+
+def test_skipping_lerobots_noop_image_embedding_writes_identical_parquet(raw, single, tmp_path, monkeypatch):
+    import pyarrow.parquet as pq
+
+    import rhinovla_data.writer as writer
+
+    monkeypatch.setattr(writer, "SKIP_NOOP_IMAGE_EMBEDDING", False)
+    convert(raw, tmp_path / "lerobot_path", shard_size=100, progress=False)
+    name = "data/chunk-000/file-000.parquet"
+    a, b = pq.read_table(single / name), pq.read_table(tmp_path / "lerobot_path" / name)
+    assert a.equals(b)  # same schema, same values
+    meta_a, meta_b = (json.loads(t.schema.metadata[b"huggingface"]) for t in (a, b))
+    meta_b.pop("fingerprint")  # a random id of datasets' map() cache, different on every lerobot run
+    assert meta_a == meta_b
