@@ -15,12 +15,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from rhinovla_data.media import video_backend
 from rhinovla_data.schema import SLOT_DIM, slot_space, view_registry
-from rhinovla_data.stats import read_vector_columns
 from rhinovla_data.writer import SIDECAR, SIDECAR_FORMAT
 
 # Per rule, at most this many occurrences are listed; the count says how many there were.
@@ -44,13 +44,27 @@ class ValidationReport:
     checked: list[str] = field(default_factory=list)
     episodes: int = 0
     frames: int = 0
+    counts: dict[str, int] = field(default_factory=dict)  # rule -> number of violations (may exceed the listed ones)
 
     @property
     def ok(self) -> bool:
         return not self.violations
 
-    def add(self, rule: str, where: str, detail: str) -> None:
-        self.violations.append(Violation(rule, where, detail))
+    def add(self, rule: str, where: str, detail: str, count: int = 1) -> None:
+        """Record a violation; `count` > 1 when this example stands for several of the same kind."""
+        self.counts[rule] = self.counts.get(rule, 0) + count
+        if sum(1 for v in self.violations if v.rule == rule) < MAX_EXAMPLES:
+            self.violations.append(Violation(rule, where, detail))
+
+    def add_many(self, rule: str, hits: np.ndarray, describe) -> None:
+        """Record every True of a boolean hit array; the first few are listed via describe(index)."""
+        total = int(np.count_nonzero(hits))
+        if not total:
+            return
+        listed = sum(1 for v in self.violations if v.rule == rule)
+        for idx in np.argwhere(hits)[: max(0, MAX_EXAMPLES - listed)]:
+            self.violations.append(Violation(rule, *describe(tuple(int(i) for i in idx))))
+        self.counts[rule] = self.counts.get(rule, 0) + total
 
     def format(self) -> str:
         lines = [f"{self.root}: {self.episodes} episodes, {self.frames} frames, {len(self.checked)} rules checked"]
@@ -59,23 +73,22 @@ class ValidationReport:
             by_rule.setdefault(v.rule, []).append(v)
         for rule in self.checked:
             vs = by_rule.get(rule, [])
-            lines.append(f"  {'FAIL' if vs else 'ok  '}  {rule}" + (f"  ({len(vs)} violation(s))" if vs else ""))
+            n = self.counts.get(rule, len(vs))
+            lines.append(f"  {'FAIL' if vs else 'ok  '}  {rule}" + (f"  ({n} violation(s))" if vs else ""))
             for v in vs[:MAX_EXAMPLES]:
                 lines.append(f"          {v.where}: {v.detail}")
-            if len(vs) > MAX_EXAMPLES:
-                lines.append(f"          ... and {len(vs) - MAX_EXAMPLES} more")
-        lines.append("VALID" if self.ok else f"INVALID: {len(self.violations)} violation(s)")
+            if n > len(vs[:MAX_EXAMPLES]):
+                lines.append(f"          ... and {n - len(vs[:MAX_EXAMPLES])} more")
+        lines.append("VALID" if self.ok else f"INVALID: {sum(self.counts.values())} violation(s)")
         return "\n".join(lines)
 
 
 def _check_vectors(report: ValidationReport, cols: dict[str, np.ndarray], episode_index: np.ndarray, frame_index: np.ndarray) -> None:
+    """Value rules on one batch of rows (T, 72) of state/action and their masks."""
     space = slot_space()
     reserved = list(space.reserved_indices)
     lo, hi = space.lower, space.upper
     grippers = [s.index for s in space.slots if s.unit == "closed_ratio"]
-
-    def where(row: int, d: int, kind: str) -> str:
-        return f"episode {episode_index[row]} frame {frame_index[row]} {kind}[{space.slots[d].label}]"
 
     for kind, vkey, mkey in (("state", "observation.state", "observation.state_mask"), ("action", "action", "action_mask")):
         v, m = cols[vkey].astype(np.float64), cols[mkey]
@@ -85,23 +98,27 @@ def _check_vectors(report: ValidationReport, cols: dict[str, np.ndarray], episod
         if not np.isin(m, [0, 1]).all():
             report.add("masks are boolean", mkey, "mask holds values other than 0/1")
         m = m.astype(bool)
-        for r, d in np.argwhere(m[:, reserved])[: MAX_EXAMPLES + 1]:
-            report.add("reserved slots masked", where(r, reserved[d], kind), "reserved slot is marked active")
-        leak = ~m & (v != 0)
-        for r, d in np.argwhere(leak)[: MAX_EXAMPLES + 1]:
-            report.add("masked slots hold zero", where(r, d, kind), f"masked slot carries {float(v[r, d])!r} (would leak into a loss)")
-        bad = m & ~np.isfinite(v)
-        for r, d in np.argwhere(bad)[: MAX_EXAMPLES + 1]:
-            report.add("active slots finite", where(r, d, kind), f"active slot is {float(v[r, d])!r}")
-        g = m[:, grippers] & ((v[:, grippers] < 0) | (v[:, grippers] > 1))
-        for r, d in np.argwhere(g)[: MAX_EXAMPLES + 1]:
-            report.add("grippers in [0, 1]", where(r, grippers[d], kind), f"closed ratio {v[r, grippers[d]]:.4g}")
+
+        def at(r: int, d: int, kind: str = kind) -> str:
+            return f"episode {episode_index[r]} frame {frame_index[r]} {kind}[{space.slots[d].label}]"
+
+        hits = np.zeros_like(m)
+        hits[:, reserved] = m[:, reserved]
+        report.add_many("reserved slots masked", hits, lambda i: (at(*i), "reserved slot is marked active"))
+        report.add_many(
+            "masked slots hold zero", ~m & (v != 0),
+            lambda i, v=v: (at(*i), f"masked slot carries {float(v[i])!r} (would leak into a loss)"),
+        )
+        report.add_many("active slots finite", m & ~np.isfinite(v), lambda i, v=v: (at(*i), f"active slot is {float(v[i])!r}"))
+        hits = np.zeros_like(m)
+        hits[:, grippers] = m[:, grippers] & ((v[:, grippers] < 0) | (v[:, grippers] > 1))
+        report.add_many("grippers in [0, 1]", hits, lambda i, v=v: (at(*i), f"closed ratio {v[i]:.4g}"))
         with np.errstate(invalid="ignore"):
             out = m & np.isfinite(v) & ((v < lo) | (v > hi))
-        for r, d in np.argwhere(out)[: MAX_EXAMPLES + 1]:
-            report.add(
-                "values inside slot limits", where(r, d, kind), f"{v[r, d]:.4g} outside [{lo[d]:.4g}, {hi[d]:.4g}]"
-            )
+        report.add_many(
+            "values inside slot limits", out,
+            lambda i, v=v: (at(*i), f"{v[i]:.4g} outside [{lo[i[1]]:.4g}, {hi[i[1]]:.4g}]"),
+        )
 
 
 def validate_dataset(root: str | Path, *, decode_frames: bool = True, progress: bool = False) -> ValidationReport:
@@ -213,32 +230,36 @@ def validate_dataset(root: str | Path, *, decode_frames: bool = True, progress: 
 
     needed = ["observation.state", "observation.state_mask", "action", "action_mask"]
     if all(k in features for k in needed) and (root / "data").is_dir():
-        cols = read_vector_columns(root, needed)
-        files = sorted((root / "data").glob("chunk-*/file-*.parquet"))
-        meta_cols = [pq.read_table(f, columns=["episode_index", "frame_index", "instance_id"]) for f in files]
-        ep_idx = np.concatenate([t.column("episode_index").to_numpy() for t in meta_cols])
-        fr_idx = np.concatenate([t.column("frame_index").to_numpy() for t in meta_cols])
-        iid = np.concatenate([np.asarray(t.column("instance_id").to_pylist()).reshape(-1) for t in meta_cols])
-        _check_vectors(report, cols, ep_idx, fr_idx)
-        if sidecar is not None and "instance_id" in sidecar:
-            bad = np.flatnonzero(iid != sidecar["instance_id"])
-            if bad.size:
-                r = int(bad[0])
-                report.add("instance_id matches sidecar", f"episode {ep_idx[r]} frame {fr_idx[r]}", f"instance_id {iid[r]} != sidecar {sidecar['instance_id']} ({bad.size} rows)")
+        counts = {"observation.state_mask": np.zeros(SLOT_DIM, np.int64), "action_mask": np.zeros(SLOT_DIM, np.int64)}
+        want_iid = sidecar.get("instance_id") if sidecar is not None else None
+        for f in sorted((root / "data").glob("chunk-*/file-*.parquet")):  # streamed: memory flat in dataset size
+            for batch in pq.ParquetFile(f).iter_batches(batch_size=65536, columns=needed + ["episode_index", "frame_index", "instance_id"]):
+                cols = {c: pc.list_flatten(batch.column(c)).to_numpy(zero_copy_only=False).reshape(batch.num_rows, -1) for c in needed}
+                ep_idx = batch.column("episode_index").to_numpy()
+                fr_idx = batch.column("frame_index").to_numpy()
+                iid = np.asarray(batch.column("instance_id").to_pylist()).reshape(-1)
+                _check_vectors(report, cols, ep_idx, fr_idx)
+                for k in counts:
+                    counts[k] += cols[k].astype(bool).sum(axis=0)
+                if want_iid is not None:
+                    bad = np.flatnonzero(iid != want_iid)
+                    if bad.size:
+                        r = int(bad[0])
+                        report.add("instance_id matches sidecar", f"episode {ep_idx[r]} frame {fr_idx[r]}", f"instance_id {iid[r]} != sidecar {want_iid}", count=int(bad.size))
         if sidecar is not None and "norm_stats" in sidecar:
-            _check_stats(report, sidecar, cols)
+            _check_stats(report, sidecar, counts)
     if ds is not None:
         _check_video_spans(report, ds, video_keys)
     return report
 
 
-def _check_stats(report: ValidationReport, sidecar: dict[str, Any], cols: dict[str, np.ndarray]) -> None:
+def _check_stats(report: ValidationReport, sidecar: dict[str, Any], active_counts: dict[str, np.ndarray]) -> None:
     stats = sidecar["norm_stats"].get(str(sidecar.get("instance_id")))
     if stats is None:
         report.add("norm stats over active slots", f"{SIDECAR}.norm_stats", f"no entry for instance_id {sidecar.get('instance_id')}")
         return
     for kind, mkey in (("state", "observation.state_mask"), ("action", "action_mask")):
-        counts = cols[mkey].astype(bool).sum(axis=0)
+        counts = active_counts[mkey]
         got = stats.get(kind, {}).get("count")
         if got is None or [int(c) for c in counts] != list(got):
             report.add("norm stats over active slots", f"{SIDECAR}.norm_stats.{kind}.count", "per-slot counts differ from the active frames in the data (stale stats)")

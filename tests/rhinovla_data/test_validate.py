@@ -111,3 +111,16 @@ def test_a_real_lerobot_dataset_that_is_not_in_the_slot_contract(real_data):
     assert "features.observation.state: dtype float32 shape [6], expected float32 [72]" in text
     assert "features.observation.images.wrist: 'observation.images.wrist' is not observation.images.{role}_{modality}" in text
     assert "sidecar present and matching" in rules(report)
+
+
+def test_counts_are_exact_when_more_violations_exist_than_are_listed(copy):
+    def leak(a):
+        a[:, 20] = 0.25  # every frame of a masked hand slot
+        return a
+
+    rewrite_column(copy, "action", leak)
+    report = validate_dataset(copy, decode_frames=False)
+    n = report.frames
+    assert report.counts["masked slots hold zero"] == n
+    assert sum(v.rule == "masked slots hold zero" for v in report.violations) == 5
+    assert f"({n} violation(s))" in report.format() and f"... and {n - 5} more" in report.format()
