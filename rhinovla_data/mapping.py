@@ -246,8 +246,8 @@ def _parse_entries(kind: str, rows: Any, space: SlotSpace, problems: list[str]) 
 
 
 def _parse_views(rows: Any, registry: ViewRegistry, problems: list[str]) -> list[ViewSpec]:
-    if not isinstance(rows, list) or not rows:
-        problems.append("views: must be a non-empty list")
+    if not isinstance(rows, list):
+        problems.append("views: must be a list (empty for a robot recorded without cameras)")
         return []
     views: list[ViewSpec] = []
     keys: dict[str, str] = {}

@@ -42,8 +42,15 @@ from tqdm import tqdm
 
 from rhinovla_data.episode import SlotEpisode
 from rhinovla_data.errors import EpisodeError, RhinoVLAError
-from rhinovla_data.mapping import RobotMapping, load_robot_mapping
-from rhinovla_data.writer import QUARANTINE, SIDECAR, Quarantined, SlotDatasetWriter, WriteSummary, write_sidecar
+from rhinovla_data.mapping import RobotMapping
+from rhinovla_data.writer import (
+    QUARANTINE,
+    SIDECAR,
+    Quarantined,
+    SlotDatasetWriter,
+    WriteSummary,
+    write_sidecar,
+)
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +65,7 @@ class ShardTask:
     refs: list[Any]
     shard_dir: str
     load: Callable[[Any, RobotMapping], SlotEpisode]
-    mapping_path: str
+    mapping: RobotMapping  # the object itself: a converter may adjust it (e.g. a --fps override)
     describe: Callable[[Any], str]
     reencode: bool = False
     exclude: dict[str, str] = field(default_factory=dict)  # source id -> quarantine reason
@@ -81,7 +88,7 @@ def run_shard(task: ShardTask) -> WriteSummary:
 
 
 def _run_shard(task: ShardTask) -> WriteSummary:
-    mapping = load_robot_mapping(task.mapping_path)
+    mapping = task.mapping
     with SlotDatasetWriter(task.shard_dir, mapping, reencode=task.reencode) as writer:
         for ref in task.refs:
             sid = task.describe(ref)
@@ -228,9 +235,8 @@ def convert_sharded(
     for stale in shards_dir.glob(".shard-*"):  # partial shards and markers of a killed run
         shutil.rmtree(stale, ignore_errors=True) if stale.is_dir() else stale.unlink(missing_ok=True)
 
-    mapping_path = mapping.path
     tasks = [
-        ShardTask(i, list(refs[s : s + shard_size]), str(shards_dir / f"shard-{i:05d}"), load, mapping_path, describe, reencode)
+        ShardTask(i, list(refs[s : s + shard_size]), str(shards_dir / f"shard-{i:05d}"), load, mapping, describe, reencode)
         for i, s in enumerate(range(0, len(refs), shard_size))
     ]
     results: dict[int, WriteSummary] = {}
