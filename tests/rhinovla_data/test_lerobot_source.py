@@ -1,0 +1,206 @@
+"""LeRobotSource: LeRobot v2.1 (hand-written fixtures) and v3.0 (the real so101 dataset) read as sources."""
+
+from __future__ import annotations
+
+import io
+import json
+import tarfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from converters.lerobot_fixtures import (
+    G2_ORDER,
+    G2_SUBFIELDS,
+    FixtureEpisode,
+    default_color,
+    pack_tar_gz,
+    write_g2_archive,
+    write_v21_dataset,
+)
+from rhinovla_data.frames import VideoFile
+from rhinovla_data.lerobot_source import LeRobotSource, LeRobotSourceError, VideoSegment
+
+REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "real"
+SO101 = REAL / "lerobot_v30_so101"
+
+
+# -- the real v3.0 dataset ----------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def so101():
+    if not (SO101 / "meta" / "info.json").is_file():
+        pytest.skip(f"{SO101} not present")
+    with LeRobotSource(SO101) as src:
+        yield src
+
+
+def test_real_v30_metadata(so101):
+    assert so101.version == "v3.0" and so101.fps == 30 and so101.robot_type == "so101_follower"
+    assert [e.index for e in so101.episodes] == list(range(6))
+    assert sum(e.length for e in so101.episodes) == 1782
+    assert all(e.tasks == ("pick and place",) for e in so101.episodes)
+    assert so101.video_keys == ["observation.images.wrist"]
+    # names given as {"motors": [...]}
+    assert so101.column_names("observation.state") == [f"j{i}" for i in range(6)]
+    assert so101.column_names("observation.images.wrist") is None
+    assert so101.subfield_columns("observation.state", "arm") is None  # no field_descriptions
+
+
+def test_real_v30_episode_columns(so101):
+    total = 0
+    for ep in so101.episodes:
+        cols = so101.episode_columns(ep)
+        assert cols["observation.state"].shape == (ep.length, 6) and cols["observation.state"].dtype == np.float32
+        assert cols["action"].shape == (ep.length, 6)
+        np.testing.assert_array_equal(cols["frame_index"], np.arange(ep.length))
+        assert (cols["episode_index"] == ep.index).all()
+        np.testing.assert_array_equal(cols["index"], np.arange(total, total + ep.length))
+        total += ep.length
+    assert total == 1782
+
+
+def test_real_v30_video_segments_decode_exactly_each_episode(so101):
+    counts, firsts = [], []
+    for ep in so101.episodes:
+        seg = so101.video(ep, "observation.images.wrist")
+        assert isinstance(seg, VideoSegment)
+        p = seg.probe()
+        assert (p.n_frames, p.height, p.width, p.channels) == (ep.length, 360, 640, 3)
+        frames = seg.frames()
+        first = next(frames)
+        counts.append(1 + sum(1 for _ in frames))
+        firsts.append(first)
+    assert counts == [e.length for e in so101.episodes]
+    # the segment of episode 1 starts at the shared file's frame 383 (seeking lands on it exactly)
+    whole = VideoFile(str(so101.video_path(1, "observation.images.wrist"))).frames()
+    for _ in range(so101.episode(0).length):
+        next(whole)
+    np.testing.assert_array_equal(next(whole), firsts[1])
+
+
+# -- v2.1 fixtures ------------------------------------------------------------------------
+
+
+def _robocoin_like(tmp: Path) -> tuple[Path, list[FixtureEpisode]]:
+    """A Galbot RoboCOIN-like tree (21-D state, 16-D action, one camera): the generator is generic."""
+    rng = np.random.default_rng(0)
+    names = [f"s{i}" for i in range(21)]
+    features = {
+        "observation.state": {"dtype": "float32", "shape": [21], "names": names},
+        "action": {"dtype": "float32", "shape": [16], "names": {"motors": [f"a{i}" for i in range(16)]}},
+    }
+    eps = [
+        FixtureEpisode(i, {"observation.state": rng.normal(size=(n, 21)), "action": rng.normal(size=(n, 16))}, task)
+        for i, (n, task) in enumerate([(7, "fold the towel"), (5, "open the drawer"), (6, "fold the towel")])
+    ]
+    root = write_v21_dataset(tmp / "robocoin", features=features, episodes=eps, cameras=["observation.images.cam_front_head_rgb"], robot_type="galbot_g1")
+    return root, eps
+
+
+def test_v21_layout_columns_tasks_and_videos(tmp_path):
+    root, eps = _robocoin_like(tmp_path)
+    assert (root / "data/chunk-000/episode_000001.parquet").is_file()
+    assert (root / "videos/chunk-000/observation.images.cam_front_head_rgb/episode_000002.mp4").is_file()
+    for f in ("episodes.jsonl", "tasks.jsonl", "episodes_stats.jsonl"):
+        assert (root / "meta" / f).is_file()
+    with LeRobotSource(root) as src:
+        assert src.version == "v2.1" and src.robot_type == "galbot_g1" and src.fps == 30
+        assert src.tasks == {0: "fold the towel", 1: "open the drawer"}
+        assert [(e.index, e.length, e.tasks) for e in src.episodes] == [(0, 7, ("fold the towel",)), (1, 5, ("open the drawer",)), (2, 6, ("fold the towel",))]
+        assert src.column_names("observation.state") == [f"s{i}" for i in range(21)]
+        assert src.column_names("action") == [f"a{i}" for i in range(16)]
+        cols = src.episode_columns(1)
+        np.testing.assert_array_equal(cols["observation.state"], eps[1].arrays["observation.state"].astype(np.float32))
+        np.testing.assert_array_equal(cols["action"], eps[1].arrays["action"].astype(np.float32))
+        assert cols["task_index"].tolist() == [1] * 5 and cols["index"].tolist() == list(range(7, 12))
+        key = "observation.images.cam_front_head_rgb"
+        video = src.video(2, key)
+        assert isinstance(video, VideoFile) and video.probe().n_frames == 6
+        frames = list(video.frames())
+        assert len(frames) == 6
+        want = np.array(default_color(key, [key], 2, 4), dtype=np.float64)
+        assert np.abs(frames[4].reshape(-1, 3).mean(0) - want).max() < 4
+
+
+STYLES = [
+    {"fd_style": "dict", "names_in": "features"},
+    {"fd_style": "dict_start_end", "names_in": "features_motors"},
+    {"fd_style": "list", "names_in": "field_descriptions"},
+    {"fd_style": "list_start_end", "fd_place": "top_level", "names_in": "features"},
+    {"fd_style": "dict", "fd_place": "top_level", "names_in": "field_descriptions"},
+]
+
+
+@pytest.mark.parametrize("style", STYLES, ids=lambda s: "-".join(s.values()))
+def test_field_descriptions_variants_give_the_same_sub_fields(tmp_path, style):
+    from converters.lerobot_fixtures import G2Episode
+
+    order = ("head", "waist", "right_effector", "left_arm", "left_effector", "right_arm")
+    root = write_g2_archive(tmp_path, "g2", [G2Episode(0, n_frames=3)], order=order, cameras=(), **style)
+    with LeRobotSource(root) as src:
+        fd = src.field_descriptions("observation.state")
+        assert set(fd) == set(G2_ORDER)
+        at = 0
+        for sf in order:
+            k = len(G2_SUBFIELDS[sf])
+            assert src.subfield_columns("observation.state", sf) == list(range(at, at + k))
+            assert src.subfield_column_names("observation.state", sf) == list(G2_SUBFIELDS[sf])
+            at += k
+        assert src.subfield_columns("observation.state", "tail") is None
+
+
+def test_malformed_field_descriptions_name_info_json(tmp_path):
+    from converters.lerobot_fixtures import G2Episode
+
+    root = write_g2_archive(tmp_path, "g2", [G2Episode(0, n_frames=3)], cameras=())
+    info = json.loads((root / "meta/info.json").read_text())
+    info["features"]["observation.state"]["field_descriptions"]["head"] = {"indices": [22, 23, 99]}
+    (root / "meta/info.json").write_text(json.dumps(info))
+    with LeRobotSource(root) as src:
+        with pytest.raises(LeRobotSourceError, match=r"g2/meta/info.json: field_descriptions of observation.state\['head'\]: index 99 outside"):
+            src.field_descriptions("observation.state")
+
+
+def test_tar_gz_archive_is_extracted_and_cleaned_up(tmp_path):
+    root, eps = _robocoin_like(tmp_path)
+    archive = pack_tar_gz(root, tmp_path / "robocoin_part1.tar.gz")
+    src = LeRobotSource(archive)
+    assert src.name == "robocoin_part1" and src.version == "v2.1" and len(src.episodes) == 3
+    assert src.info_path == f"{archive}:robocoin/meta/info.json"
+    np.testing.assert_array_equal(src.episode_columns(0)["action"], eps[0].arrays["action"].astype(np.float32))
+    assert src.video(0, "observation.images.cam_front_head_rgb").probe().n_frames == 7
+    extracted = src.root
+    assert extracted.is_dir()
+    src.close()
+    assert not extracted.exists()
+
+
+def _tar_with(path: Path, member: tarfile.TarInfo, data: bytes = b"") -> Path:
+    with tarfile.open(path, "w:gz") as tar:
+        tar.addfile(member, io.BytesIO(data) if data else None)
+    return path
+
+
+def test_unsafe_archive_members_are_refused(tmp_path):
+    evil = tarfile.TarInfo("../evil.txt")
+    evil.size = 3
+    with pytest.raises(LeRobotSourceError, match="unsafe member '../evil.txt'"):
+        LeRobotSource(_tar_with(tmp_path / "a.tar.gz", evil, b"bad"))
+    link = tarfile.TarInfo("ds/meta/info.json")
+    link.type, link.linkname = tarfile.SYMTYPE, "/etc/passwd"
+    with pytest.raises(LeRobotSourceError, match="links and device files are refused"):
+        LeRobotSource(_tar_with(tmp_path / "b.tar.gz", link))
+    assert not (tmp_path / "evil.txt").exists()
+    (tmp_path / "c.tar.gz").write_bytes(b"not a tar")
+    with pytest.raises(LeRobotSourceError, match="unreadable archive"):
+        LeRobotSource(tmp_path / "c.tar.gz")
+
+
+def test_unsupported_version_is_refused(tmp_path):
+    (tmp_path / "ds/meta").mkdir(parents=True)
+    (tmp_path / "ds/meta/info.json").write_text(json.dumps({"codebase_version": "v2.0", "fps": 30, "features": {}, "data_path": "x"}))
+    with pytest.raises(LeRobotSourceError, match="codebase_version 'v2.0' not supported"):
+        LeRobotSource(tmp_path / "ds")
