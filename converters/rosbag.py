@@ -292,6 +292,8 @@ def _load(reader, ref: BagRef, mapping: RobotMapping, settings: Settings, fps: i
     for c in reader.connections:
         conns.setdefault(c.topic, []).append(c)
     topics = set(conns)
+    # a view may list alternative topics: bind each to the first one this bag records
+    mapping = dataclasses.replace(mapping, views=tuple(v.pick(topics) or v for v in mapping.views))
     problems: list[str] = []
     warnings: list[str] = []
     listing = ", ".join(sorted(topics)) if len(topics) <= 12 else ", ".join(sorted(topics)[:12]) + f", ... ({len(topics)} topics)"

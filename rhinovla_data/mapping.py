@@ -10,6 +10,7 @@ when it is loaded, collecting every problem of the file into one SchemaError, e.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import functools
 from dataclasses import dataclass, field
@@ -81,10 +82,22 @@ class Entry:
 @dataclass(frozen=True)
 class ViewSpec:
     camera: str
-    source: str  # path pattern relative to the episode's observation dir
+    source: str  # where the frames are, in the converter's terms (file pattern, video key, topic)
     role: str
     modality: str
     key: str  # observation.images.{role}_{modality}
+    alternatives: tuple[str, ...] = ()  # further sources, tried in order (a robot recorded in two formats)
+
+    @property
+    def candidates(self) -> tuple[str, ...]:
+        return (self.source, *self.alternatives)
+
+    def pick(self, available) -> ViewSpec | None:
+        """This view bound to the first candidate source in `available`, or None."""
+        for c in self.candidates:
+            if c in available:
+                return dataclasses.replace(self, source=c, alternatives=())
+        return None
 
 
 @dataclass(frozen=True)
@@ -259,6 +272,12 @@ def _parse_views(rows: Any, registry: ViewRegistry, problems: list[str]) -> list
         where = f"views[{camera}]"
         for key in sorted(set(row) - VIEW_KEYS):
             problems.append(f"{where}.{key}: unknown key (known: {', '.join(sorted(VIEW_KEYS))})")
+        src = row.get("source")
+        if isinstance(src, list) and src and all(isinstance(x, str) for x in src):
+            row = {**row, "source": src[0]}
+            alternatives = tuple(src[1:])
+        else:
+            alternatives = ()
         missing = [k for k in ("camera", "source", "role", "modality") if not isinstance(row.get(k), str)]
         if missing:
             problems.append(f"{where}: missing {', '.join(missing)}")
@@ -272,7 +291,7 @@ def _parse_views(rows: Any, registry: ViewRegistry, problems: list[str]) -> list
             problems.append(f"{where}: view {key!r} already used by camera {keys[key]!r} (one camera per role and modality)")
             continue
         keys[key] = camera
-        views.append(ViewSpec(camera, row["source"], row["role"], row["modality"], key))
+        views.append(ViewSpec(camera, row["source"], row["role"], row["modality"], key, alternatives))
     return views
 
 
