@@ -1,0 +1,648 @@
+"""Open X-Embodiment (OXE) joint-space subsets -> LeRobot v3.0 in the 72-D slot contract.
+
+    rhinovla-convert oxe SRC --dataset NAME --out OUT
+
+Two source formats, the same per-dataset mapping (`schemas/robots/oxe_<NAME>.yaml`):
+
+* RLDS / TFDS TFRecord shards, read WITHOUT TensorFlow (rhinovla_data.tfrecord). SRC is a TFDS
+  version directory (`.../bridge_dataset/1.0.0` holding `features.json` and
+  `<name>-<split>.tfrecord-NNNNN-of-MMMMM` shards), the dataset directory above one version
+  directory, or a single shard (its `features.json` is looked for next to it). One record = one
+  episode (a tf.train.Example whose per-step features are flattened as `steps/observation/<key>`,
+  `steps/action`, ...); mapping fields name those keys (`steps/observation/state`,
+  `steps/action/gripper_closedness_action`, `episode_metadata/...`).
+* LeRobot datasets (v2.1 / v3.0, the hub ports of the same data), read with
+  rhinovla_data.lerobot_source.LeRobotSource. A mapping field is looked up under its own name
+  first, then translated: `steps/observation/<k>` -> `observation.<k>`, `steps/<k>` -> `<k>`
+  (so `steps/action` -> `action`); a view's `steps/observation/<k>` -> `observation.images.<k>`.
+  The source's fps is used (a warning notes when it differs from the mapping's declared fps).
+
+Per episode:
+- task text: the first non-empty step of `steps/language_instruction`, else
+  `steps/observation/natural_language_instruction` (the OXE-standardized datasets), else
+  `steps/language_instruction_2` / `_3` (DROID); for LeRobot sources the episode's task. No
+  task text quarantines the episode.
+- cameras: JPEG / PNG bytes per step, decoded with cv2.imdecode (BGR -> RGB) by `EncodedImages`
+  (a rhinovla_data.frames FrameSource); a frame that does not decode, or whose size differs from
+  the first frame, quarantines the episode with the camera, frame and reason. A mapped camera
+  whose sampled frames (first, middle, last) are all one flat colour is a placeholder (RLDS
+  datasets store dummy images for absent cameras, e.g. BridgeData V2 `has_image_N = False`):
+  the episode is quarantined (`blank_views="quarantine"`, the default) rather than written with
+  black frames under a camera role; `blank_views="keep"` writes them anyway.
+- a TFRecord shard with a damaged record (bad length / data CRC, truncation): that record and
+  every record after it in the shard are quarantined with the reason (TFRecord has no resync
+  marker, and a shard that is damaged once is not trusted after the damage); other shards convert.
+
+The mapping is data: joint slices, gripper conventions and units are declared (and commented
+with their provenance) in the YAML files. This module only knows the two containers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import logging
+import re
+import struct
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from converters.registry import Converter, register
+from rhinovla_data.assemble import assemble
+from rhinovla_data.conversion import run_conversion
+from rhinovla_data.episode import SlotEpisode, View
+from rhinovla_data.errors import EpisodeError, RhinoVLAError
+from rhinovla_data.frames import FrameSourceError, Probe
+from rhinovla_data.mapping import RobotMapping, get_robot_mapping
+from rhinovla_data.parallel import convert_sharded
+from rhinovla_data.tfrecord import TFRecordError, load_features_json, masked_crc32c, parse_example, rlds_episode
+from rhinovla_data.writer import WriteSummary
+
+log = logging.getLogger(__name__)
+
+# --dataset NAME -> schemas/robots/oxe_<NAME>.yaml
+DATASETS = (
+    "austin_buds",
+    "berkeley_autolab_ur5",
+    "berkeley_fanuc",
+    "berkeley_rpt",
+    "bridge",
+    "droid",
+    "fmb",
+    "iamlab_cmu_pickup_insert",
+    "jaco_play",
+    "kaist_nonprehensile",
+    "roboset",
+    "stanford_hydra",
+    "toto",
+    "utaustin_mutex",
+    "viola",
+)
+ROBOTS = tuple(f"oxe_{d}" for d in DATASETS)
+TASK_FIELDS = (
+    "language_instruction",
+    "observation/natural_language_instruction",
+    "language_instruction_2",
+    "language_instruction_3",
+)
+BLANK_VIEWS = ("quarantine", "keep")
+_SHARD_RE = re.compile(r"\.tfrecord(-\d+-of-\d+)?$")
+_HEADER = struct.Struct("<QI")
+_FOOTER = struct.Struct("<I")
+
+
+def dataset_mapping(dataset: str, robot: str | None = None) -> RobotMapping:
+    """The mapping of an OXE dataset name (or an explicit mapping YAML). Unknown names list the known ones."""
+    if robot:
+        return get_robot_mapping(robot)
+    if dataset not in DATASETS:
+        raise RhinoVLAError(f"unknown OXE dataset {dataset!r}; known datasets: {', '.join(DATASETS)}")
+    return get_robot_mapping(f"oxe_{dataset}")
+
+
+# -- camera frames ------------------------------------------------------------------------
+
+
+def decode_image(data: bytes, where: str) -> np.ndarray:
+    """JPEG / PNG bytes -> (H, W, 3) uint8 RGB; raises FrameSourceError naming `where`."""
+    buf = np.frombuffer(bytes(data), dtype=np.uint8)
+    img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
+    if img is None:
+        head = bytes(data[:4]).hex() if len(data) else "empty"
+        raise FrameSourceError(f"{where}: image fails to decode ({len(data)} bytes, starts 0x{head}; not a JPEG/PNG)")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+@dataclass(frozen=True)
+class EncodedImages:
+    """A camera stored as one encoded image per step (RLDS Image features): a FrameSource."""
+
+    path: str  # "<shard>#record<N>:<feature>", for messages
+    images: tuple[bytes, ...]
+
+    def _frame(self, i: int) -> np.ndarray:
+        return decode_image(self.images[i], f"{self.path} frame {i}")
+
+    def probe(self) -> Probe:
+        if not self.images:
+            raise FrameSourceError(f"{self.path}: no images")
+        first = self._frame(0)
+        return Probe(len(self.images), first.shape[0], first.shape[1], 3, "uint8")
+
+    def frames(self):
+        shape = None
+        for i in range(len(self.images)):
+            img = self._frame(i)
+            if shape is None:
+                shape = img.shape
+            elif img.shape != shape:
+                raise FrameSourceError(f"{self.path} frame {i}: size {img.shape[:2]} differs from frame 0 {shape[:2]}")
+            yield img
+
+    def is_blank(self) -> bool:
+        """True when the first, middle and last frames are each one flat colour (a placeholder camera)."""
+        n = len(self.images)
+        for i in sorted({0, n // 2, n - 1}):
+            img = self._frame(i)
+            if int(img.max()) != int(img.min()):
+                return False
+        return True
+
+
+# -- RLDS discovery -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RecordRef:
+    """One episode: record `record` of shard `shard`, starting at byte `offset`."""
+
+    shard: str
+    record: int
+    offset: int
+
+    @property
+    def source_id(self) -> str:
+        return f"{Path(self.shard).name}/episode_{self.record:06d}"
+
+
+def _describe(ref: Any) -> str:
+    return ref.source_id
+
+
+@dataclass(frozen=True)
+class RldsSource:
+    features: str | None  # features.json path (None: parse without it)
+    shards: tuple[str, ...]
+
+
+def find_rlds(src: str | Path, split: str | None = None) -> RldsSource:
+    """The features.json and shards of SRC (version dir, dataset dir with one version, or one shard)."""
+    p = Path(src)
+    if p.is_file():
+        feats = p.parent / "features.json"
+        return RldsSource(str(feats) if feats.is_file() else None, (str(p),))
+    if not (p / "features.json").is_file():
+        versions = sorted(c for c in p.iterdir() if c.is_dir() and (c / "features.json").is_file())
+        if len(versions) != 1:
+            what = f"{len(versions)} version directories ({', '.join(v.name for v in versions)})" if versions else "no features.json"
+            raise RhinoVLAError(f"{p}: not a TFDS version directory ({what}); give e.g. .../bridge_dataset/1.0.0 or one shard")
+        p = versions[0]
+    shards = sorted(str(c) for c in p.iterdir() if c.is_file() and _SHARD_RE.search(c.name))
+    if split:
+        shards = [s for s in shards if f"-{split}.tfrecord" in Path(s).name]
+    if not shards:
+        raise RhinoVLAError(f"{p}: no *.tfrecord-* shards{f' of split {split!r}' if split else ''}")
+    return RldsSource(str(p / "features.json"), tuple(shards))
+
+
+def scan_shard(path: str | Path) -> tuple[list[RecordRef], list[EpisodeError]]:
+    """Frame one shard, checking both CRCs of every record.
+
+    Returns (good records, quarantined): the first damaged record and every record after it are
+    quarantined with the damage as reason; when the framing itself is broken (length CRC,
+    truncation) the unreadable rest of the shard is one quarantine entry.
+    """
+    path = str(path)
+    refs: list[RecordRef] = []
+    errors: list[EpisodeError] = []
+    damage: TFRecordError | None = None
+    with open(path, "rb") as f:
+        record = offset = 0
+        while True:
+            header = f.read(_HEADER.size)
+            if not header:
+                break
+            problem = None
+            if len(header) < _HEADER.size:
+                problem = f"truncated file: record header needs {_HEADER.size} bytes, only {len(header)} left"
+            else:
+                length, len_crc = _HEADER.unpack(header)
+                if masked_crc32c(header[:8]) != len_crc:
+                    problem = f"length CRC mismatch (stored 0x{len_crc:08x}, computed over length field {length})"
+            if problem is None:
+                body = f.read(length + _FOOTER.size)
+                if len(body) < length + _FOOTER.size:
+                    problem = f"truncated file: record of {length} data bytes needs {length + 4} bytes after its header, only {len(body)} left"
+            sid = RecordRef(path, record, offset).source_id
+            if problem is not None:  # framing lost: nothing after this point can be located
+                err = TFRecordError(problem, path=path, record=record, offset=offset)
+                if damage is None:
+                    errors.append(EpisodeError(f"{sid}+", [f"{err} (this and any later records of the shard are unreadable)"], file=path))
+                else:
+                    errors.append(EpisodeError(f"{sid}+", [f"after damaged record {damage.record}: {err}"], file=path))
+                break
+            if damage is None:
+                (stored,) = _FOOTER.unpack_from(body, length)
+                actual = masked_crc32c(body[:length])
+                if actual != stored:
+                    damage = TFRecordError(
+                        f"data CRC mismatch: expected 0x{stored:08x} (stored), actual 0x{actual:08x} (computed over {length} data bytes)",
+                        path=path, record=record, offset=offset,
+                    )
+                    errors.append(EpisodeError(sid, [str(damage)], file=path))
+                else:
+                    refs.append(RecordRef(path, record, offset))
+            else:
+                errors.append(
+                    EpisodeError(sid, [f"follows damaged record {damage.record} of this shard ({damage.detail}): the rest of the shard is quarantined"], file=path)
+                )
+            record += 1
+            offset += _HEADER.size + length + _FOOTER.size
+    return refs, errors
+
+
+def discover_rlds(source: RldsSource) -> tuple[list[RecordRef], list[EpisodeError]]:
+    refs: list[RecordRef] = []
+    errors: list[EpisodeError] = []
+    for shard in source.shards:
+        try:
+            r, e = scan_shard(shard)
+        except OSError as err:
+            errors.append(EpisodeError(f"{Path(shard).name}/*", [f"unreadable shard ({err})"], file=shard))
+            continue
+        refs += r
+        errors += e
+    return refs, errors
+
+
+# -- RLDS episodes ------------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=8)
+def _features(path: str | None) -> dict | None:
+    return load_features_json(path) if path else None
+
+
+def _read_record(ref: RecordRef) -> bytes:
+    with open(ref.shard, "rb") as f:
+        f.seek(ref.offset)
+        header = f.read(_HEADER.size)
+        if len(header) < _HEADER.size:
+            raise TFRecordError("truncated file (changed since it was scanned?)", path=ref.shard, record=ref.record, offset=ref.offset)
+        length, len_crc = _HEADER.unpack(header)
+        body = f.read(length + _FOOTER.size)
+    if masked_crc32c(header[:8]) != len_crc or len(body) < length + 4 or masked_crc32c(body[:length]) != _FOOTER.unpack_from(body, length)[0]:
+        raise TFRecordError("CRC mismatch or truncation (the file changed since it was scanned?)", path=ref.shard, record=ref.record, offset=ref.offset)
+    return body[:length]
+
+
+def _numeric(v: Any) -> np.ndarray | None:
+    if isinstance(v, np.ndarray) and v.dtype.kind in "biuf":
+        return v.astype(np.float64) if v.dtype.kind == "b" else v
+    if isinstance(v, np.generic) and np.asarray(v).dtype.kind in "biuf":
+        return np.asarray(v, dtype=np.float64).reshape(1)
+    return None
+
+
+def _first_text(values: Any) -> str:
+    if isinstance(values, str):
+        values = [values]
+    if not isinstance(values, list):
+        return ""
+    for v in values:
+        if isinstance(v, bytes):
+            v = v.decode("utf-8", errors="replace")
+        if isinstance(v, str) and v.strip():
+            return " ".join(v.split())
+    return ""
+
+
+def _views(mapping: RobotMapping, images_of, n: int, where: str, blank_views: str, problems: list[str]) -> list[View]:
+    views = []
+    for spec in mapping.views:
+        images, label = images_of(spec.source)
+        if images is None:
+            problems.append(f"view {spec.key} (camera {spec.camera}): {label}")
+            continue
+        if len(images) != n:
+            problems.append(f"view {spec.key}: {label} has {len(images)} images for {n} steps")
+            continue
+        src = EncodedImages(f"{where}:{label}", tuple(images))
+        if blank_views == "quarantine" and n:
+            try:
+                blank = src.is_blank()
+            except FrameSourceError as err:
+                problems.append(str(err))
+                continue
+            if blank:
+                problems.append(
+                    f"view {spec.key} (camera {spec.camera}): {label} holds blank placeholder frames (one flat colour); "
+                    "the dataset has no such camera in this episode (use --blank-views keep to write them anyway)"
+                )
+                continue
+        views.append(View(spec, src))
+    return views
+
+
+def load_rlds_episode(features: str | None, ref: RecordRef, mapping: RobotMapping, blank_views: str = "quarantine") -> SlotEpisode:
+    """Read one RLDS record into slot space. Raises EpisodeError listing every problem found."""
+    sid = ref.source_id
+    try:
+        ep = rlds_episode(parse_example(_read_record(ref)), _features(features))
+    except TFRecordError as err:
+        raise EpisodeError(sid, [str(err)], file=ref.shard) from err
+    except EpisodeError as err:
+        raise EpisodeError(sid, err.reasons, file=ref.shard) from err
+    steps, meta, n = ep["steps"], ep["episode_metadata"], int(ep["num_steps"])
+    problems: list[str] = []
+    if n == 0:
+        raise EpisodeError(sid, ["episode has 0 steps"], file=ref.shard)
+
+    def get(field: str) -> np.ndarray | None:
+        if field.startswith("steps/"):
+            return _numeric(steps.get(field[len("steps/"):]))
+        if field.startswith("episode_metadata/"):
+            return _numeric(meta.get(field[len("episode_metadata/"):]))
+        return None
+
+    arrays, slot_problems = assemble(mapping, get, n)
+    problems += slot_problems
+    task = ""
+    for key in TASK_FIELDS:
+        task = _first_text(steps.get(key))
+        if task:
+            break
+    if not task:
+        problems.append(f"no task text: {', '.join('steps/' + k for k in TASK_FIELDS)} absent or empty in every step")
+
+    def images_of(source: str):
+        key = source[len("steps/"):] if source.startswith("steps/") else source
+        v = steps.get(key)
+        if v is None:
+            return None, f"no feature {source!r} in the record (has: {', '.join('steps/' + k for k in sorted(steps) if k.startswith('observation/'))})"
+        if not isinstance(v, list) or not all(isinstance(x, (bytes, bytearray)) for x in v):
+            return None, f"feature {source!r} is not encoded images"
+        return v, source
+
+    views = _views(mapping, images_of, n, f"{ref.shard}#record{ref.record}", blank_views, problems)
+    if problems:
+        raise EpisodeError(sid, problems, file=ref.shard)
+    metadata = {"shard": Path(ref.shard).name, "record": ref.record}
+    for k in ("episode_id", "file_path"):
+        if k in meta:
+            v = meta[k]
+            metadata[k] = v.item() if isinstance(v, np.generic) else v
+    return SlotEpisode(source_id=sid, source_file=ref.shard, arrays=arrays, task=task, views=views, metadata=metadata)
+
+
+# -- LeRobot sources ----------------------------------------------------------------------
+
+
+def lerobot_field(field: str) -> str:
+    """`steps/observation/state` -> `observation.state`, `steps/action` -> `action` (LeRobot port naming)."""
+    if field.startswith("steps/observation/"):
+        return "observation." + field[len("steps/observation/"):].replace("/", ".")
+    if field.startswith("steps/"):
+        return field[len("steps/"):].replace("/", ".")
+    return field
+
+
+def lerobot_camera(source: str) -> str:
+    """`steps/observation/image` -> `observation.images.image` (a LeRobot key is kept as is)."""
+    if source.startswith("observation.images."):
+        return source
+    return "observation.images." + source.rsplit("/", 1)[-1]
+
+
+@dataclass(frozen=True)
+class LeRobotRef:
+    index: int
+    source_id: str
+
+
+def load_lerobot_episode(src, mapping: RobotMapping, ref: LeRobotRef, warnings: tuple[str, ...] = ()) -> SlotEpisode:
+    from rhinovla_data.lerobot_source import LeRobotSourceError
+
+    ep = src.episode(ref.index)
+    data_file = src.describe(src.data_file(ep))
+    try:
+        cols = src.episode_columns(ep)
+    except LeRobotSourceError as err:
+        raise EpisodeError(ref.source_id, [str(err)], file=data_file) from err
+    n = int(ep.length)
+    rows = next((int(c.shape[0]) for c in cols.values()), 0)
+    problems: list[str] = []
+    if rows != n or n == 0:
+        raise EpisodeError(ref.source_id, [f"{data_file}: {rows} rows but the episode metadata gives length {n}"], file=data_file)
+
+    def resolve(field: str) -> str:
+        return field if field in cols else lerobot_field(field)
+
+    def get(field: str) -> np.ndarray | None:
+        v = cols.get(resolve(field))
+        return _numeric(v) if v is not None else None
+
+    def names(field: str, subfield: str | None) -> list[str] | None:
+        return src.column_names(resolve(field))
+
+    arrays, slot_problems = assemble(mapping, get, n, names=names)
+    if slot_problems:
+        have = ", ".join(k for k in src.features if src.features[k].get("dtype") not in ("video", "image"))
+        slot_problems.append(f"(LeRobot source {src.info_path}: steps/observation/<k> is read as observation.<k>; features: {have})")
+    problems += slot_problems
+    task = ""
+    ti = cols.get("task_index")
+    if ti is not None and ti.size:
+        task = " ".join(str(src.tasks.get(int(ti.reshape(-1)[0]), "")).split())
+    if not task:
+        task = _first_text(list(ep.tasks))
+    if not task:
+        problems.append(f"{src.info_path}: episode {ep.index} has no task text")
+    views = []
+    for spec in mapping.views:
+        key = lerobot_camera(spec.source)
+        if key not in src.video_keys:
+            problems.append(f"view {spec.key} (camera {spec.camera}): no video feature {key!r} (has: {', '.join(src.video_keys) or 'none'})")
+            continue
+        views.append(View(spec, src.video(ep, key)))
+    if problems:
+        raise EpisodeError(ref.source_id, problems, file=data_file)
+    return SlotEpisode(
+        source_id=ref.source_id,
+        source_file=data_file,
+        arrays=arrays,
+        task=task,
+        views=views,
+        metadata={"episode_index": ep.index, "codebase_version": src.version, "robot_type": src.robot_type},
+        warnings=list(warnings),
+    )
+
+
+def is_lerobot(src: str | Path) -> bool:
+    p = Path(src)
+    if p.is_file():
+        return p.name.lower().endswith((".tar.gz", ".tgz", ".tar"))
+    return (p / "meta" / "info.json").is_file()
+
+
+# -- conversion ---------------------------------------------------------------------------
+
+
+def _select(refs: list, episodes: list[int] | None, max_episodes: int | None) -> list:
+    if episodes:
+        wanted = set(episodes)
+        refs = [r for i, r in enumerate(refs) if i in wanted]
+    if max_episodes is not None:
+        refs = refs[:max_episodes]
+    return refs
+
+
+def convert(
+    src: str | Path,
+    out_dir: str | Path,
+    dataset: str,
+    *,
+    robot: str | None = None,
+    split: str | None = None,
+    episodes: list[int] | None = None,
+    max_episodes: int | None = None,
+    blank_views: str = "quarantine",
+    overwrite: bool = False,
+    progress: bool = True,
+    workers: int = 1,
+    executor: str = "local",
+    resume: bool = False,
+    shard_size: int | None = None,
+    reencode: bool = False,
+) -> WriteSummary:
+    """Convert an OXE dataset (RLDS shards or a LeRobot port) into one LeRobot v3.0 dataset.
+
+    `dataset` names the mapping `oxe_<dataset>` (or pass `robot`, a mapping YAML path). A schema
+    error or an unknown dataset raises before anything is written. `episodes` keeps those
+    positions in source order (shards in name order, records in file order); `max_episodes`
+    the first N. Damaged records and bad episodes are quarantined (summary + meta/quarantine.json).
+    RLDS sources run sharded (rhinovla_data.parallel: `workers`, `executor`, `resume`).
+    """
+    if blank_views not in BLANK_VIEWS:
+        raise RhinoVLAError(f"blank_views must be one of {', '.join(BLANK_VIEWS)}, got {blank_views!r}")
+    mapping = dataset_mapping(dataset, robot)
+    if not Path(src).exists():
+        raise RhinoVLAError(f"{src}: does not exist")
+    if is_lerobot(src):
+        if workers not in (None, 1) or executor not in (None, "local") or resume or shard_size is not None:
+            raise RhinoVLAError("a LeRobot source converts in one process; --workers/--executor/--resume/--shard-size apply to RLDS shards")
+        return _convert_lerobot(src, out_dir, mapping, episodes, max_episodes, overwrite, progress)
+    source = find_rlds(src, split)
+    if source.features is None:
+        log.warning("%s: no features.json next to the shard; shapes and dtypes are inferred", source.shards[0])
+    refs, errors = discover_rlds(source)
+    refs = _select(refs, episodes, max_episodes)
+    return convert_sharded(
+        refs,
+        functools.partial(_load_rlds, source.features, blank_views),
+        mapping,
+        out_dir,
+        workers=workers,
+        executor=executor,
+        resume=resume,
+        overwrite=overwrite,
+        shard_size=shard_size,
+        progress=progress,
+        describe=_describe,
+        pre_quarantined=errors,
+        reencode=reencode,
+    )
+
+
+def _load_rlds(features: str | None, blank_views: str, ref: RecordRef, mapping: RobotMapping) -> SlotEpisode:
+    return load_rlds_episode(features, ref, mapping, blank_views)
+
+
+def _convert_lerobot(src, out_dir, mapping: RobotMapping, episodes, max_episodes, overwrite: bool, progress: bool) -> WriteSummary:
+    from rhinovla_data.lerobot_source import LeRobotSource, LeRobotSourceError
+
+    try:
+        source = LeRobotSource(src)
+    except LeRobotSourceError as err:
+        raise RhinoVLAError(str(err)) from err
+    with source:
+        warnings: tuple[str, ...] = ()
+        run_mapping = mapping
+        fps = source.fps
+        if abs(fps - round(fps)) > 1e-6 or round(fps) <= 0:
+            raise RhinoVLAError(f"{source.info_path}: fps {fps:g} is not a positive integer")
+        if round(fps) != mapping.fps:
+            warnings = (f"{source.info_path}: fps {fps:g} used; the mapping {Path(mapping.path).name} declares {mapping.fps}",)
+            run_mapping = dataclasses.replace(mapping, fps=int(round(fps)))
+        refs = [LeRobotRef(e.index, f"{source.name}/episode_{e.index:06d}") for e in source.episodes]
+        refs = _select(refs, episodes, max_episodes)
+        return run_conversion(
+            refs,
+            lambda ref: load_lerobot_episode(source, run_mapping, ref, warnings),
+            run_mapping,
+            out_dir,
+            overwrite=overwrite,
+            progress=progress,
+            describe=_describe,
+        )
+
+
+# -- command line -------------------------------------------------------------------------
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("src", nargs="?", metavar="SRC", help="TFDS version dir (features.json + *.tfrecord-* shards), one shard, or a LeRobot dataset dir / archive")
+    p.add_argument("--dataset", metavar="NAME", help=f"OXE dataset (mapping schemas/robots/oxe_NAME.yaml): {', '.join(DATASETS)}")
+    p.add_argument("--robot", metavar="FILE.yaml", help="use this mapping YAML instead of the dataset's shipped one")
+    p.add_argument("--split", metavar="NAME", help="only the shards of this TFDS split (e.g. train); default: all shards")
+    p.add_argument("--episodes", nargs="+", type=int, metavar="N", help="only these episode positions (source order, 0-based)")
+    p.add_argument("--max-episodes", type=int, metavar="N", help="only the first N episodes")
+    p.add_argument("--blank-views", choices=BLANK_VIEWS, default="quarantine", help="episodes whose mapped camera holds only flat placeholder frames: quarantine (default) or keep")
+    p.add_argument("--demo", action="store_true", help="generate fixture RLDS shards for --dataset (default bridge) and convert them")
+
+
+def _run(args: argparse.Namespace) -> int:
+    from converters import oxe_fixtures
+    from converters.cli import finish_conversion
+
+    dataset = args.dataset or ("bridge" if args.demo else None)
+    if not dataset and not args.robot:
+        raise RhinoVLAError(f"give --dataset NAME (known: {', '.join(DATASETS)})")
+    dataset_mapping(dataset or "", args.robot)  # unknown dataset / schema error: before anything is written
+    with tempfile.TemporaryDirectory(prefix="rhinovla-oxe-demo-") as tmp:
+        if args.demo:
+            if args.src:
+                raise RhinoVLAError("--demo generates its own shards; do not pass SRC with it")
+            if dataset not in oxe_fixtures.LAYOUTS:
+                raise RhinoVLAError(f"--demo has no fixture layout for {dataset!r}; has: {', '.join(sorted(oxe_fixtures.LAYOUTS))}")
+            src = oxe_fixtures.write_rlds(Path(tmp) / dataset, dataset, oxe_fixtures.demo_episodes(dataset))
+            print(f"demo: generated RLDS shards for {dataset} at {src}")
+        elif not args.src:
+            raise RhinoVLAError("give SRC (a TFDS version directory, a shard or a LeRobot dataset) or --demo")
+        else:
+            src = Path(args.src)
+        summary = convert(
+            src,
+            args.out,
+            dataset or "",
+            robot=args.robot,
+            split=args.split,
+            episodes=args.episodes,
+            max_episodes=args.max_episodes,
+            blank_views=args.blank_views,
+            overwrite=args.overwrite,
+            progress=not args.quiet,
+            workers=args.workers,
+            executor=args.executor,
+            resume=args.resume,
+            shard_size=args.shard_size,
+            reencode=args.reencode,
+        )
+    return finish_conversion(summary, args)
+
+
+register(
+    Converter(
+        name="oxe",
+        help="Open X-Embodiment joint-space subsets: RLDS TFRecord shards (no TensorFlow) or their LeRobot ports",
+        robots=ROBOTS,
+        add_arguments=_add_arguments,
+        run=_run,
+    )
+)
