@@ -1,0 +1,102 @@
+"""Registry of the built-in demo datasets (`demo: <name>` entries of a mixture file).
+
+Each demo is a small raw tree made by a fixture generator and converted by the real
+converter, so a fresh checkout can run `rhinovla-mix configs/mix.yaml` with no data at all:
+
+    build_demo("agibot_g1", Path("data/demo/agibot_g1"))
+
+This lives in `converters/` (not `rhinovla_data/`) because it imports the converters; the
+mixture loader receives `build_demo` as an injected `builder` callable from the CLI layer.
+Sizes are kept small (64x80 frames, <= 6 episodes x 40 frames) so all three build in seconds.
+"""
+
+from __future__ import annotations
+
+import functools
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from converters import agibot, agibot_fixtures
+from converters.agibot_fixtures import RawEpisode, small_episode
+from rhinovla_data.conversion import run_conversion
+from rhinovla_data.errors import RhinoVLAError
+from rhinovla_data.mapping import get_robot_mapping
+from rhinovla_data.media import quiet_media_logs
+from rhinovla_data.writer import WriteSummary
+
+DEMO_SIZE = {"height": 64, "width": 80}
+
+
+@dataclass(frozen=True)
+class Demo:
+    name: str
+    robot: str
+    description: str
+    episodes: Callable[[], list[RawEpisode]]
+
+
+def _g1_episodes() -> list[RawEpisode]:
+    base = dict(n_frames=40, **DEMO_SIZE)
+    return [
+        small_episode(700001, **base),
+        small_episode(700002, sparse_actions=True, **base),
+        small_episode(700003, effector="gripper_split", **base),
+        small_episode(700004, task_id=351, task_name="Fold the towel", init_scene_text="A towel lies on the table.", **base),
+        small_episode(700005, empty_datasets=("action/head/position", "action/head/index"), **base),
+        small_episode(700006, **{**base, "n_frames": 36}),
+    ]
+
+
+def _dexhand_episodes() -> list[RawEpisode]:
+    base = dict(n_frames=40, effector="dexhand", **DEMO_SIZE)
+    return [
+        small_episode(710001, **base),
+        small_episode(710002, sparse_actions=True, **base),
+        small_episode(710003, task_id=351, task_name="Fold the towel", init_scene_text="A towel lies on the table.", **base),
+        small_episode(710004, **{**base, "n_frames": 32}),
+    ]
+
+
+def _g1_small_episodes() -> list[RawEpisode]:
+    base = dict(n_frames=20, **DEMO_SIZE)
+    return [small_episode(720001, **base), small_episode(720002, task_id=351, task_name="Fold the towel", **base)]
+
+
+DEMOS: dict[str, Demo] = {
+    d.name: d
+    for d in (
+        Demo("agibot_g1", "agibot_g1", "AgiBot G1 grippers: 6 episodes x <= 40 frames, with the known raw quirks", _g1_episodes),
+        Demo("agibot_g1_dexhand", "agibot_g1_dexhand", "AgiBot G1 dexterous hands: 4 episodes x <= 40 frames", _dexhand_episodes),
+        Demo("agibot_g1_small", "agibot_g1", "AgiBot G1 grippers, small: 2 episodes x 20 frames", _g1_small_episodes),
+    )
+}
+
+
+def convert_in_process(raw_root: str | Path, out_dir: str | Path, robot: str) -> WriteSummary:
+    """Convert an AgiBot raw tree in this process with the converter's own discover/load_episode.
+
+    The same writer as `converters.agibot.convert`, without its worker pool and merge step:
+    for a handful of small episodes that overhead dominates.
+    """
+    mapping = get_robot_mapping(robot)
+    refs, errors = agibot.discover(raw_root)
+    return run_conversion(
+        refs, functools.partial(agibot.load_episode, raw_root, mapping=mapping), mapping, out_dir,
+        progress=False, describe=lambda ref: ref.source_id, pre_quarantined=errors,
+    )
+
+
+def build_demo(name: str, out_dir: str | Path) -> WriteSummary:
+    """Generate the raw tree of demo `name` in a temp dir and convert it into `out_dir`."""
+    demo = DEMOS.get(name)
+    if demo is None:
+        raise RhinoVLAError(f"unknown demo dataset {name!r}; known demos: {', '.join(DEMOS)}")
+    quiet_media_logs()  # the raw generator encodes mp4s too
+    with tempfile.TemporaryDirectory(prefix=f"rhinovla-demo-{name}-") as tmp:
+        raw = agibot_fixtures.write_raw_tree(Path(tmp) / "raw", demo.episodes())
+        summary = convert_in_process(raw, out_dir, demo.robot)
+    if not summary.episodes:
+        raise RhinoVLAError(f"demo {name!r}: no episode converted into {out_dir}")
+    return summary
