@@ -1,0 +1,153 @@
+"""Checkpoints: safetensors for every tensor, JSON for the rest; written whole or not at all.
+
+    RUN_DIR/checkpoints/step_000050/
+        model.safetensors      weights (the frozen Qwen3-VL base is left out when it came from --vlm-path)
+        optimizer.safetensors  AdamW exp_avg / exp_avg_sq / step per parameter name
+        trainer_state.json     step, sampler state, mode (pre / post-train instance), mixture summary
+        config.json            ModelConfig.to_dict() + instance_ids + vlm_path
+        norm_stats.json        normalization mode, per-instance stats and action/state masks, views, horizon
+    RUN_DIR/checkpoints/LATEST  name of the newest complete checkpoint
+
+A checkpoint is written into a hidden sibling and renamed into place, so a killed run never
+leaves a half checkpoint. Loading reads only safetensors and JSON (no pickle); a damaged file
+raises CheckpointError naming it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from rhinovla_model.config import ConfigError, ModelConfig
+from rhinovla_model.errors import CheckpointError
+
+FORMAT = "rhinovla-checkpoint/1"
+FILES = ("model.safetensors", "optimizer.safetensors", "trainer_state.json", "config.json", "norm_stats.json")
+
+
+def _save_tensors(tensors: dict[str, torch.Tensor], path: Path, meta: dict[str, str]) -> None:
+    from safetensors.torch import save_file
+
+    save_file({k: v.detach().to("cpu").contiguous().clone() for k, v in tensors.items()}, str(path), metadata=meta)
+
+
+def load_tensors(path: Path) -> dict[str, torch.Tensor]:
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    if not path.is_file():
+        raise CheckpointError(f"{path}: missing (rule: a checkpoint holds {', '.join(FILES)})")
+    try:
+        return load_file(str(path))
+    except (SafetensorError, OSError, ValueError, RuntimeError) as err:
+        raise CheckpointError(f"{path}: not a readable safetensors file ({err}); the checkpoint is damaged, use an earlier one") from err
+
+
+def _json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        raise CheckpointError(f"{path}: missing (rule: a checkpoint holds {', '.join(FILES)})") from err
+    except ValueError as err:
+        raise CheckpointError(f"{path}: not valid JSON ({err}); the checkpoint is damaged") from err
+
+
+def model_tensors(model, vlm_from_path: bool) -> dict[str, torch.Tensor]:
+    sd = model.state_dict()
+    if vlm_from_path:  # the frozen base comes from --vlm-path; keep its LoRA only
+        sd = {k: v for k, v in sd.items() if not k.startswith("backbone.") or "lora_" in k}
+    return sd
+
+
+def optimizer_tensors(opt: torch.optim.Optimizer, names: list[str]) -> dict[str, torch.Tensor]:
+    params = [p for g in opt.param_groups for p in g["params"]]
+    assert len(params) == len(names), f"{len(params)} optimizer params vs {len(names)} names"
+    out = {}
+    for name, p in zip(names, params, strict=True):
+        for k, v in opt.state.get(p, {}).items():
+            out[f"{name}::{k}"] = v if torch.is_tensor(v) else torch.tensor(v)
+    return out
+
+
+def load_optimizer(opt: torch.optim.Optimizer, names: list[str], tensors: dict[str, torch.Tensor], where: Path) -> None:
+    params = [p for g in opt.param_groups for p in g["params"]]
+    saved = {k.split("::")[0] for k in tensors}
+    if saved - set(names):
+        raise CheckpointError(f"{where}: optimizer state for parameters this run does not train: {sorted(saved - set(names))[:5]}")
+    for name, p in zip(names, params, strict=True):
+        st = {k.split("::")[1]: v for k, v in tensors.items() if k.split("::")[0] == name}
+        if st:
+            opt.state[p] = {k: v.to(p.device) if k != "step" else v for k, v in st.items()}
+
+
+def save_checkpoint(run_dir: Path, step: int, *, model, optimizer, opt_names, trainer_state, config, norm_stats, vlm_from_path) -> Path:
+    ckdir = Path(run_dir) / "checkpoints"
+    ckdir.mkdir(parents=True, exist_ok=True)
+    name = f"step_{step:06d}"
+    final, tmp = ckdir / name, ckdir / f".{name}.tmp-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    meta = {"format": FORMAT, "preset": config["model"]["preset"], "step": str(step)}
+    _save_tensors(model_tensors(model, vlm_from_path), tmp / "model.safetensors", meta)
+    _save_tensors(optimizer_tensors(optimizer, opt_names), tmp / "optimizer.safetensors", meta)
+    for fname, obj in (("trainer_state.json", trainer_state), ("config.json", config), ("norm_stats.json", norm_stats)):
+        (tmp / fname).write_text(json.dumps(obj, indent=1), encoding="utf-8")
+    if final.exists():
+        shutil.rmtree(final)
+    tmp.rename(final)
+    latest = ckdir / "LATEST"
+    latest.with_suffix(".tmp").write_text(name, encoding="utf-8")
+    latest.with_suffix(".tmp").replace(latest)
+    return final
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A run dir (its LATEST checkpoint) or a checkpoint dir -> the checkpoint dir."""
+    p = Path(path)
+    if (p / "config.json").is_file() and (p / "model.safetensors").exists():
+        return p
+    latest = p / "checkpoints" / "LATEST"
+    if latest.is_file():
+        c = p / "checkpoints" / latest.read_text(encoding="utf-8").strip()
+        if c.is_dir():
+            return c
+    raise CheckpointError(f"{p}: no checkpoint (expected a checkpoint dir with config.json, or a run dir with checkpoints/LATEST)")
+
+
+def read_config(ckpt: Path, expect_preset: str | None = None) -> tuple[ModelConfig, dict[str, Any]]:
+    doc = _json(ckpt / "config.json")
+    if doc.get("format") != FORMAT:
+        raise CheckpointError(f"{ckpt / 'config.json'}: format {doc.get('format')!r}, expected {FORMAT!r}")
+    try:
+        cfg = ModelConfig.from_dict(doc["model"])
+    except (ConfigError, KeyError, TypeError) as err:
+        raise CheckpointError(f"{ckpt / 'config.json'}: bad model config ({err})") from err
+    if expect_preset is not None and cfg.preset != expect_preset:
+        raise CheckpointError(
+            f"{ckpt}: checkpoint is preset {cfg.preset!r}, this run is preset {expect_preset!r} "
+            "(rule: a checkpoint resumes / loads only into the preset that wrote it)"
+        )
+    return cfg, doc
+
+
+def read_json(ckpt: Path, name: str) -> Any:
+    return _json(Path(ckpt) / name)
+
+
+def load_model_weights(model, ckpt: Path, vlm_from_path: bool) -> None:
+    tensors = load_tensors(ckpt / "model.safetensors")
+    want = model_tensors(model, vlm_from_path)
+    missing, unexpected = sorted(set(want) - set(tensors)), sorted(set(tensors) - set(want))
+    bad_shape = [k for k in set(want) & set(tensors) if tuple(want[k].shape) != tuple(tensors[k].shape)]
+    if missing or unexpected or bad_shape:
+        raise CheckpointError(
+            f"{ckpt / 'model.safetensors'}: does not fit this model: missing {missing[:4]}, unexpected {unexpected[:4]}, "
+            f"shape mismatch {[(k, tuple(tensors[k].shape), tuple(want[k].shape)) for k in bad_shape[:3]]}"
+        )
+    model.load_state_dict(tensors, strict=False)

@@ -1,0 +1,106 @@
+"""Inference: a trained checkpoint as a policy that maps one observation to an action chunk.
+
+    policy = RhinoVLAPolicy.from_checkpoint("out/runs/tiny-...")      # run dir or checkpoint dir
+    actions, action_mask = policy.predict({
+        "instance_id": 0,
+        "task": "pick up the cup",
+        "state": state,                    # (72,) float32 in slot units (rad, m, closed ratio, ...)
+        "images": {"observation.images.head_rgb": rgb},   # (H, W, 3) uint8 or (3, H, W); any size
+        # optional: "state_mask": (72,) bool (default: the robot's slots seen in training)
+    })
+    actions       (H, 72) float32 in slot units; masked slots exactly 0
+    action_mask   (72,) bool: the robot's action slots (from its training statistics), reserved off
+
+The prompt is the View Registry prompt over the present views in the checkpoint's view order;
+actions are sampled with `num_steps` Euler steps (default: the config's, 10) and unnormalized
+with rhinovla_data.normalize.Normalizer and the robot's statistics stored in the checkpoint.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from rhinovla_data.loader import resize
+from rhinovla_data.normalize import Normalizer
+from rhinovla_data.schema import view_registry
+from rhinovla_model import checkpoint as ck
+from rhinovla_model.errors import ModelError
+from rhinovla_model.loss import sample_actions
+from rhinovla_model.model import RhinoVLA, reserved_mask
+
+
+class RhinoVLAPolicy:
+    def __init__(self, model: RhinoVLA, norm_stats: dict[str, Any], num_steps: int | None = None, seed: int = 0):
+        self.model = model.eval()
+        self.norm = norm_stats
+        self.num_steps = num_steps or model.cfg.loss.num_steps
+        self.generator = torch.Generator().manual_seed(seed)
+        self._normalizers: dict[int, Normalizer] = {}
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, *, preset: str | None = None, vlm_path: str | None = None,
+                        num_steps: int | None = None, seed: int = 0) -> RhinoVLAPolicy:
+        """`preset`, when given, must match the checkpoint's (CheckpointError otherwise)."""
+        ckpt = ck.resolve_checkpoint(path)
+        cfg, doc = ck.read_config(ckpt, expect_preset=preset)
+        vlm = vlm_path or doc.get("vlm_path")
+        model = RhinoVLA(cfg, tuple(doc["instance_ids"]), vlm)
+        ck.load_model_weights(model, ckpt, vlm_from_path=vlm is not None)
+        return cls(model, ck.read_json(ckpt, "norm_stats.json"), num_steps, seed)
+
+    def _instance(self, iid: int) -> tuple[dict[str, Any], Normalizer]:
+        inst = self.norm["instances"].get(str(iid))
+        if inst is None:
+            raise ModelError(f"instance_id {iid}: no statistics in this checkpoint (trained instances: {sorted(self.norm['instances'])})")
+        if iid not in self._normalizers:
+            self._normalizers[iid] = Normalizer.from_stats(inst["stats"], self.norm["normalization"], where=f"norm_stats.{iid}")
+        return inst, self._normalizers[iid]
+
+    def observation_batch(self, obs: dict[str, Any]) -> tuple[dict[str, Any], Normalizer, torch.Tensor]:
+        iid = int(obs["instance_id"])
+        inst, normalizer = self._instance(iid)
+        res = reserved_mask().numpy()
+        sm = np.asarray(obs.get("state_mask", inst["state_mask"]), dtype=bool) & ~res
+        am = np.asarray(inst["action_mask"], dtype=bool) & ~res
+        state = np.asarray(obs["state"], dtype=np.float32)
+        if state.shape != (72,):
+            raise ModelError(f"observation state has shape {state.shape}, expected (72,) in slot units")
+        reg, s = view_registry(), int(self.norm["image_size"])
+        images, tags = {}, []
+        given = obs.get("images", {})
+        unknown = set(given) - set(self.norm["views"])
+        if unknown:
+            raise ModelError(f"observation views {sorted(unknown)} are not views of this checkpoint ({self.norm['views']})")
+        for key in self.norm["views"]:
+            if key not in given:
+                continue
+            img = np.asarray(given[key])
+            if img.ndim == 3 and img.shape[0] in (1, 3) and img.shape[-1] not in (1, 3):
+                img = img.transpose(1, 2, 0)  # (C, H, W) -> (H, W, C)
+            role, modality = reg.parse_feature_key(key)
+            depth = modality == "depth"
+            img = resize(img.astype(np.float32) if depth else img.astype(np.uint8), s, depth=depth)
+            images[key] = torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))[None]  # (1, C, S, S)
+            tags.append((role, modality))
+        state_n = normalizer.normalize("state", state, sm).astype(np.float32)
+        batch = {
+            "state": torch.from_numpy(state_n)[None],
+            "state_mask": torch.from_numpy(sm)[None],
+            "action_mask": torch.from_numpy(am)[None],
+            "images": images,
+            "view_tags": [tags],
+            "prompt": [reg.render_prompt(str(obs.get("task", "")), tags)],
+            "instance_id": torch.tensor([iid]),
+        }
+        return batch, normalizer, torch.from_numpy(am)
+
+    @torch.no_grad()
+    def predict(self, observation: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        batch, normalizer, am = self.observation_batch(observation)
+        x = sample_actions(self.model, batch, self.num_steps, generator=self.generator)[0].cpu()  # (H, 72) normalized
+        actions = normalizer.unnormalize("action", x.numpy(), np.broadcast_to(am.numpy(), x.shape))  # (H, 72) slot units
+        return actions.astype(np.float32), am.numpy().copy()

@@ -1,0 +1,398 @@
+"""`rhinovla-train`: pre-train / post-train RhinoVLA on a mixture, with exact resume.
+
+Examples:
+    uv run rhinovla-train --mix configs/mix.yaml --preset tiny --max-steps 50            # CPU demo
+    uv run rhinovla-train --mix configs/mix.yaml --preset tiny --max-steps 100 --out out/runs/t --resume
+    uv run rhinovla-train --mix configs/mix.yaml --preset full --vlm-path /models/Qwen3-VL-2B-Instruct --out out/runs/f
+    uv run rhinovla-train --mix g1_only.yaml --preset tiny --post-train --instance 0 --from out/runs/t --out out/runs/t_g1
+
+Pre-training trains the VLM LoRA, the shared Action Expert and the routed instance LoRAs (the
+Qwen3-VL base is frozen). Post-training (`--post-train --instance ID --from RUN`) trains only the
+adapter of that instance; every dataset of the mixture must be that robot.
+
+Determinism: the batch of step s is a pure function of (mixture seed, s) (the mixture sampler's
+global draw sequence), and the flow noise / time of step s come from a generator seeded with
+(seed, s, rank); with the weights and AdamW state saved in safetensors, `--resume` continues
+exactly where the run stopped: k steps + resume + (N - k) steps == N straight steps.
+Outputs: RUN_DIR/metrics.jsonl (one line per step: step, loss, fm, fm_base, residual, lr,
+per_instance), RUN_DIR/val.jsonl (validation: masked FM loss with fixed noise, and MAE per slot
+group of the sampled chunk over the active slots, in normalized units), RUN_DIR/checkpoints/.
+An existing RUN_DIR is never overwritten without --resume. Exit status 0 on success, 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+import time
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Sampler
+
+from rhinovla_data.errors import RhinoVLAError
+from rhinovla_data.loader import MixtureDataset, collate
+from rhinovla_data.mixture import Mixture, load_mixture
+from rhinovla_data.sampler import MixtureSampler
+from rhinovla_data.schema import load_yaml, schema_dir, slot_space
+from rhinovla_model import checkpoint as ck
+from rhinovla_model.config import PRESETS, ModelConfig, get_preset
+from rhinovla_model.errors import ModelError
+from rhinovla_model.loss import sample_actions, sample_time
+from rhinovla_model.model import RhinoVLA
+
+log = logging.getLogger(__name__)
+
+
+class TrainError(ModelError):
+    """Bad training invocation; nothing was written."""
+
+
+@dataclass
+class TrainOptions:
+    mix: str
+    preset: str = "tiny"
+    max_steps: int = 1000
+    out: str | None = None
+    resume: bool = False
+    post_train: bool = False
+    instance: int | None = None
+    from_ckpt: str | None = None
+    vlm_path: str | None = None
+    data_dir: str | None = None
+    batch_size: int | None = None
+    num_workers: int | None = None
+    lr: float | None = None
+    seed: int = 0
+    save_every: int | None = None
+    val_every: int | None = None
+    progress: bool = True
+
+
+# -- data --------------------------------------------------------------------------------------
+
+
+def open_mixture(path: str, data_dir: str | None) -> Mixture:
+    try:  # the CLI layer injects the demo builder (rhinovla_data never imports converters)
+        from converters.demos import build_demo
+    except ImportError:  # an install without converters: demo datasets must exist already
+        build_demo = None
+    return load_mixture(path, builder=build_demo, data_dir=data_dir)
+
+
+def registered_instance_ids() -> set[int]:
+    """instance_id of every robot YAML in schemas/robots/ (each gets an adapter slot at pre-training)."""
+    out = set()
+    for f in sorted((schema_dir() / "robots").glob("*.yaml")):
+        doc = load_yaml(f)
+        if isinstance(doc, dict) and isinstance(doc.get("instance_id"), int):
+            out.add(doc["instance_id"])
+    return out
+
+
+def norm_payload(mix: Mixture) -> dict[str, Any]:
+    """What inference needs to turn model outputs into robot units, per instance."""
+    inst = {}
+    for d in mix.datasets:
+        st = d.norm_stats
+        inst[str(d.instance_id)] = {
+            "robot": d.robot,
+            "stats": st,
+            "action_mask": [int(c) > 0 for c in st["action"]["count"]],
+            "state_mask": [int(c) > 0 for c in st["state"]["count"]],
+        }
+    return {"normalization": mix.normalization, "views": list(mix.views), "image_size": mix.image_size,
+            "horizon": mix.horizon, "slot_schema_version": slot_space().version, "instances": inst}
+
+
+class StepBatches(Sampler[list[int]]):
+    """Batches of steps [start, stop): the batch of step s is this rank's draws [s*B, (s+1)*B)."""
+
+    def __init__(self, sampler: MixtureSampler, batch_size: int, start: int, stop: int):
+        self.s, self.bs, self.start, self.stop = sampler, batch_size, start, stop
+        self.per_epoch = len(sampler)
+
+    def indices(self, step: int) -> list[int]:
+        q = np.arange(step * self.bs, (step + 1) * self.bs)
+        e, k = np.divmod(q, self.per_epoch)
+        g = e * self.s.num_samples + self.s.rank + k * self.s.world_size
+        return [int(self.s.global_draws(int(x), int(x) + 1)[0]) for x in g]
+
+    def __len__(self) -> int:
+        return max(0, self.stop - self.start)
+
+    def __iter__(self):
+        for step in range(self.start, self.stop):
+            yield self.indices(step)
+
+
+def lr_at(step: int, base: float, warmup: int, total: int) -> float:
+    """Linear warmup then cosine decay to 10 % of base."""
+    if step < warmup:
+        return base * (step + 1) / warmup
+    frac = min(1.0, (step - warmup) / max(1, total - warmup))
+    return base * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * frac)))
+
+
+def step_generator(seed: int, step: int, rank: int) -> torch.Generator:
+    return torch.Generator().manual_seed((seed * 1_000_003 + step) * 1009 + rank)
+
+
+# -- validation --------------------------------------------------------------------------------
+
+
+@torch.no_grad()
+def validate(model: RhinoVLA, ds: MixtureDataset, mix: Mixture, cfg: ModelConfig, batches: int, bs: int, seed: int) -> dict[str, Any]:
+    """Masked FM loss (fixed noise / t) and MAE per slot group over active slots of the sampled chunk.
+
+    The validation draws are a fixed sample of the same mixture (sampler seed + 7919): the data
+    contract has no held-out split yet, so this measures fit, not generalisation.
+    """
+    was = model.training
+    model.eval()
+    vs = MixtureSampler(mix.sizes, mix.alpha, [d.weight for d in mix.datasets], seed=mix.seed + 7919)
+    space = slot_space()
+    num, den = 0.0, 0.0
+    err = {g: [0.0, 0] for g in space.groups if g != space.reserved_group}
+    group_of = np.array([s.group for s in space.slots])
+    for i in range(batches):
+        idx = vs.global_draws(i * bs, (i + 1) * bs).tolist()
+        batch = collate([ds[j] for j in idx])
+        g = torch.Generator().manual_seed(seed * 31 + i)
+        out = model(batch, torch.randn(batch["actions"].shape, generator=g), sample_time(len(idx), cfg.loss, g))
+        num += float((out.per_sample * out.weight_sum).sum())
+        den += float(out.weight_sum.sum())
+        pred = sample_actions(model, batch, cfg.loss.num_steps, generator=g).cpu()  # (B, H, 72)
+        m = batch["loss_mask"].bool() & (batch["loss_weight"] > 0)
+        diff = (pred - batch["actions"]).abs()
+        for grp in err:
+            sel = m[..., torch.from_numpy(group_of == grp)]
+            if sel.any():
+                err[grp][0] += float(diff[..., torch.from_numpy(group_of == grp)][sel].sum())
+                err[grp][1] += int(sel.sum())
+    model.train(was)
+    return {"val_loss": num / max(den, 1e-12), "val_mae": {g: s / n for g, (s, n) in err.items() if n}}
+
+
+# -- the run -----------------------------------------------------------------------------------
+
+
+def _append(path: Path, rec: dict[str, Any]) -> None:
+    with path.open("a", encoding="utf-8") as f:
+        f.write(json.dumps(rec) + "\n")
+
+
+def _truncate_jsonl(path: Path, last_step: int) -> None:
+    if path.is_file():
+        keep = [ln for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip() and json.loads(ln)["step"] <= last_step]
+        path.write_text("".join(k + "\n" for k in keep), encoding="utf-8")
+
+
+def _plan(o: TrainOptions) -> tuple[Path, Path | None]:
+    """Check the invocation before anything is written: (run dir, checkpoint to resume or None)."""
+    if o.preset not in PRESETS:
+        raise TrainError(f"--preset {o.preset!r}: unknown (known: {', '.join(PRESETS)})")
+    if o.post_train and (o.instance is None or (o.from_ckpt is None and not o.resume)):
+        raise TrainError("--post-train needs --instance ID and --from RUN_DIR (the pre-trained run), or --resume of a post-train run")
+    if not o.resume and not o.post_train and o.vlm_path is None and get_preset(o.preset).tokenizer != "bytes":
+        raise TrainError(f"--preset {o.preset} needs --vlm-path DIR: a local Qwen3-VL checkpoint (weights + tokenizer); nothing is downloaded")
+    if o.max_steps < 1:
+        raise TrainError(f"--max-steps must be >= 1, got {o.max_steps}")
+    out = Path(o.out) if o.out else Path("out/runs") / f"{o.preset}-{datetime.now(UTC):%Y%m%d-%H%M%S}"
+    if o.resume:
+        if not out.exists():
+            raise TrainError(f"--resume: {out} does not exist (nothing to resume)")
+        return out, ck.resolve_checkpoint(out)
+    if out.exists() and any(out.iterdir()):
+        raise TrainError(f"{out} exists and is not empty; pass --resume to continue that run or choose another --out (nothing was overwritten)")
+    return out, None
+
+
+def run(o: TrainOptions) -> dict[str, Any]:
+    """Train; returns a summary. Raises RhinoVLAError subclasses on bad input (before writing)."""
+    out, resume_ckpt = _plan(o)
+    mix = open_mixture(o.mix, o.data_dir)
+    mix_ids = sorted({d.instance_id for d in mix.datasets})
+    state: dict[str, Any] = {}
+    if resume_ckpt is not None:
+        cfg, doc = ck.read_config(resume_ckpt, expect_preset=o.preset)
+        instance_ids = tuple(doc["instance_ids"])
+        state = ck.read_json(resume_ckpt, "trainer_state.json")
+        if state.get("post_train_instance") != (o.instance if o.post_train else None):
+            raise TrainError(f"{resume_ckpt}: run mode post_train_instance={state.get('post_train_instance')!r}, "
+                             f"this invocation {o.instance if o.post_train else None!r} (resume with the same flags)")
+        weights_from, vlm_path = resume_ckpt, doc.get("vlm_path") if o.vlm_path is None else o.vlm_path
+    elif o.post_train:
+        src = ck.resolve_checkpoint(o.from_ckpt)
+        cfg, doc = ck.read_config(src, expect_preset=o.preset)
+        instance_ids = tuple(doc["instance_ids"])
+        weights_from, vlm_path = src, doc.get("vlm_path") if o.vlm_path is None else o.vlm_path
+    else:
+        cfg = get_preset(o.preset)
+        instance_ids = tuple(sorted(set(mix_ids) | registered_instance_ids()))
+        weights_from, vlm_path = None, o.vlm_path
+    problems = []
+    for d in mix.datasets:
+        if d.instance_id not in instance_ids:
+            problems.append(f"dataset {d.name!r} has instance_id {d.instance_id}, which has no adapter slot (slots: {list(instance_ids)})")
+        if o.post_train and d.instance_id != o.instance:
+            problems.append(f"dataset {d.name!r} is instance {d.instance_id}; post-training --instance {o.instance} takes only that robot's data")
+    if o.post_train and o.instance not in instance_ids:
+        problems.append(f"--instance {o.instance} has no adapter slot in the pre-trained checkpoint (slots: {list(instance_ids)})")
+    if mix.horizon != cfg.expert.horizon:
+        problems.append(f"mixture horizon {mix.horizon} != model horizon {cfg.expert.horizon}")
+    if mix.image_size != cfg.image_size:
+        problems.append(f"mixture image_size {mix.image_size} != model image_size {cfg.image_size}")
+    if problems:
+        raise TrainError(f"{o.mix}: " + "; ".join(problems))
+    tc = cfg.train
+    bs = o.batch_size or tc.batch_size
+    lr = o.lr or tc.lr
+    save_every = o.save_every or tc.save_every
+    val_every = o.val_every or tc.val_every
+    workers = tc.num_workers if o.num_workers is None else o.num_workers
+
+    from accelerate import Accelerator
+
+    accel = Accelerator(cpu=not torch.cuda.is_available())
+    torch.manual_seed(o.seed)
+    model = RhinoVLA(cfg, instance_ids, vlm_path)
+    if weights_from is not None:
+        ck.load_model_weights(model, weights_from, vlm_from_path=vlm_path is not None)
+    post = o.instance if o.post_train else None
+    params = model.trainable_parameters(post)
+    if post is not None:  # only the target slot's rows of the stacked adapters learn
+        slot = int(model.expert.slots(torch.tensor([post]))[0])
+        for p in params.values():
+            keep = torch.zeros(p.shape[0], *([1] * (p.dim() - 1)))
+            keep[slot] = 1
+            p.register_hook(lambda g, keep=keep: g * keep.to(g.device))
+    decay = [n for n in params if "lora_" not in n and params[n].dim() >= 2]
+    no_decay = [n for n in params if n not in decay]
+    names = decay + no_decay
+    opt = torch.optim.AdamW([{"params": [params[n] for n in decay], "weight_decay": tc.weight_decay},
+                             {"params": [params[n] for n in no_decay], "weight_decay": 0.0}], lr=lr)
+    start = 0
+    if resume_ckpt is not None:
+        ck.load_optimizer(opt, names, ck.load_tensors(resume_ckpt / "optimizer.safetensors"), resume_ckpt)
+        start = int(state["step"])
+    model, opt = accel.prepare(model, opt)
+    raw_opt = getattr(opt, "optimizer", opt)
+    core: RhinoVLA = accel.unwrap_model(model)
+
+    ds = MixtureDataset(mix)
+    sampler = MixtureSampler(mix.sizes, mix.alpha, [d.weight for d in mix.datasets], seed=mix.seed,
+                             rank=accel.process_index, world_size=accel.num_processes)
+    stop = max(start, o.max_steps)
+    loader = DataLoader(ds, batch_sampler=StepBatches(sampler, bs, start, stop), collate_fn=collate, num_workers=workers)
+    out.mkdir(parents=True, exist_ok=True)
+    metrics, val_file = out / "metrics.jsonl", out / "val.jsonl"
+    _truncate_jsonl(metrics, start)
+    _truncate_jsonl(val_file, start)
+    config_doc = {"format": ck.FORMAT, "model": cfg.to_dict(), "instance_ids": list(instance_ids), "vlm_path": vlm_path}
+    norms = norm_payload(mix)
+    if resume_ckpt is not None or o.post_train:  # keep the other robots' statistics of the source run
+        old = ck.read_json(weights_from, "norm_stats.json")
+        norms["instances"] = {**old.get("instances", {}), **norms["instances"]}
+
+    def save(step: int) -> Path:
+        tstate = {"format": ck.FORMAT, "step": step, "seed": o.seed, "batch_size": bs, "lr": lr,
+                  "sampler": sampler.state_dict(consumed=(step * bs) % len(sampler)) | {"epoch": (step * bs) // len(sampler)},
+                  "post_train_instance": post, "param_names": names, "mix": str(o.mix),
+                  "datasets": [{"name": d.name, "instance_id": d.instance_id, "samples": d.samples} for d in mix.datasets]}
+        return ck.save_checkpoint(out, step, model=core, optimizer=raw_opt, opt_names=names, trainer_state=tstate,
+                                  config=config_doc, norm_stats=norms, vlm_from_path=vlm_path is not None)
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=stop, initial=start, desc=f"rhinovla-train {cfg.preset}", disable=not o.progress, dynamic_ncols=True)
+    losses, t0, last_ckpt, val = [], time.perf_counter(), None, None
+    model.train()
+    for step, batch in zip(range(start, stop), loader, strict=True):
+        cur_lr = lr_at(step, lr, tc.warmup_steps, stop)
+        for g in raw_opt.param_groups:
+            g["lr"] = cur_lr
+        gen = step_generator(o.seed, step, accel.process_index)
+        noise = torch.randn(batch["actions"].shape, generator=gen)
+        t = sample_time(noise.shape[0], cfg.loss, gen)
+        res = model(batch, noise, t)
+        accel.backward(res.loss)
+        if tc.grad_clip > 0:
+            accel.clip_grad_norm_(list(params.values()), tc.grad_clip)
+        opt.step()
+        opt.zero_grad(set_to_none=True)
+        per_inst = {}
+        for iid in sorted(set(batch["instance_id"].tolist())):
+            sel = batch["instance_id"] == iid
+            w = res.weight_sum[sel.to(res.weight_sum.device)]
+            per_inst[str(iid)] = float((res.per_sample[sel.to(w.device)] * w).sum() / w.sum().clamp_min(1e-12))
+        rec = {"step": step + 1, "loss": float(res.loss.detach()), "fm": float(res.fm), "fm_base": float(res.fm_base),
+               "residual": float(res.residual), "lr": cur_lr, "per_instance": per_inst}
+        losses.append(rec["loss"])
+        if accel.is_main_process:
+            _append(metrics, rec)
+        bar.update(1)
+        bar.set_postfix(loss=f"{rec['loss']:.4f}")
+        done = step + 1
+        if accel.is_main_process and (done % save_every == 0 or done == stop):
+            last_ckpt = save(done)
+        if accel.is_main_process and (done % val_every == 0 or done == stop):
+            val = {"step": done, **validate(core, ds, mix, cfg, tc.val_batches, bs, o.seed)}
+            _append(val_file, val)
+    bar.close()
+    elapsed = time.perf_counter() - t0
+    if last_ckpt is None and accel.is_main_process:
+        last_ckpt = save(stop)
+    return {"run_dir": str(out), "steps": stop, "start": start, "first_loss": losses[0] if losses else None,
+            "last_loss": losses[-1] if losses else None, "seconds": elapsed, "s_per_step": elapsed / max(1, len(losses)),
+            "checkpoint": str(last_ckpt), "val": val}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="rhinovla-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--mix", required=True, help="mixture YAML (configs/mix.yaml)")
+    p.add_argument("--preset", default="tiny", choices=list(PRESETS))
+    p.add_argument("--max-steps", type=int, default=1000)
+    p.add_argument("--out", default=None, help="RUN_DIR (default out/runs/{preset}-{UTC time}); refused if it exists, unless --resume")
+    p.add_argument("--resume", action="store_true", help="continue RUN_DIR from its latest checkpoint")
+    p.add_argument("--post-train", action="store_true", help="train only --instance's adapter, starting from --from")
+    p.add_argument("--instance", type=int, default=None)
+    p.add_argument("--from", dest="from_ckpt", default=None, help="pre-trained run dir or checkpoint dir (post-training)")
+    p.add_argument("--vlm-path", default=None, help="local Qwen3-VL dir (weights + tokenizer); never downloaded")
+    p.add_argument("--data-dir", default=None, help="root of relative dataset paths (default $RHINOVLA_DATA_DIR or the file's data_dir)")
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--workers", type=int, default=None, dest="num_workers")
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--save-every", type=int, default=None)
+    p.add_argument("--val-every", type=int, default=None)
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr, force=True)
+    opts = TrainOptions(**{k: v for k, v in vars(a).items() if k != "no_progress"}, progress=not a.no_progress)
+    try:
+        s = run(opts)
+    except RhinoVLAError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    val = s["val"] or {}
+    if s["first_loss"] is None:
+        print(f"run {s['run_dir']}: already at step {s['start']} >= --max-steps {s['steps']}; nothing to do")
+        return 0
+    print(f"run {s['run_dir']}: steps {s['start']} -> {s['steps']}, loss {s['first_loss']:.4f} -> {s['last_loss']:.4f}, "
+          f"{s['s_per_step']:.3f} s/step, checkpoint {s['checkpoint']}")
+    if val:
+        mae = ", ".join(f"{g} {v:.3f}" for g, v in val["val_mae"].items())
+        print(f"validation: masked FM loss {val['val_loss']:.4f}; MAE (normalized) per group: {mae}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

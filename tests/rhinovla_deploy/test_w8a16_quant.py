@@ -1,0 +1,139 @@
+"""W8A16: error bounds of the per-channel quantizer, fused == reference, quantize_ on a tiny RhinoVLA."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from torch import nn
+
+from rhinovla_deploy.errors import DeployError
+from rhinovla_deploy.quant import (
+    HAS_INT8PACK_MM,
+    W8A16Config,
+    W8A16Linear,
+    quantize_,
+    quantize_per_channel,
+    weight_bytes,
+)
+
+
+def test_per_channel_error_is_at_most_half_a_step():
+    torch.manual_seed(0)
+    w = torch.randn(96, 80) * torch.logspace(-3, 1, 96)[:, None]  # rows of very different scales
+    q, s = quantize_per_channel(w)
+    assert q.dtype == torch.int8 and s.shape == (96,)
+    assert int(q.abs().max()) <= 127
+    err = (q.float() * s[:, None] - w).abs()
+    assert bool((err <= s[:, None] / 2 + 1e-7).all()), "per-element error exceeds scale / 2"
+
+
+def test_zero_rows_are_exact():
+    w = torch.zeros(4, 32)
+    w[1] = 1.0
+    q, s = quantize_per_channel(w)
+    assert torch.equal(q.float() * s[:, None], w)
+
+
+@pytest.mark.skipif(not HAS_INT8PACK_MM, reason="this torch has no _weight_int8pack_mm")
+@pytest.mark.parametrize("k,n,m", [(64, 48, 1), (72, 64, 31), (1024, 3072, 31), (40, 24, 5)])
+def test_fused_matches_reference(k, n, m):
+    torch.manual_seed(1)
+    lin = nn.Linear(k, n)
+    fused = W8A16Linear.from_linear(lin, W8A16Config())
+    ref = W8A16Linear.from_linear(lin, W8A16Config(reference=True))
+    assert fused.fused and not ref.fused
+    x = torch.randn(2, m, k)
+    yf, yr = fused(x), ref(x)
+    assert yf.shape == (2, m, n) and yf.dtype == x.dtype
+    tol = 2e-2 * yr.abs().max().item() + 1e-3  # bf16 accumulation/rounding differences only
+    assert (yf - yr).abs().max().item() <= tol
+    # and both are close to the float layer (quantization error)
+    y = lin(x)
+    assert ((yf - y).abs().mean() / y.abs().mean()).item() < 0.02
+
+
+def test_quantize_replaces_only_filtered_linears_and_halves_bytes():
+    model = nn.Sequential(nn.Linear(64, 128), nn.ReLU(), nn.Sequential(nn.Linear(128, 64), nn.Linear(64, 16)))
+    before = weight_bytes(model)["total"]
+    quantize_(model, W8A16Config(), filter_fn=lambda name, m: name != "2.1")
+    kinds = [type(m).__name__ for m in model.modules() if isinstance(m, (nn.Linear, W8A16Linear))]
+    assert kinds == ["W8A16Linear", "W8A16Linear", "Linear"]
+    after = weight_bytes(model)
+    assert after["fp16_linear_bytes"] == 64 * 16 * 2
+    assert after["total"] < 0.6 * before
+    assert model(torch.randn(3, 64)).shape == (3, 16)
+
+
+def test_unregistered_config_is_refused():
+    class Other:
+        pass
+
+    with pytest.raises(DeployError, match="no quantization handler for Other; registered: W8A16Config"):
+        quantize_(nn.Linear(4, 4), Other())
+
+
+def test_quantize_tiny_rhinovla_end_to_end(tmp_path):
+    from rhinovla_deploy.deploy import quantize_model
+    from rhinovla_model.config import get_preset
+    from rhinovla_model.model import RhinoVLA
+
+    torch.manual_seed(0)
+    model = RhinoVLA(get_preset("tiny"), (0, 1))
+    with torch.no_grad():  # non-trivial adapters, so the merge matters
+        for n, p in model.named_parameters():
+            if "lora_B" in n:
+                p.normal_(0, 0.02)
+    out = tmp_path / "deploy"
+    q, rep = quantize_model(model, 1, out, repeats=1)
+    assert {p.name for p in out.iterdir()} == {"model.safetensors", "quant_report.json", "config.json"}
+    saved = json.loads((out / "quant_report.json").read_text())
+    assert saved["action_error"]["mae"] == rep["action_error"]["mae"]
+    assert rep["quantization"]["quantized_linears"] > 20
+    assert rep["weight_bytes"]["after"] < 0.55 * rep["weight_bytes"]["before"]
+    assert rep["weight_bytes"]["left_fp16"] == 0  # every Linear in scope is quantized
+    ae = rep["action_error"]
+    assert ae["mae"] < 0.02 and ae["max"] < 0.1, ae  # normalized actions ~ N(0, 1)
+    assert set(ae["per_group"]) >= {"arm_0", "grippers"}
+    assert not any("lora_" in n and p.numel() for n, p in q.named_parameters())  # adapters merged away
+    with pytest.raises(DeployError, match="exists; refusing to write over it"):
+        quantize_model(model, 1, out, repeats=1)
+    with pytest.raises(DeployError, match=r"--instance 7: no adapter for it in this model \(instances: \[0, 1\]\)"):
+        quantize_model(model, 7, None)
+
+
+def _tiny_run(tmp_path):
+    """A run dir in rhinovla_model's checkpoint format, holding a tiny random model (no training needed)."""
+    from rhinovla_model import checkpoint as ck
+    from rhinovla_model.config import get_preset
+    from rhinovla_model.model import RhinoVLA
+
+    torch.manual_seed(0)
+    cfg = get_preset("tiny")
+    model = RhinoVLA(cfg, (0, 3))
+    params = model.trainable_parameters()
+    opt = torch.optim.AdamW(list(params.values()), lr=1e-3)
+    config = {"format": ck.FORMAT, "model": cfg.to_dict(), "instance_ids": [0, 3], "vlm_path": None}
+    ck.save_checkpoint(tmp_path / "run", 1, model=model, optimizer=opt, opt_names=list(params), trainer_state={"step": 1},
+                       config=config, norm_stats={}, vlm_from_path=False)
+    return tmp_path / "run"
+
+
+def test_quantize_run_dir(tmp_path):
+    from rhinovla_deploy.deploy import quantize_run
+
+    run = _tiny_run(tmp_path)
+    rep = quantize_run(run, 3, tmp_path / "deploy", repeats=1)
+    assert rep["instance_id"] == 3 and rep["preset"] == "tiny"
+    assert rep["source"].endswith("step_000001")
+    assert (tmp_path / "deploy" / "model.safetensors").is_file()
+    assert rep["action_error"]["mae"] < 0.02
+
+
+def test_emulate_a_run_dir(tmp_path):
+    from rhinovla_deploy.emulator import emulate
+
+    rep = emulate(_tiny_run(tmp_path), "r1", optimizations="none")
+    assert rep["settings"]["source"] == "rhinovla_model (tiny preset) traced on meta"
+    assert 0 < rep["total_ms"] < emulate("rhinovla", "r1", optimizations="none")["total_ms"]
