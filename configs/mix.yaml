@@ -1,6 +1,6 @@
 # Training mixture (rhinovla_data/mixture.py documents every key). Runnable as is:
 #   uv run rhinovla-mix configs/mix.yaml --dry-run
-# The three `demo:` datasets are built under data/demo/ on first use (data/ is git-ignored);
+# The four `demo:` datasets (three robots: AgiBot G1 grippers, G1 dexterous hands, Galbot G1) are built under data/demo/ on first use (data/ is git-ignored);
 # point RHINOVLA_DATA_DIR or --data-dir elsewhere to keep them out of the checkout.
 alpha: 0.43            # p_i = w_i N_i^alpha / sum_j w_j N_j^alpha  (SPEC section 5)
 horizon: 30            # action chunk H
@@ -15,3 +15,4 @@ datasets:
   - {name: agibot_g1, path: demo/agibot_g1, demo: agibot_g1}
   - {name: agibot_g1_dexhand, path: demo/agibot_g1_dexhand, demo: agibot_g1_dexhand}
   - {name: agibot_g1_small, path: demo/agibot_g1_small, demo: agibot_g1_small}
+  - {name: galbot_g1, path: demo/galbot_g1, demo: galbot_g1}

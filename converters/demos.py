@@ -34,7 +34,8 @@ class Demo:
     name: str
     robot: str
     description: str
-    episodes: Callable[[], list[RawEpisode]]
+    episodes: Callable[[], list]
+    family: str = "agibot"  # which fixture generator + converter builds it
 
 
 def _g1_episodes() -> list[RawEpisode]:
@@ -59,6 +60,12 @@ def _dexhand_episodes() -> list[RawEpisode]:
     ]
 
 
+def _galbot_episodes() -> list:
+    from converters.galbot_fixtures import GalbotEpisode
+
+    return [GalbotEpisode(i, n_frames=24, task=t) for i, t in enumerate(["Put the bottle on the shelf", "Hand over the cup", "Put the bottle on the shelf"])]
+
+
 def _g1_small_episodes() -> list[RawEpisode]:
     base = dict(n_frames=20, **DEMO_SIZE)
     return [small_episode(720001, **base), small_episode(720002, task_id=351, task_name="Fold the towel", **base)]
@@ -70,6 +77,7 @@ DEMOS: dict[str, Demo] = {
         Demo("agibot_g1", "agibot_g1", "AgiBot G1 grippers: 6 episodes x <= 40 frames, with the known raw quirks", _g1_episodes),
         Demo("agibot_g1_dexhand", "agibot_g1_dexhand", "AgiBot G1 dexterous hands: 4 episodes x <= 40 frames", _dexhand_episodes),
         Demo("agibot_g1_small", "agibot_g1", "AgiBot G1 grippers, small: 2 episodes x 20 frames", _g1_small_episodes),
+        Demo("galbot_g1", "galbot_g1", "Galbot G1 (RoboCOIN layout): 3 episodes x 24 frames", _galbot_episodes, family="galbot"),
     )
 }
 
@@ -95,8 +103,14 @@ def build_demo(name: str, out_dir: str | Path) -> WriteSummary:
         raise RhinoVLAError(f"unknown demo dataset {name!r}; known demos: {', '.join(DEMOS)}")
     quiet_media_logs()  # the raw generator encodes mp4s too
     with tempfile.TemporaryDirectory(prefix=f"rhinovla-demo-{name}-") as tmp:
-        raw = agibot_fixtures.write_raw_tree(Path(tmp) / "raw", demo.episodes())
-        summary = convert_in_process(raw, out_dir, demo.robot)
+        if demo.family == "galbot":
+            from converters import galbot, galbot_fixtures
+
+            raw = galbot_fixtures.write_robocoin(Path(tmp) / "raw", demo.episodes(), video_size=(DEMO_SIZE["height"], DEMO_SIZE["width"]))
+            summary = galbot.convert(raw, out_dir, demo.robot, progress=False)
+        else:
+            raw = agibot_fixtures.write_raw_tree(Path(tmp) / "raw", demo.episodes())
+            summary = convert_in_process(raw, out_dir, demo.robot)
     if not summary.episodes:
         raise RhinoVLAError(f"demo {name!r}: no episode converted into {out_dir}")
     return summary

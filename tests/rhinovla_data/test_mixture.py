@@ -77,21 +77,21 @@ def test_committed_mix_names_three_marked_demo_datasets_under_data_demo():
 def test_dry_run_on_a_fresh_checkout_builds_the_demos_and_prints_the_plan(tmp_path_factory):
     d, run = demo_data(tmp_path_factory)
     assert run["returncode"] == 0, run["stderr"][-3000:]
-    for name in ("agibot_g1", "agibot_g1_dexhand", "agibot_g1_small"):
+    for name in ("agibot_g1", "agibot_g1_dexhand", "agibot_g1_small", "galbot_g1"):
         assert f"demo dataset {name!r} missing at {d / 'demo' / name}; building it (first use)" in run["stderr"]
         assert (d / "demo" / name / "meta" / "rhinovla.json").is_file()
     out = run["stdout"]
     assert "| dataset" in out and "| p_i" in out and "expected/epoch" in out
-    for name, n in (("agibot_g1", 236), ("agibot_g1_dexhand", 152), ("agibot_g1_small", 40)):
+    for name, n in (("agibot_g1", 236), ("agibot_g1_dexhand", 152), ("agibot_g1_small", 40), ("galbot_g1", 72)):
         assert any(line.startswith(f"| {name} ") and f"| {n} " in line for line in out.splitlines())
 
 
 def test_json_plan_matches_the_formula(demo_dir, capsys):
     assert mix_main([str(MIX), "--json", "--data-dir", str(demo_dir)]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["alpha"] == 0.43 and [d["name"] for d in out["datasets"]] == ["agibot_g1", "agibot_g1_dexhand", "agibot_g1_small"]
+    assert out["alpha"] == 0.43 and [d["name"] for d in out["datasets"]] == ["agibot_g1", "agibot_g1_dexhand", "agibot_g1_small", "galbot_g1"]
     n = np.array([d["samples"] for d in out["datasets"]], float)
-    assert n.tolist() == [236, 152, 40]
+    assert n.tolist() == [236, 152, 40, 72]
     np.testing.assert_allclose([d["p"] for d in out["datasets"]], n**0.43 / (n**0.43).sum(), rtol=1e-12)
     assert all(Path(d["root"]).is_dir() for d in out["datasets"])
 

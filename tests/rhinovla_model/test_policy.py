@@ -44,7 +44,7 @@ def test_predict_returns_a_chunk_in_slot_units_with_the_robots_mask(policy_run):
 
 def test_predict_refuses_unknown_robot_and_views(policy_run):
     p = RhinoVLAPolicy.from_checkpoint(policy_run)
-    with pytest.raises(ModelError, match=r"instance_id 10: no statistics in this checkpoint \(trained instances: \['0', '1'\]\)"):
+    with pytest.raises(ModelError, match=r"instance_id 10: no statistics in this checkpoint \(trained instances: \['0', '1', '20'\]\)"):
         p.predict(_obs(10))
     bad = _obs(0)
     bad["images"]["observation.images.overhead_rgb"] = bad["images"]["observation.images.head_rgb"]
