@@ -26,14 +26,8 @@ import tempfile
 from pathlib import Path
 
 from converters.registry import Converter, register
-from rhinovla_data.errors import EpisodeError, RhinoVLAError
-from rhinovla_data.lerobot_ingest import (
-    Archive,
-    EpisodeRef,
-    find_archives,
-    load_episode,
-    prepare_archive,
-)
+from rhinovla_data.errors import RhinoVLAError
+from rhinovla_data.lerobot_ingest import load_episode, open_archives
 from rhinovla_data.mapping import get_robot_mapping
 from rhinovla_data.parallel import convert_sharded
 from rhinovla_data.writer import WriteSummary
@@ -61,28 +55,10 @@ def convert(
     episodes are quarantined (see the summary and OUT_DIR/meta/quarantine.json).
     """
     mapping = get_robot_mapping(robot)
-    paths = find_archives(src)
-    wanted = set(episodes) if episodes else None
     with contextlib.ExitStack() as stack:
-        archives: list[Archive] = []
-        refs: list[EpisodeRef] = []
-        errors: list[EpisodeError] = []
-        for path in paths:
-            arc = prepare_archive(path, mapping, ROBOT_TYPE)
-            if arc.source is not None:
-                stack.callback(arc.source.close)
-            archives.append(arc)
-            if arc.source is None:
-                errors.append(EpisodeError(f"{arc.name}/*", arc.problems, file=str(path)))
-                continue
-            for ep in arc.source.episodes:
-                if wanted is not None and ep.index not in wanted:
-                    continue
-                ref = EpisodeRef(len(archives) - 1, ep, f"{arc.name}/episode_{ep.index:06d}")
-                if arc.problems:
-                    errors.append(EpisodeError(ref.source_id, arc.problems, file=arc.source.info_path))
-                else:
-                    refs.append(ref)
+        archives, refs, errors = open_archives(
+            src, mapping, stack, robot_type=ROBOT_TYPE, episodes=set(episodes) if episodes else None
+        )
         # One process: the archives are opened (and extracted) once here, so the loader is a
         # closure over them; shards still make the run resumable.
         return convert_sharded(

@@ -17,13 +17,8 @@ from pathlib import Path
 
 from converters import rosbag
 from converters.registry import Converter, register
-from rhinovla_data.errors import EpisodeError, RhinoVLAError
-from rhinovla_data.lerobot_ingest import (
-    EpisodeRef,
-    find_archives,
-    load_episode,
-    prepare_archive,
-)
+from rhinovla_data.errors import RhinoVLAError
+from rhinovla_data.lerobot_ingest import load_episode, open_archives
 from rhinovla_data.lerobot_source import INFO, is_archive
 from rhinovla_data.mapping import RobotMapping, get_robot_mapping
 from rhinovla_data.parallel import convert_sharded
@@ -79,18 +74,7 @@ def convert(
     if workers > 1 or executor != "local":
         raise RhinoVLAError("galbot: LeRobot releases convert in one process (the archives are opened once); drop --workers/--executor")
     with contextlib.ExitStack() as stack:
-        archives, refs, errors = [], [], []
-        for path in find_archives(src):
-            arc = prepare_archive(path, mapping)
-            if arc.source is not None:
-                stack.callback(arc.source.close)
-            archives.append(arc)
-            if arc.source is None:
-                errors.append(EpisodeError(f"{arc.name}/*", arc.problems, file=str(path)))
-                continue
-            for ep in arc.source.episodes:
-                ref = EpisodeRef(len(archives) - 1, ep, f"{arc.name}/episode_{ep.index:06d}")
-                (errors.append(EpisodeError(ref.source_id, arc.problems, file=arc.source.info_path)) if arc.problems else refs.append(ref))
+        archives, refs, errors = open_archives(src, mapping, stack)
         return convert_sharded(
             refs, lambda ref, _m: load_episode(archives[ref.archive], ref), mapping, out_dir, pre_quarantined=errors, **common
         )

@@ -13,6 +13,7 @@ Task text comes from the dataset's tasks (task_index -> tasks, else the episode'
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -212,3 +213,39 @@ def load_episode(arc: Archive, ref: EpisodeRef) -> SlotEpisode:
         },
         warnings=warnings,
     )
+
+
+def open_archives(
+    src: str | Path,
+    mapping: RobotMapping,
+    stack: contextlib.ExitStack,
+    *,
+    robot_type: str | None = None,
+    episodes: set[int] | None = None,
+) -> tuple[list[Archive], list[EpisodeRef], list[EpisodeError]]:
+    """Open every archive of `src` (closed by `stack`) and list its episodes.
+
+    Returns (archives, refs to convert, errors to quarantine): an unreadable archive gives one
+    `<archive>/*` error, an archive-level problem quarantines each of its episodes.
+    `episodes` keeps only these episode indices of every archive.
+    """
+    archives: list[Archive] = []
+    refs: list[EpisodeRef] = []
+    errors: list[EpisodeError] = []
+    for path in find_archives(src):
+        arc = prepare_archive(path, mapping, robot_type)
+        if arc.source is not None:
+            stack.callback(arc.source.close)
+        archives.append(arc)
+        if arc.source is None:
+            errors.append(EpisodeError(f"{arc.name}/*", arc.problems, file=str(path)))
+            continue
+        for ep in arc.source.episodes:
+            if episodes is not None and ep.index not in episodes:
+                continue
+            ref = EpisodeRef(len(archives) - 1, ep, f"{arc.name}/episode_{ep.index:06d}")
+            if arc.problems:
+                errors.append(EpisodeError(ref.source_id, arc.problems, file=arc.source.info_path))
+            else:
+                refs.append(ref)
+    return archives, refs, errors

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from converters.agibot_g2 import find_archives, prepare_archive
+from rhinovla_data.lerobot_ingest import find_archives, prepare_archive
 from converters.cli import main as convert_main
 from converters.lerobot_fixtures import G2_CAMERAS, G2Episode, default_color, g2_truth, write_g2_archive
 from rhinovla_data.errors import RhinoVLAError

@@ -4,7 +4,7 @@ import torch
 
 from rhinovla_data.schema import slot_space
 from rhinovla_model.fakes import fake_batch
-from rhinovla_model.loss import flow_matching_loss, masked_fm, sample_actions, sample_time
+from rhinovla_model.loss import masked_fm, sample_actions, sample_time
 
 RES = list(slot_space().reserved_indices)
 
