@@ -17,15 +17,14 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
-from fractions import Fraction
 from pathlib import Path
 from typing import Literal
 
-import av
 import cv2
 import h5py
 import numpy as np
 
+from converters.lerobot_fixtures import write_mp4
 from rhinovla_data.media import quiet_media_logs
 
 FPS = 30
@@ -131,20 +130,8 @@ def expected_depth_mm(ep: RawEpisode | int, frame: int) -> int:
 
 
 def _write_mp4(path: Path, frames_rgb: list[tuple[int, int, int]], height: int, width: int) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with av.open(str(path), "w") as out:
-        stream = out.add_stream("libsvtav1", rate=FPS, options={"preset": "12", "crf": "35"})
-        stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
-        stream.time_base = Fraction(1, FPS)
-        for i, rgb in enumerate(frames_rgb):
-            img = np.empty((height, width, 3), np.uint8)
-            img[:] = rgb
-            vf = av.VideoFrame.from_ndarray(img, format="rgb24")
-            vf.pts = i
-            for packet in stream.encode(vf):
-                out.mux(packet)
-        for packet in stream.encode(None):
-            out.mux(packet)
+    """AV1 (libsvtav1), as the real release's camera files."""
+    write_mp4(path, frames_rgb, height, width, FPS, codec="libsvtav1")
 
 
 def _h5_put(f: h5py.File, key: str, value: np.ndarray, ep: RawEpisode) -> None:
