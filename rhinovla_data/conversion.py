@@ -23,6 +23,29 @@ log = logging.getLogger(__name__)
 Ref = TypeVar("Ref")
 
 
+def convert_one(writer: SlotDatasetWriter, load: Callable[[], SlotEpisode], source_id: str) -> bool:
+    """Load one episode and write it, or quarantine it with its reasons. Returns True when written.
+
+    Any exception of the loader (a reader bug, an exotic corruption) quarantines this episode
+    only; errors of the writer itself (disk full, ...) propagate and stop the run.
+    """
+    try:
+        try:
+            ep = load()
+        except EpisodeError:
+            raise
+        except Exception as err:
+            log.debug("loading %s failed", source_id, exc_info=True)
+            raise EpisodeError(source_id, [f"unexpected {type(err).__name__}: {err}"]) from err
+        writer.write(ep)
+    except EpisodeError as err:
+        writer.quarantine(err)
+        return False
+    for w in ep.warnings + ep.arrays.warnings:
+        log.warning("%s: %s", ep.source_id, w)
+    return True
+
+
 def run_conversion(
     refs: Sequence[Ref],
     load: Callable[[Ref], SlotEpisode],
@@ -40,18 +63,6 @@ def run_conversion(
             writer.quarantine(err)
         bar = tqdm(refs, desc=f"convert {mapping.robot}", unit="ep", disable=not progress)
         for ref in bar:
-            try:
-                try:
-                    ep = load(ref)
-                except EpisodeError:
-                    raise
-                except Exception as err:  # a reader bug or an exotic corruption: quarantine, keep going
-                    log.debug("loading %s failed", describe(ref), exc_info=True)
-                    raise EpisodeError(describe(ref), [f"unexpected {type(err).__name__}: {err}"]) from err
-                writer.write(ep)
-                for w in ep.warnings + ep.arrays.warnings:
-                    log.warning("%s: %s", ep.source_id, w)
-            except EpisodeError as err:
-                writer.quarantine(err)
+            convert_one(writer, lambda r=ref: load(r), describe(ref))
             bar.set_postfix(ok=writer.summary.episodes, quarantined=len(writer.summary.quarantined))
     return writer.summary

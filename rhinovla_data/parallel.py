@@ -40,6 +40,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from rhinovla_data.conversion import convert_one
 from rhinovla_data.episode import SlotEpisode
 from rhinovla_data.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.mapping import RobotMapping
@@ -96,16 +97,7 @@ def _run_shard(task: ShardTask) -> WriteSummary:
                 writer.quarantine(EpisodeError(sid, [task.exclude[sid]]))
                 continue
             task.marker.write_text(sid)  # read by the parent if this process dies
-            try:
-                try:
-                    ep = task.load(ref, mapping)
-                except EpisodeError:
-                    raise
-                except Exception as err:
-                    raise EpisodeError(sid, [f"unexpected {type(err).__name__}: {err}"]) from err
-                writer.write(ep)
-            except EpisodeError as err:
-                writer.quarantine(err)
+            convert_one(writer, lambda r=ref: task.load(r, mapping), sid)
     task.marker.unlink(missing_ok=True)
     return writer.summary
 
