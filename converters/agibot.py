@@ -239,7 +239,7 @@ def convert(
 
 def _run(args: argparse.Namespace) -> int:
     from converters import agibot_fixtures
-    from converters.cli import finish_conversion
+    from converters.cli import finish_conversion, run_options
 
     get_robot_mapping(args.robot)  # a schema error stops here, before anything is generated or written
     with tempfile.TemporaryDirectory(prefix="rhinovla-agibot-demo-") as tmp:
@@ -259,13 +259,7 @@ def _run(args: argparse.Namespace) -> int:
             args.robot,
             tasks=args.tasks,
             episodes=args.episodes,
-            overwrite=args.overwrite,
-            progress=not args.quiet,
-            workers=args.workers,
-            executor=args.executor,
-            resume=args.resume,
-            shard_size=args.shard_size,
-            reencode=args.reencode,
+            **run_options(args),
         )
     return finish_conversion(summary, args)
 

@@ -46,6 +46,19 @@ def _slot_ranges(indices: list[int]) -> str:
     return ",".join(out)
 
 
+def run_options(args: argparse.Namespace) -> dict:
+    """The options every subcommand adds (see build_parser), as keyword arguments of a `convert`."""
+    return {
+        "overwrite": args.overwrite,
+        "progress": not args.quiet,
+        "workers": args.workers,
+        "executor": args.executor,
+        "resume": args.resume,
+        "shard_size": args.shard_size,
+        "reencode": args.reencode,
+    }
+
+
 def finish_conversion(summary: WriteSummary, args: argparse.Namespace) -> int:
     """Print the summary table (and quarantine list), validate the output; returns the exit code."""
     for q in summary.quarantined:

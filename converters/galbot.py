@@ -90,7 +90,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from converters import galbot_fixtures as fx
-    from converters.cli import finish_conversion
+    from converters.cli import finish_conversion, run_options
 
     get_robot_mapping(args.robot)
     with tempfile.TemporaryDirectory(prefix="rhinovla-galbot-demo-") as tmp:
@@ -110,8 +110,7 @@ def _run(args: argparse.Namespace) -> int:
         else:
             src = Path(args.src)
         summary = convert(
-            src, args.out, args.robot, overwrite=args.overwrite, progress=not args.quiet, workers=args.workers,
-            executor=args.executor, resume=args.resume, shard_size=args.shard_size, reencode=args.reencode,
+            src, args.out, args.robot, **run_options(args),
             settings=rosbag.Settings(tolerance_ms=args.tolerance_ms, task=args.task),
         )
     return finish_conversion(summary, args)

@@ -599,7 +599,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from converters import oxe_fixtures
-    from converters.cli import finish_conversion
+    from converters.cli import finish_conversion, run_options
 
     dataset = args.dataset or ("bridge" if args.demo else None)
     if not dataset and not args.robot:
@@ -626,13 +626,7 @@ def _run(args: argparse.Namespace) -> int:
             episodes=args.episodes,
             max_episodes=args.max_episodes,
             blank_views=args.blank_views,
-            overwrite=args.overwrite,
-            progress=not args.quiet,
-            workers=args.workers,
-            executor=args.executor,
-            resume=args.resume,
-            shard_size=args.shard_size,
-            reencode=args.reencode,
+            **run_options(args),
         )
     return finish_conversion(summary, args)
 

@@ -567,7 +567,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from converters import rosbag_fixtures
-    from converters.cli import finish_conversion
+    from converters.cli import finish_conversion, run_options
 
     settings = Settings(fps=args.fps, align=args.align, tolerance_ms=args.tolerance_ms, stamps=args.stamps, task=args.task)
     settings.check()
@@ -585,8 +585,7 @@ def _run(args: argparse.Namespace) -> int:
             bags, mapping = args.bags, args.mapping
         load_mapping(mapping)  # a schema error stops here, before anything is written
         summary = convert(
-            bags, mapping, args.out, settings, overwrite=args.overwrite, progress=not args.quiet, episodes=rows,
-            workers=args.workers, executor=args.executor, resume=args.resume, shard_size=args.shard_size, reencode=args.reencode,
+            bags, mapping, args.out, settings, episodes=rows, **run_options(args),
         )
     if rows:
         print(format_table(
