@@ -12,7 +12,6 @@ Sizes are kept small (64x80 frames, <= 6 episodes x 40 frames) so all three buil
 
 from __future__ import annotations
 
-import functools
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,9 +19,7 @@ from pathlib import Path
 
 from converters import agibot, agibot_fixtures
 from converters.agibot_fixtures import RawEpisode, small_episode
-from rhinovla_data.conversion import run_conversion
 from rhinovla_data.errors import RhinoVLAError
-from rhinovla_data.mapping import get_robot_mapping
 from rhinovla_data.media import quiet_media_logs
 from rhinovla_data.writer import WriteSummary
 
@@ -83,17 +80,8 @@ DEMOS: dict[str, Demo] = {
 
 
 def convert_in_process(raw_root: str | Path, out_dir: str | Path, robot: str) -> WriteSummary:
-    """Convert an AgiBot raw tree in this process with the converter's own discover/load_episode.
-
-    The same writer as `converters.agibot.convert`, without its worker pool and merge step:
-    for a handful of small episodes that overhead dominates.
-    """
-    mapping = get_robot_mapping(robot)
-    refs, errors = agibot.discover(raw_root)
-    return run_conversion(
-        refs, functools.partial(agibot.load_episode, raw_root, mapping=mapping), mapping, out_dir,
-        progress=False, describe=lambda ref: ref.source_id, pre_quarantined=errors,
-    )
+    """Convert an AgiBot raw tree in this process (one worker: no spawned processes)."""
+    return agibot.convert(raw_root, out_dir, robot, progress=False)
 
 
 def build_demo(name: str, out_dir: str | Path) -> WriteSummary:
