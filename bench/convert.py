@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from rhinovla_data.write.shards import RunOptions
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -37,7 +38,7 @@ METHODS = {"a": "lerobot loop (decode, add_frame, re-encode)", "b": "any4lerobot
 
 def bench_mapping(tmp: Path) -> Path:
     """agibot_g1 without the depth view: the benchmark is about the 3 colour cameras."""
-    from rhinovla_data.schema import schema_dir
+    from rhinovla_data.contract.schema import schema_dir
 
     doc = yaml.safe_load((schema_dir() / "robots" / "agibot_g1.yaml").read_text())
     doc["robot"] = "agibot_g1_bench"
@@ -53,11 +54,11 @@ def _lerobot_loop(raw: Path, out: Path, mapping_path: Path, copy_videos: bool) -
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from converters.agibot import discover, load_episode
-    from rhinovla_data.encoding import ConversionEncoder, mark_stream_copied
-    from rhinovla_data.frames import VideoFile
-    from rhinovla_data.mapping import load_robot_mapping
-    from rhinovla_data.media import quiet_media_logs
-    from rhinovla_data.writer import contract_features, write_sidecar
+    from rhinovla_data.write.encoding import ConversionEncoder, mark_stream_copied
+    from rhinovla_data.sources.frames import VideoFile
+    from rhinovla_data.contract.mapping import load_robot_mapping
+    from rhinovla_data.sources.media import quiet_media_logs
+    from rhinovla_data.write.writer import contract_features, write_sidecar
 
     quiet_media_logs()
     mapping = load_robot_mapping(mapping_path)
@@ -120,7 +121,7 @@ def _add_numeric_frame(ds, frame: dict) -> None:
 def _ours(raw: Path, out: Path, mapping_path: Path, workers: int) -> int:
     from converters.agibot import convert
 
-    summary = convert(raw, out, str(mapping_path), workers=workers, progress=False)
+    summary = convert(raw, out, str(mapping_path), options=RunOptions(workers=workers, progress=False))
     return summary.frames
 
 
@@ -157,8 +158,8 @@ def main() -> None:
     if args.child:
         return child(args)
 
-    from converters.agibot_fixtures import RawEpisode, write_raw_tree
-    from rhinovla_data.validate import validate_dataset
+    from converters.fixtures.agibot import RawEpisode, write_raw_tree
+    from rhinovla_data.tools.validate import validate_dataset
 
     with tempfile.TemporaryDirectory(prefix="rhinovla-bench-") as tmp:
         tmp = Path(tmp)

@@ -31,11 +31,11 @@ from torch.utils.data import DataLoader
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from converters.demos import build_demo  # noqa: E402
-from rhinovla_data.loader import LeRobotMixtureDataset, MixtureDataset, collate  # noqa: E402
-from rhinovla_data.media import video_backend  # noqa: E402
-from rhinovla_data.mixture import load_mixture  # noqa: E402
-from rhinovla_data.sampler import MixtureSampler  # noqa: E402
+from rhinovla_cli.demos import build_demo  # noqa: E402
+from rhinovla_data.train.loader import LeRobotMixtureDataset, MixtureDataset, collate  # noqa: E402
+from rhinovla_data.sources.media import video_backend  # noqa: E402
+from rhinovla_data.train.mixture import load_mixture  # noqa: E402
+from rhinovla_data.train.sampler import MixtureSampler  # noqa: E402
 
 
 def digest(batch: dict) -> str:

@@ -1,5 +1,1 @@
-"""Per-format converters. Each module registers itself; the CLI's choices come from the registry."""
-
-from converters.registry import CONVERTERS, Converter, get_converter, register
-
-__all__ = ["CONVERTERS", "Converter", "get_converter", "register"]
+"""Per-format converters. Each module registers its family on import (see converters.registry)."""

@@ -1,6 +1,6 @@
 """AgiBot World Beta (AgiBot G1) raw trees -> LeRobot v3.0 in the 72-D slot contract.
 
-Raw layout (SPEC section 4; `converters/agibot_fixtures.py` writes the same layout):
+Raw layout (SPEC section 4; `converters/fixtures/agibot.py` writes the same layout):
     task_info/task_<task_id>.json
     observations/<task_id>/<episode_id>/videos/*.mp4, depth/head_depth_<frame:06d>.png
     proprio_stats/<task_id>/<episode_id>/proprio_stats.h5
@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,16 +20,19 @@ from typing import Any
 import h5py
 import numpy as np
 
-from converters.registry import Converter, register
-from rhinovla_data.assemble import assemble
-from rhinovla_data.parallel import convert_sharded
-from rhinovla_data.episode import SlotEpisode, Subtask, View
-from rhinovla_data.errors import EpisodeError, RhinoVLAError
-from rhinovla_data.frames import FrameSource, PngSequence, VideoFile
-from rhinovla_data.mapping import RobotMapping, get_robot_mapping
-from rhinovla_data.writer import WriteSummary
+from converters.registry import Invocation
+from rhinovla_data.write.assemble import assemble
+from rhinovla_data.write.shards import RunOptions, convert_sharded
+from rhinovla_data.write.episode import SlotEpisode, Subtask, View
+from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
+from rhinovla_data.sources.frames import FrameSource, PngSequence, VideoFile
+from rhinovla_data.contract.mapping import RobotMapping, get_robot_mapping
+from rhinovla_data.write.summary import WriteSummary
 
 ROBOTS = ("agibot_g1", "agibot_g1_dexhand")
+NAME = "agibot"
+HELP = "AgiBot World Beta raw trees (AgiBot G1, grippers or dexterous hands)"
+SRC_HELP = "RAW_ROOT (an AgiBot World Beta raw tree)"
 H5_NAME = "proprio_stats.h5"
 
 
@@ -180,7 +182,7 @@ def load_episode(raw_root: str | Path, ref: EpisodeRef, mapping: RobotMapping) -
 # -- command line -------------------------------------------------------------------------
 
 
-def _add_arguments(p: argparse.ArgumentParser) -> None:
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("raw_root", nargs="?", metavar="RAW_ROOT", help="AgiBot World Beta raw tree (task_info/, observations/, proprio_stats/)")
     p.add_argument("--tasks", nargs="+", metavar="ID", help="only these task ids (e.g. 327 351)")
     p.add_argument("--episodes", nargs="+", metavar="ID", help="only these episode ids")
@@ -201,75 +203,31 @@ def convert(
     raw_root: str | Path,
     out_dir: str | Path,
     robot: str = "agibot_g1",
+    options: RunOptions = RunOptions(),
     *,
     tasks: list[str] | None = None,
     episodes: list[str] | None = None,
-    overwrite: bool = False,
-    progress: bool = True,
-    workers: int = 1,
-    executor: str = "local",
-    resume: bool = False,
-    shard_size: int | None = None,
-    reencode: bool = False,
 ) -> WriteSummary:
     """Convert an AgiBot World Beta raw tree into one LeRobot v3.0 dataset at `out_dir`.
 
     `robot` is a shipped robot name or a mapping YAML path; a schema error raises before anything
     is written. Bad episodes are quarantined (see the returned summary and meta/quarantine.json).
-    Runs sharded (rhinovla_data.parallel): `workers` processes or Ray, resumable with `resume`.
+    Runs sharded (rhinovla_data.write.shards): `options.workers` processes or Ray, resumable.
     """
     mapping = get_robot_mapping(robot)
     refs, errors = discover(raw_root, tasks, episodes)
-    return convert_sharded(
-        refs,
-        functools.partial(load_episode, str(Path(raw_root).absolute())),
-        mapping,
-        out_dir,
-        workers=workers,
-        executor=executor,
-        resume=resume,
-        overwrite=overwrite,
-        shard_size=shard_size,
-        progress=progress,
-        describe=_describe,
-        pre_quarantined=errors,
-        reencode=reencode,
-    )
+    load = functools.partial(load_episode, str(Path(raw_root).absolute()))
+    return convert_sharded(refs, load, mapping, out_dir, options, describe=_describe, pre_quarantined=errors)
 
 
-def _run(args: argparse.Namespace) -> int:
-    from converters import agibot_fixtures
-    from converters.cli import finish_conversion, run_options
-
+def from_args(args: argparse.Namespace) -> Invocation:
     get_robot_mapping(args.robot)  # a schema error stops here, before anything is generated or written
-    with tempfile.TemporaryDirectory(prefix="rhinovla-agibot-demo-") as tmp:
-        if args.demo:
-            if args.raw_root:
-                raise RhinoVLAError("--demo generates its own raw tree; do not pass RAW_ROOT with it")
-            demo = agibot_fixtures.demo_episodes(args.robot)
-            raw_root = agibot_fixtures.write_raw_tree(tmp, demo)
-            print(f"demo: generated a raw AgiBot World tree with {len(demo)} episodes at {raw_root}")
-        elif not args.raw_root:
-            raise RhinoVLAError("give RAW_ROOT (an AgiBot World Beta raw tree) or --demo")
-        else:
-            raw_root = Path(args.raw_root)
-        summary = convert(
-            raw_root,
-            args.out,
-            args.robot,
-            tasks=args.tasks,
-            episodes=args.episodes,
-            **run_options(args),
-        )
-    return finish_conversion(summary, args)
+    return Invocation(args.raw_root, args.robot, {"tasks": args.tasks, "episodes": args.episodes})
 
 
-register(
-    Converter(
-        name="agibot",
-        help="AgiBot World Beta raw trees (AgiBot G1, grippers or dexterous hands)",
-        robots=ROBOTS,
-        add_arguments=_add_arguments,
-        run=_run,
-    )
-)
+def demo(tmp: Path, inv: Invocation, _variant: str | None = None) -> Invocation:
+    from converters.fixtures import agibot as fx
+
+    demo = fx.demo_episodes(inv.robot)
+    raw_root = fx.write_raw_tree(tmp, demo)
+    return inv.with_source(raw_root, label=f"a raw AgiBot World tree with {len(demo)} episodes at {raw_root}")

@@ -1,7 +1,7 @@
 """AgiBot World 2026 (AgiBot G2) archives -> LeRobot v3.0 in the 72-D slot contract.
 
 Input (SPEC section 4): archives of LeRobot v2.1 datasets (robot_type g2a), `.tar.gz` or
-unpacked, read through rhinovla_data.lerobot_source.LeRobotSource. SRC is one archive / tree,
+unpacked, read through rhinovla_data.sources.lerobot.LeRobotSource. SRC is one archive / tree,
 or a directory of them; all their episodes go into ONE output dataset, each recorded in the
 sidecar as `<archive>/episode_<index:06d>`.
 
@@ -22,17 +22,18 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import tempfile
 from pathlib import Path
 
-from converters.registry import Converter, register
-from rhinovla_data.errors import RhinoVLAError
-from rhinovla_data.lerobot_ingest import load_episode, open_archives
-from rhinovla_data.mapping import get_robot_mapping
-from rhinovla_data.parallel import convert_sharded
-from rhinovla_data.writer import WriteSummary
+from converters.registry import Invocation
+from rhinovla_data.write.lerobot_ingest import load_episode, open_archives
+from rhinovla_data.contract.mapping import get_robot_mapping
+from rhinovla_data.write.shards import RunOptions, convert_sharded
+from rhinovla_data.write.summary import WriteSummary
 
 ROBOTS = ("agibot_g2",)
+NAME = "agibot-g2"
+HELP = "AgiBot World 2026 archives (AgiBot G2; LeRobot v2.1, .tar.gz or unpacked)"
+SRC_HELP = "SRC (an AgiBot World 2026 archive or a directory of them)"
 ROBOT_TYPE = "g2a"
 
 
@@ -40,13 +41,9 @@ def convert(
     src: str | Path,
     out_dir: str | Path,
     robot: str = "agibot_g2",
+    options: RunOptions = RunOptions(),
     *,
     episodes: list[int] | None = None,
-    overwrite: bool = False,
-    progress: bool = True,
-    resume: bool = False,
-    shard_size: int | None = None,
-    reencode: bool = False,
 ) -> WriteSummary:
     """Convert AgiBot World 2026 archives (one, or a directory of them) into one LeRobot v3.0 dataset.
 
@@ -55,31 +52,24 @@ def convert(
     episodes are quarantined (see the summary and OUT_DIR/meta/quarantine.json).
     """
     mapping = get_robot_mapping(robot)
+    # The archives are opened (and .tar.gz extracted) once in this process; sharded workers
+    # would each need their own extraction. Refuse rather than silently run serially.
+    options.require_in_process("agibot-g2 converts in one process (the archives are extracted once)")
     with contextlib.ExitStack() as stack:
         archives, refs, errors = open_archives(
             src, mapping, stack, robot_type=ROBOT_TYPE, episodes=set(episodes) if episodes else None
         )
-        # One process: the archives are opened (and extracted) once here, so the loader is a
-        # closure over them; shards still make the run resumable.
+        # The loader is a closure over the open archives; shards still make the run resumable.
         return convert_sharded(
-            refs,
-            lambda ref, _mapping: load_episode(archives[ref.archive], ref),
-            mapping,
-            out_dir,
-            overwrite=overwrite,
-            progress=progress,
-            describe=lambda ref: ref.source_id,
-            pre_quarantined=errors,
-            resume=resume,
-            shard_size=shard_size,
-            reencode=reencode,
+            refs, lambda ref, _mapping: load_episode(archives[ref.archive], ref), mapping, out_dir, options,
+            describe=lambda ref: ref.source_id, pre_quarantined=errors,
         )
 
 
 # -- command line -------------------------------------------------------------------------
 
 
-def _add_arguments(p: argparse.ArgumentParser) -> None:
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("src", nargs="?", metavar="SRC", help="an AgiBot World 2026 archive (.tar.gz or unpacked LeRobot v2.1 tree), or a directory of them")
     p.add_argument("--episodes", nargs="+", type=int, metavar="N", help="only these episode indices (of every archive)")
     p.add_argument(
@@ -91,48 +81,15 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--demo", action="store_true", help="generate two demo archives (different layouts, one packed) and convert them")
 
 
-def _run(args: argparse.Namespace) -> int:
-    from converters import lerobot_fixtures as fx
-    from converters.cli import finish_conversion
-
+def from_args(args: argparse.Namespace) -> Invocation:
     get_robot_mapping(args.robot)  # a schema error stops here, before anything is generated or written
-    sharded = [
-        opt
-        for opt, on in (
-            ("--workers", getattr(args, "workers", 1) not in (None, 1)),
-            ("--executor", getattr(args, "executor", "local") not in (None, "local")),
-        )
-        if on
-    ]
-    if sharded:
-        # The archives are opened (and .tar.gz extracted) once in this process; sharded workers
-        # would each need their own extraction. Refuse rather than silently run serially.
-        raise RhinoVLAError(f"agibot-g2 converts in one process (the archives are extracted once); {', '.join(sharded)} not supported yet")
-    with tempfile.TemporaryDirectory(prefix="rhinovla-agibot-g2-demo-") as tmp:
-        if args.demo:
-            if args.src:
-                raise RhinoVLAError("--demo generates its own archives; do not pass SRC with it")
-            src = Path(tmp) / "archives"
-            fx.write_g2_archive(src, "g2_demo_a", [fx.G2Episode(0), fx.G2Episode(1)])
-            fx.write_g2_archive(src, "g2_demo_b", [fx.G2Episode(0, seed=7)], order=tuple(reversed(fx.G2_ORDER)), pack=True)
-            print(f"demo: generated 2 AgiBot World 2026 style archives (3 episodes) at {src}")
-        elif not args.src:
-            raise RhinoVLAError("give SRC (an AgiBot World 2026 archive or a directory of them) or --demo")
-        else:
-            src = Path(args.src)
-        summary = convert(
-            src, args.out, args.robot, episodes=args.episodes, overwrite=args.overwrite, progress=not args.quiet,
-            resume=args.resume, shard_size=args.shard_size, reencode=args.reencode,
-        )
-    return finish_conversion(summary, args)
+    return Invocation(args.src, args.robot, {"episodes": args.episodes})
 
 
-register(
-    Converter(
-        name="agibot-g2",
-        help="AgiBot World 2026 archives (AgiBot G2; LeRobot v2.1, .tar.gz or unpacked)",
-        robots=ROBOTS,
-        add_arguments=_add_arguments,
-        run=_run,
-    )
-)
+def demo(tmp: Path, inv: Invocation, _variant: str | None = None) -> Invocation:
+    from converters.fixtures import lerobot as fx
+
+    src = tmp / "archives"
+    fx.write_g2_archive(src, "g2_demo_a", [fx.G2Episode(0), fx.G2Episode(1)])
+    fx.write_g2_archive(src, "g2_demo_b", [fx.G2Episode(0, seed=7)], order=tuple(reversed(fx.G2_ORDER)), pack=True)
+    return inv.with_source(src, label=f"2 AgiBot World 2026 style archives (3 episodes) at {src}")

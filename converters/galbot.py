@@ -1,7 +1,7 @@
 """Galbot G1 -> LeRobot v3.0 in the 72-D slot contract, from either published form.
 
 SRC is (a) a LeRobot release in the RoboCOIN layout (a dataset directory, a .tar.gz, or a
-directory of them), read with rhinovla_data.lerobot_ingest, or (b) MCAP / ROS 2 bags (a bag
+directory of them), read with rhinovla_data.write.lerobot_ingest, or (b) MCAP / ROS 2 bags (a bag
 directory, an .mcap file, or a directory of bags), read with rosbags through the rosbag
 family's loader and aligned to the mapping's fps. One mapping (`schemas/robots/galbot_g1.yaml`)
 serves both: each entry lists a LeRobot source and a ROS source.
@@ -12,19 +12,21 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
-import tempfile
 from pathlib import Path
 
 from converters import rosbag
-from converters.registry import Converter, register
-from rhinovla_data.errors import RhinoVLAError
-from rhinovla_data.lerobot_ingest import load_episode, open_archives
-from rhinovla_data.lerobot_source import INFO, is_archive
-from rhinovla_data.mapping import RobotMapping, get_robot_mapping
-from rhinovla_data.parallel import convert_sharded
-from rhinovla_data.writer import WriteSummary
+from converters.registry import Invocation
+from rhinovla_data.contract.errors import RhinoVLAError
+from rhinovla_data.write.lerobot_ingest import load_episode, open_archives
+from rhinovla_data.sources.lerobot import INFO, is_archive
+from rhinovla_data.contract.mapping import RobotMapping, get_robot_mapping
+from rhinovla_data.write.shards import RunOptions, convert_sharded
+from rhinovla_data.write.summary import WriteSummary
 
 ROBOTS = ("galbot_g1",)
+NAME = "galbot"
+HELP = "Galbot G1: RoboCOIN LeRobot releases or MCAP (ROS 2) logs"
+SRC_HELP = "SRC (a RoboCOIN LeRobot release or MCAP bags)"
 
 
 def is_lerobot_source(src: Path) -> bool:
@@ -48,14 +50,8 @@ def convert(
     src: str | Path,
     out_dir: str | Path,
     robot: str = "galbot_g1",
+    options: RunOptions = RunOptions(),
     *,
-    overwrite: bool = False,
-    progress: bool = True,
-    workers: int = 1,
-    executor: str = "local",
-    resume: bool = False,
-    shard_size: int | None = None,
-    reencode: bool = False,
     settings: rosbag.Settings = rosbag.Settings(),
 ) -> WriteSummary:
     """Convert Galbot G1 recordings (RoboCOIN LeRobot releases or MCAP bags) into one dataset."""
@@ -63,24 +59,21 @@ def convert(
     src = Path(src)
     if not src.exists():
         raise RhinoVLAError(f"{src}: does not exist")
-    common = dict(overwrite=overwrite, progress=progress, resume=resume, shard_size=shard_size, reencode=reencode, describe=_describe)
     if not is_lerobot_source(src):
         settings.check()
         refs = rosbag.discover([src])
-        return convert_sharded(
-            refs, functools.partial(_load_bag, mapping=mapping, settings=settings), mapping, out_dir,
-            workers=workers, executor=executor, **common,
-        )
-    if workers > 1 or executor != "local":
-        raise RhinoVLAError("galbot: LeRobot releases convert in one process (the archives are opened once); drop --workers/--executor")
+        load = functools.partial(_load_bag, mapping=mapping, settings=settings)
+        return convert_sharded(refs, load, mapping, out_dir, options, describe=_describe)
+    options.require_in_process("galbot: LeRobot releases convert in one process (the archives are opened once)")
     with contextlib.ExitStack() as stack:
         archives, refs, errors = open_archives(src, mapping, stack)
         return convert_sharded(
-            refs, lambda ref, _m: load_episode(archives[ref.archive], ref), mapping, out_dir, pre_quarantined=errors, **common
+            refs, lambda ref, _m: load_episode(archives[ref.archive], ref), mapping, out_dir, options,
+            describe=_describe, pre_quarantined=errors,
         )
 
 
-def _add_arguments(p: argparse.ArgumentParser) -> None:
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("src", nargs="?", metavar="SRC", help="RoboCOIN LeRobot release (dir or .tar.gz, or a dir of them), or MCAP / ROS 2 bags")
     p.add_argument("--robot", default="galbot_g1", metavar="NAME|FILE.yaml", help="robot mapping: galbot_g1 (default) or a mapping YAML")
     p.add_argument("--tolerance-ms", type=float, default=rosbag.DEFAULT_TOLERANCE_MS, metavar="T", help="bags: max |grid time - stamp|")
@@ -88,32 +81,20 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--demo", choices=("lerobot", "mcap"), help="generate a small RoboCOIN release or MCAP bags and convert them")
 
 
-def _run(args: argparse.Namespace) -> int:
-    from converters import galbot_fixtures as fx
-    from converters.cli import finish_conversion, run_options
-
-    get_robot_mapping(args.robot)
-    with tempfile.TemporaryDirectory(prefix="rhinovla-galbot-demo-") as tmp:
-        if args.demo:
-            if args.src:
-                raise RhinoVLAError("--demo generates its own recordings; do not pass SRC with it")
-            eps = [fx.GalbotEpisode(i) for i in range(3)]
-            if args.demo == "lerobot":
-                src = fx.write_robocoin(Path(tmp) / "robocoin", eps)
-            else:
-                src = Path(tmp) / "bags"
-                for e in eps:
-                    fx.write_mcap(src, e)
-            print(f"demo: generated a Galbot G1 {args.demo} recording with {len(eps)} episodes at {src}")
-        elif not args.src:
-            raise RhinoVLAError("give SRC (a RoboCOIN LeRobot release or MCAP bags) or --demo lerobot|mcap")
-        else:
-            src = Path(args.src)
-        summary = convert(
-            src, args.out, args.robot, **run_options(args),
-            settings=rosbag.Settings(tolerance_ms=args.tolerance_ms, task=args.task),
-        )
-    return finish_conversion(summary, args)
+def from_args(args: argparse.Namespace) -> Invocation:
+    get_robot_mapping(args.robot)  # a schema error stops here, before anything is generated or written
+    settings = rosbag.Settings(tolerance_ms=args.tolerance_ms, task=args.task)
+    return Invocation(args.src, args.robot, {"settings": settings})
 
 
-register(Converter(name="galbot", help="Galbot G1: RoboCOIN LeRobot releases or MCAP (ROS 2) logs", robots=ROBOTS, add_arguments=_add_arguments, run=_run))
+def demo(tmp: Path, inv: Invocation, kind: str | None) -> Invocation:
+    from converters.fixtures import galbot as fx
+
+    eps = [fx.GalbotEpisode(i) for i in range(3)]
+    if kind == "lerobot":
+        src = fx.write_robocoin(tmp / "robocoin", eps)
+    else:
+        src = tmp / "bags"
+        for e in eps:
+            fx.write_mcap(src, e)
+    return inv.with_source(src, label=f"a Galbot G1 {kind} recording with {len(eps)} episodes at {src}")

@@ -4,7 +4,7 @@
 
 Two source formats, the same per-dataset mapping (`schemas/robots/oxe_<NAME>.yaml`):
 
-* RLDS / TFDS TFRecord shards, read WITHOUT TensorFlow (rhinovla_data.tfrecord). SRC is a TFDS
+* RLDS / TFDS TFRecord shards, read WITHOUT TensorFlow (rhinovla_data.sources.tfrecord). SRC is a TFDS
   version directory (`.../bridge_dataset/1.0.0` holding `features.json` and
   `<name>-<split>.tfrecord-NNNNN-of-MMMMM` shards), the dataset directory above one version
   directory, or a single shard (its `features.json` is looked for next to it). One record = one
@@ -12,7 +12,7 @@ Two source formats, the same per-dataset mapping (`schemas/robots/oxe_<NAME>.yam
   `steps/action`, ...); mapping fields name those keys (`steps/observation/state`,
   `steps/action/gripper_closedness_action`, `episode_metadata/...`).
 * LeRobot datasets (v2.1 / v3.0, the hub ports of the same data), read with
-  rhinovla_data.lerobot_source.LeRobotSource. A mapping field is looked up under its own name
+  rhinovla_data.sources.lerobot.LeRobotSource. A mapping field is looked up under its own name
   first, then translated: `steps/observation/<k>` -> `observation.<k>`, `steps/<k>` -> `<k>`
   (so `steps/action` -> `action`); a view's `steps/observation/<k>` -> `observation.images.<k>`.
   The source's fps is used (a warning notes when it differs from the mapping's declared fps).
@@ -23,7 +23,7 @@ Per episode:
   `steps/language_instruction_2` / `_3` (DROID); for LeRobot sources the episode's task. No
   task text quarantines the episode.
 - cameras: JPEG / PNG bytes per step, decoded with cv2.imdecode (BGR -> RGB) by `EncodedImages`
-  (a rhinovla_data.frames FrameSource); a frame that does not decode, or whose size differs from
+  (a rhinovla_data.sources.frames FrameSource); a frame that does not decode, or whose size differs from
   the first frame, quarantines the episode with the camera, frame and reason. A mapped camera
   whose sampled frames (first, middle, last) are all one flat colour is a placeholder (RLDS
   datasets store dummy images for absent cameras, e.g. BridgeData V2 `has_image_N = False`):
@@ -45,7 +45,6 @@ import functools
 import logging
 import re
 import struct
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -53,16 +52,15 @@ from typing import Any
 import cv2
 import numpy as np
 
-from converters.registry import Converter, register
-from rhinovla_data.assemble import assemble
-from rhinovla_data.conversion import run_conversion
-from rhinovla_data.episode import SlotEpisode, View
-from rhinovla_data.errors import EpisodeError, RhinoVLAError
-from rhinovla_data.frames import FrameSourceError, Probe
-from rhinovla_data.mapping import RobotMapping, get_robot_mapping
-from rhinovla_data.parallel import convert_sharded
-from rhinovla_data.tfrecord import TFRecordError, load_features_json, masked_crc32c, parse_example, rlds_episode
-from rhinovla_data.writer import WriteSummary
+from converters.registry import Invocation
+from rhinovla_data.write.assemble import assemble
+from rhinovla_data.write.episode import SlotEpisode, View
+from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
+from rhinovla_data.sources.frames import FrameSourceError, Probe
+from rhinovla_data.contract.mapping import RobotMapping, get_robot_mapping
+from rhinovla_data.write.shards import RunOptions, convert_sharded
+from rhinovla_data.sources.tfrecord import TFRecordError, load_features_json, masked_crc32c, parse_example, rlds_episode
+from rhinovla_data.write.summary import WriteSummary
 
 log = logging.getLogger(__name__)
 
@@ -85,6 +83,9 @@ DATASETS = (
     "viola",
 )
 ROBOTS = tuple(f"oxe_{d}" for d in DATASETS)
+NAME = "oxe"
+HELP = "Open X-Embodiment joint-space subsets: RLDS TFRecord shards (no TensorFlow) or their LeRobot ports"
+SRC_HELP = "SRC (a TFDS version directory, a shard or a LeRobot dataset)"
 TASK_FIELDS = (
     "language_instruction",
     "observation/natural_language_instruction",
@@ -417,7 +418,7 @@ class LeRobotRef:
 
 
 def load_lerobot_episode(src, mapping: RobotMapping, ref: LeRobotRef, warnings: tuple[str, ...] = ()) -> SlotEpisode:
-    from rhinovla_data.lerobot_source import LeRobotSourceError
+    from rhinovla_data.sources.lerobot import LeRobotSourceError
 
     ep = src.episode(ref.index)
     data_file = src.describe(src.data_file(ep))
@@ -497,65 +498,45 @@ def convert(
     src: str | Path,
     out_dir: str | Path,
     dataset: str,
+    options: RunOptions = RunOptions(),
     *,
-    robot: str | None = None,
+    mapping: str | None = None,
     split: str | None = None,
     episodes: list[int] | None = None,
     max_episodes: int | None = None,
     blank_views: str = "quarantine",
-    overwrite: bool = False,
-    progress: bool = True,
-    workers: int = 1,
-    executor: str = "local",
-    resume: bool = False,
-    shard_size: int | None = None,
-    reencode: bool = False,
 ) -> WriteSummary:
     """Convert an OXE dataset (RLDS shards or a LeRobot port) into one LeRobot v3.0 dataset.
 
-    `dataset` names the mapping `oxe_<dataset>` (or pass `robot`, a mapping YAML path). A schema
+    `dataset` names the mapping `oxe_<dataset>` (or pass `mapping`, a mapping YAML path). A schema
     error or an unknown dataset raises before anything is written. `episodes` keeps those
     positions in source order (shards in name order, records in file order); `max_episodes`
     the first N. Damaged records and bad episodes are quarantined (summary + meta/quarantine.json).
-    RLDS sources run sharded (rhinovla_data.parallel: `workers`, `executor`, `resume`).
+    RLDS sources run sharded (`options.workers`, `options.executor`, `options.resume`).
     """
     if blank_views not in BLANK_VIEWS:
         raise RhinoVLAError(f"blank_views must be one of {', '.join(BLANK_VIEWS)}, got {blank_views!r}")
-    mapping = dataset_mapping(dataset, robot)
+    robot_mapping = dataset_mapping(dataset, mapping)
     if not Path(src).exists():
         raise RhinoVLAError(f"{src}: does not exist")
     if is_lerobot(src):
-        if workers not in (None, 1) or executor not in (None, "local") or resume or shard_size is not None:
-            raise RhinoVLAError("a LeRobot source converts in one process; --workers/--executor/--resume/--shard-size apply to RLDS shards")
-        return _convert_lerobot(src, out_dir, mapping, episodes, max_episodes, overwrite, progress)
+        options.require_in_process("a LeRobot source converts in one process (--workers/--executor apply to RLDS shards)")
+        return _convert_lerobot(src, out_dir, robot_mapping, episodes, max_episodes, options)
     source = find_rlds(src, split)
     if source.features is None:
         log.warning("%s: no features.json next to the shard; shapes and dtypes are inferred", source.shards[0])
     refs, errors = discover_rlds(source)
     refs = _select(refs, episodes, max_episodes)
-    return convert_sharded(
-        refs,
-        functools.partial(_load_rlds, source.features, blank_views),
-        mapping,
-        out_dir,
-        workers=workers,
-        executor=executor,
-        resume=resume,
-        overwrite=overwrite,
-        shard_size=shard_size,
-        progress=progress,
-        describe=_describe,
-        pre_quarantined=errors,
-        reencode=reencode,
-    )
+    load = functools.partial(_load_rlds, source.features, blank_views)
+    return convert_sharded(refs, load, robot_mapping, out_dir, options, describe=_describe, pre_quarantined=errors)
 
 
 def _load_rlds(features: str | None, blank_views: str, ref: RecordRef, mapping: RobotMapping) -> SlotEpisode:
     return load_rlds_episode(features, ref, mapping, blank_views)
 
 
-def _convert_lerobot(src, out_dir, mapping: RobotMapping, episodes, max_episodes, overwrite: bool, progress: bool) -> WriteSummary:
-    from rhinovla_data.lerobot_source import LeRobotSource, LeRobotSourceError
+def _convert_lerobot(src, out_dir, mapping: RobotMapping, episodes, max_episodes, options: RunOptions) -> WriteSummary:
+    from rhinovla_data.sources.lerobot import LeRobotSource, LeRobotSourceError
 
     try:
         source = LeRobotSource(src)
@@ -572,13 +553,8 @@ def _convert_lerobot(src, out_dir, mapping: RobotMapping, episodes, max_episodes
             run_mapping = dataclasses.replace(mapping, fps=int(round(fps)))
         refs = [LeRobotRef(e.index, f"{source.name}/episode_{e.index:06d}") for e in source.episodes]
         refs = _select(refs, episodes, max_episodes)
-        return run_conversion(
-            refs,
-            lambda ref: load_lerobot_episode(source, run_mapping, ref, warnings),
-            run_mapping,
-            out_dir,
-            overwrite=overwrite,
-            progress=progress,
+        return convert_sharded(
+            refs, lambda ref, _m: load_lerobot_episode(source, run_mapping, ref, warnings), run_mapping, out_dir, options,
             describe=_describe,
         )
 
@@ -586,7 +562,7 @@ def _convert_lerobot(src, out_dir, mapping: RobotMapping, episodes, max_episodes
 # -- command line -------------------------------------------------------------------------
 
 
-def _add_arguments(p: argparse.ArgumentParser) -> None:
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("src", nargs="?", metavar="SRC", help="TFDS version dir (features.json + *.tfrecord-* shards), one shard, or a LeRobot dataset dir / archive")
     p.add_argument("--dataset", metavar="NAME", help=f"OXE dataset (mapping schemas/robots/oxe_NAME.yaml): {', '.join(DATASETS)}")
     p.add_argument("--robot", metavar="FILE.yaml", help="use this mapping YAML instead of the dataset's shipped one")
@@ -597,46 +573,21 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--demo", action="store_true", help="generate fixture RLDS shards for --dataset (default bridge) and convert them")
 
 
-def _run(args: argparse.Namespace) -> int:
-    from converters import oxe_fixtures
-    from converters.cli import finish_conversion, run_options
-
+def from_args(args: argparse.Namespace) -> Invocation:
     dataset = args.dataset or ("bridge" if args.demo else None)
     if not dataset and not args.robot:
         raise RhinoVLAError(f"give --dataset NAME (known: {', '.join(DATASETS)})")
     dataset_mapping(dataset or "", args.robot)  # unknown dataset / schema error: before anything is written
-    with tempfile.TemporaryDirectory(prefix="rhinovla-oxe-demo-") as tmp:
-        if args.demo:
-            if args.src:
-                raise RhinoVLAError("--demo generates its own shards; do not pass SRC with it")
-            if dataset not in oxe_fixtures.LAYOUTS:
-                raise RhinoVLAError(f"--demo has no fixture layout for {dataset!r}; has: {', '.join(sorted(oxe_fixtures.LAYOUTS))}")
-            src = oxe_fixtures.write_rlds(Path(tmp) / dataset, dataset, oxe_fixtures.demo_episodes(dataset))
-            print(f"demo: generated RLDS shards for {dataset} at {src}")
-        elif not args.src:
-            raise RhinoVLAError("give SRC (a TFDS version directory, a shard or a LeRobot dataset) or --demo")
-        else:
-            src = Path(args.src)
-        summary = convert(
-            src,
-            args.out,
-            dataset or "",
-            robot=args.robot,
-            split=args.split,
-            episodes=args.episodes,
-            max_episodes=args.max_episodes,
-            blank_views=args.blank_views,
-            **run_options(args),
-        )
-    return finish_conversion(summary, args)
+    params = {"mapping": args.robot, "split": args.split, "episodes": args.episodes,
+              "max_episodes": args.max_episodes, "blank_views": args.blank_views}
+    return Invocation(args.src, dataset or "", params)
 
 
-register(
-    Converter(
-        name="oxe",
-        help="Open X-Embodiment joint-space subsets: RLDS TFRecord shards (no TensorFlow) or their LeRobot ports",
-        robots=ROBOTS,
-        add_arguments=_add_arguments,
-        run=_run,
-    )
-)
+def demo(tmp: Path, inv: Invocation, _variant: str | None = None) -> Invocation:
+    from converters.fixtures import oxe as fx
+
+    dataset = inv.robot
+    if dataset not in fx.LAYOUTS:
+        raise RhinoVLAError(f"--demo has no fixture layout for {dataset!r}; has: {', '.join(sorted(fx.LAYOUTS))}")
+    src = fx.write_rlds(tmp / dataset, dataset, fx.demo_episodes(dataset))
+    return inv.with_source(src, label=f"RLDS shards for {dataset} at {src}")

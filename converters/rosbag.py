@@ -11,7 +11,7 @@ schemas/robots/*.yaml) whose source fields name a topic and a message field:
 
 Topic and field are split at the longest topic of the bag that prefixes the field. Messages
 are stamped by header.stamp (log time when a message has no header, or with --stamps log) and
-aligned onto one grid at the target fps by rhinovla_data.ros (nearest / hold, tolerance); grid
+aligned onto one grid at the target fps by rhinovla_data.sources.ros (nearest / hold, tolerance); grid
 frames where a required source or a view has no message within tolerance are dropped and counted.
 Reading goes through `rosbags.highlevel.AnyReader`; this module knows only how ROS messages map
 to fields, the mechanics live in rhinovla_data.
@@ -24,7 +24,6 @@ import dataclasses
 import functools
 import json
 import logging
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,19 +31,23 @@ from typing import Any
 
 import numpy as np
 
-from converters.registry import Converter, register
-from rhinovla_data import ros
-from rhinovla_data.assemble import assemble
-from rhinovla_data.episode import SlotEpisode, View
-from rhinovla_data.errors import EpisodeError, RhinoVLAError
-from rhinovla_data.mapping import RobotMapping, get_robot_mapping
-from rhinovla_data.parallel import convert_sharded
-from rhinovla_data.table import format_table
-from rhinovla_data.writer import SIDECAR, WriteSummary
+from converters.registry import Invocation
+from rhinovla_data.sources import ros
+from rhinovla_data.write.assemble import assemble
+from rhinovla_data.write.episode import SlotEpisode, View
+from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
+from rhinovla_data.contract.mapping import RobotMapping, get_robot_mapping
+from rhinovla_data.write.shards import RunOptions, convert_sharded
+from rhinovla_data.contract.sidecar import SIDECAR
+from rhinovla_data.write.summary import WriteSummary
 
 log = logging.getLogger(__name__)
 
 CONVERTER = "rosbag"
+NAME = CONVERTER
+HELP = "ROS 1 bags and ROS 2 bags (sqlite3, MCAP) with a topic -> slot mapping YAML (--mapping)"
+SRC_HELP = "BAG..."
+ROBOTS: tuple[str, ...] = ()  # mappings are user files (configs/rosbag/*.yaml), not shipped robots
 DEFAULT_TOLERANCE_MS = 50.0
 STAMP_MODES = ("header", "log")
 JOINT_ARRAYS = ("position", "velocity", "effort")  # sensor_msgs/JointState arrays named by msg.name
@@ -485,18 +488,12 @@ def load_mapping(path: str | Path) -> RobotMapping:
 
 def convert(
     bags: list[str | Path],
-    mapping: str | Path,
     out_dir: str | Path,
-    settings: Settings = Settings(),
+    mapping: str | Path,
+    options: RunOptions = RunOptions(),
     *,
-    overwrite: bool = False,
-    progress: bool = True,
+    settings: Settings = Settings(),
     episodes: list[dict[str, Any]] | None = None,
-    workers: int = 1,
-    executor: str = "local",
-    resume: bool = False,
-    shard_size: int | None = None,
-    reencode: bool = False,
 ) -> WriteSummary:
     """Convert bags (one episode each) into one LeRobot v3.0 dataset at `out_dir`.
 
@@ -509,22 +506,10 @@ def convert(
     refs = discover(bags)
     fps = settings.fps or m.fps
     run_mapping = m if fps == m.fps else dataclasses.replace(m, fps=fps)
-    summary = convert_sharded(
-        refs,
-        functools.partial(_load_sharded, settings=settings, mapping=m),
-        run_mapping,
-        out_dir,
-        overwrite=overwrite,
-        progress=progress,
-        describe=_describe,
-        workers=workers,
-        executor=executor,
-        resume=resume,
-        shard_size=shard_size,
-        reencode=reencode,
-    )
+    load = functools.partial(_load_sharded, settings=settings, mapping=m)
+    summary = convert_sharded(refs, load, run_mapping, out_dir, options, describe=_describe)
     if episodes is not None:
-        episodes.extend(_alignment_rows(summary, refs))
+        episodes.extend(alignment_rows(summary, refs))
     return summary
 
 
@@ -536,7 +521,7 @@ def _load_sharded(ref: BagRef, run_mapping: RobotMapping, *, settings: Settings,
     return load_episode(ref, mapping, settings)
 
 
-def _alignment_rows(summary: WriteSummary, refs: list[BagRef]) -> list[dict[str, Any]]:
+def alignment_rows(summary: WriteSummary, refs: list[BagRef]) -> list[dict[str, Any]]:
     """One row per bag: source, status, grid / kept / dropped frames (from the written sidecar)."""
     side_path = Path(summary.out_dir) / SIDECAR
     written = {}
@@ -554,7 +539,7 @@ def _alignment_rows(summary: WriteSummary, refs: list[BagRef]) -> list[dict[str,
 # -- command line ------------------------------------------------------------------------------
 
 
-def _add_arguments(p: argparse.ArgumentParser) -> None:
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bags", nargs="*", metavar="BAG", help="ROS 1 .bag file, ROS 2 bag directory (sqlite3 or MCAP), or a directory of bags")
     p.add_argument("--mapping", metavar="MAP.yaml", help="robot mapping with `converter: rosbag` (fields are /topic/field); see configs/rosbag/")
     p.add_argument("--fps", type=int, metavar="N", help="target frame rate of the grid (default: the mapping's fps)")
@@ -565,43 +550,29 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--demo", action="store_true", help="generate small fixture bags (MCAP + sqlite3) and convert them with their mapping")
 
 
-def _run(args: argparse.Namespace) -> int:
-    from converters import rosbag_fixtures
-    from converters.cli import finish_conversion, run_options
-
+def from_args(args: argparse.Namespace) -> Invocation:
     settings = Settings(fps=args.fps, align=args.align, tolerance_ms=args.tolerance_ms, stamps=args.stamps, task=args.task)
     settings.check()
-    rows: list[dict[str, Any]] = []
-    with tempfile.TemporaryDirectory(prefix="rhinovla-rosbag-demo-") as tmp:
-        if args.demo:
-            if args.bags:
-                raise RhinoVLAError("--demo generates its own bags; do not pass BAG with it")
-            bags = rosbag_fixtures.write_demo(tmp)
-            mapping = args.mapping or rosbag_fixtures.write_mapping(Path(tmp) / "fixture_arm.yaml")
-            print(f"demo: generated {len(bags)} ROS 2 bags at {tmp}")
-        else:
-            if not args.bags or not args.mapping:
-                raise RhinoVLAError("give BAG... and --mapping MAP.yaml (or --demo)")
-            bags, mapping = args.bags, args.mapping
-        load_mapping(mapping)  # a schema error stops here, before anything is written
-        summary = convert(
-            bags, mapping, args.out, settings, episodes=rows, **run_options(args),
-        )
-    if rows:
-        print(format_table(
-            ["bag", "grid frames", "kept", "dropped", "status"],
-            [[r["source"], "-" if r["grid"] is None else r["grid"], "-" if r["kept"] is None else r["kept"],
-              "-" if r["dropped"] is None else r["dropped"], r["status"]] for r in rows],
-        ))
-    return finish_conversion(summary, args)
+    if args.mapping:
+        load_mapping(args.mapping)  # a schema error stops here, before anything is written
+    elif not args.demo:
+        raise RhinoVLAError("give BAG... and --mapping MAP.yaml (or --demo)")
+    return Invocation(args.bags or None, args.mapping, {"settings": settings, "episodes": []})
 
 
-register(
-    Converter(
-        name=CONVERTER,
-        help="ROS 1 bags and ROS 2 bags (sqlite3, MCAP) with a topic -> slot mapping YAML (--mapping)",
-        robots=(),  # mappings are user files (configs/rosbag/*.yaml), not shipped robots
-        add_arguments=_add_arguments,
-        run=_run,
-    )
-)
+def demo(tmp: Path, inv: Invocation, _variant: str | None = None) -> Invocation:
+    from converters.fixtures import rosbag as fx
+
+    bags = fx.write_demo(tmp)
+    mapping = inv.robot or str(fx.write_mapping(tmp / "fixture_arm.yaml"))
+    return inv.with_source(bags, mapping, label=f"{len(bags)} ROS 2 bags at {tmp}")
+
+
+def report(summary: WriteSummary, inv: Invocation) -> tuple[list[str], list[list[Any]]] | None:
+    """The per-bag alignment table (headers, rows) printed after the summary."""
+    rows = inv.params["episodes"]
+    if not rows:
+        return None
+    dash = lambda v: "-" if v is None else v  # noqa: E731
+    headers = ["bag", "grid frames", "kept", "dropped", "status"]
+    return headers, [[r["source"], dash(r["grid"]), dash(r["kept"]), dash(r["dropped"]), r["status"]] for r in rows]

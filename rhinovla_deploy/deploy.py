@@ -56,8 +56,8 @@ def merged_model(model, instance_id: int):
 
 def fixed_batch(model, instance_id: int, n_views: int = 3, seed: int = 0) -> dict[str, Any]:
     """One observation of random pixels/state, all non-reserved slots active (deterministic in `seed`)."""
-    from rhinovla_data.schema import view_registry
-    from rhinovla_model.model import reserved_mask
+    from rhinovla_data.contract.schema import view_registry
+    from rhinovla_model.masks import reserved_mask
 
     g = torch.Generator().manual_seed(seed)
     cfg, reg = model.cfg, view_registry()
@@ -94,7 +94,7 @@ def _time(fn, repeats: int) -> float:
 
 def group_errors(ref: torch.Tensor, got: torch.Tensor, active: torch.Tensor) -> dict[str, dict[str, float]]:
     """Per slot group of the 72-D space: MAE and max |error| over the chunk's active slots."""
-    from rhinovla_data.schema import slot_space
+    from rhinovla_data.contract.schema import slot_space
 
     out = {}
     err = (got.float() - ref.float()).abs()  # (H, 72)

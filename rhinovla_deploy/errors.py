@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from rhinovla_data.errors import RhinoVLAError
+from rhinovla_data.contract.errors import RhinoVLAError
 
 
 class DeployError(RhinoVLAError):

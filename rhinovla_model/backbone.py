@@ -25,7 +25,7 @@ from pathlib import Path
 import torch
 import torch.nn as nn
 
-from rhinovla_data.schema import view_registry
+from rhinovla_data.contract.schema import view_registry
 from rhinovla_model.config import ModelConfig
 from rhinovla_model.errors import ModelError
 

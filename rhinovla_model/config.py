@@ -20,7 +20,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from rhinovla_data.schema import SLOT_DIM
+from rhinovla_data.contract.schema import SLOT_DIM
 
 
 class ConfigError(ValueError):

@@ -1,4 +1,4 @@
-"""Fake training batches in the exact `rhinovla_data.loader.collate` format (tests, smoke runs).
+"""Fake training batches in the exact `rhinovla_data.train.loader.collate` format (tests, smoke runs).
 
     batch = fake_batch(cfg, batch_size=4, instance_ids=[0, 1, 0, 10], seed=0)
 
@@ -13,8 +13,8 @@ from typing import Any
 
 import torch
 
-from rhinovla_data.loader import collate, slot_weights
-from rhinovla_data.schema import view_registry
+from rhinovla_data.train.loader import collate, slot_weights
+from rhinovla_data.contract.schema import view_registry
 from rhinovla_model.config import ModelConfig
 
 

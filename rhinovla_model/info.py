@@ -1,7 +1,7 @@
-"""`rhinovla-model info`: parameter counts of a preset, built on the meta device (no memory, no weights).
+"""Parameter counts of a preset, built on the meta device (no memory, no weights); `rhinovla-model info`
+(rhinovla_cli.model) prints them.
 
-    uv run rhinovla-model info --preset full          # table
-    uv run rhinovla-model info --preset full --json
+    count_params("full")   # {"vlm_params": ..., "action_expert_params": ..., ...}
 
 vlm_params counts the inference path of Qwen3VLModel once: vision tower (patch embed, position
 embedding, blocks, merger, deepstack mergers) + text decoder with the token embedding counted
@@ -12,13 +12,9 @@ i.e. the graph deployed after merging one adapter; instance_lora_params is all r
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
-
 import torch
 
-from rhinovla_model.config import PRESETS, get_preset
+from rhinovla_model.config import get_preset
 
 REFERENCE = {"full": {"vlm_params": 2.13e9, "action_expert_params": 0.40e9}}
 
@@ -54,28 +50,3 @@ def count_params(preset: str, instance_ids: tuple[int, ...] = (0,)) -> dict[str,
     out["total_params"] = out["vlm_params"] + out["action_expert_params"]
     out["total_params_training"] = out["total_params"] + out["vlm_lora_params"] + out["instance_lora_params"]
     return out
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="rhinovla-model", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest="cmd", required=True)
-    info = sub.add_parser("info", help="parameter counts of a preset (meta device)")
-    info.add_argument("--preset", default="full", choices=list(PRESETS))
-    info.add_argument("--json", action="store_true")
-    args = p.parse_args(argv)
-    counts = count_params(args.preset)
-    if args.json:
-        print(json.dumps(counts, indent=2))
-        return 0
-    ref = REFERENCE.get(args.preset, {})
-    print(f"{'quantity':<32}{'params':>16}{'reference':>14}")
-    for k, v in counts.items():
-        if k == "preset":
-            continue
-        r = f"{ref[k] / 1e9:.2f}B" if k in ref else ""
-        print(f"{k:<32}{v:>16,}{r:>14}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

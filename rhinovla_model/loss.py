@@ -12,6 +12,8 @@ R = sum m w (v - v_base)^2 / (sum m w + eps) keeps the adapter a small correctio
 Flow time: t = 0.999 * u^(1 / 1.5), u ~ U(0, 1), which is exactly Beta(1.5, 1) * 0.999 (the Beta(a, 1)
 CDF is t^a) and can be drawn from a torch.Generator; under this convention its density
 (proportional to sqrt(t)) leans toward the clean end. The 0.999 keeps t < 1 so x_t is never noise-free.
+The `model` argument is a `rhinovla_model.model.RhinoVLA`, typed as nn.Module: the model imports
+this module, so this module never imports the model (masks come from rhinovla_model.masks).
 """
 
 from __future__ import annotations
@@ -20,9 +22,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
+import torch.nn as nn
 
 from rhinovla_model.config import LossConfig
-from rhinovla_model.model import RhinoVLA, batch_masks
+from rhinovla_model.masks import batch_masks
 
 
 def sample_time(n: int, cfg: LossConfig, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -57,7 +60,7 @@ def supervision_weight(batch: dict[str, Any]) -> torch.Tensor:
 
 
 def flow_matching_loss(
-    model: RhinoVLA,
+    model: nn.Module,
     batch: dict[str, Any],
     cfg: LossConfig,
     generator: torch.Generator | None = None,
@@ -90,7 +93,7 @@ def flow_matching_loss(
 
 @torch.no_grad()
 def sample_actions(
-    model: RhinoVLA,
+    model: nn.Module,
     batch: dict[str, Any],
     num_steps: int = 10,
     generator: torch.Generator | None = None,

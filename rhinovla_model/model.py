@@ -4,7 +4,7 @@
     prefix = model.encode(batch)                    # once per observation
     v = model.velocity(prefix, batch, x_t, t)       # (B, H, 72), reused across denoising steps
 
-`batch` is `rhinovla_data.loader.collate` output (or the same keys for one observation). Masks
+`batch` is `rhinovla_data.train.loader.collate` output (or the same keys for one observation). Masks
 are sanitised here, once: reserved slots D61-D71 are forced off in both masks, masked state
 values are zeroed, so neither a reserved slot nor a masked value can reach the model.
 """
@@ -16,30 +16,13 @@ from typing import Any
 import torch
 import torch.nn as nn
 
-from rhinovla_data.schema import slot_space, view_registry
+from rhinovla_data.contract.schema import view_registry
 from rhinovla_model.backbone import Backbone, Prefix
 from rhinovla_model.config import ModelConfig
 from rhinovla_model.errors import ModelError
 from rhinovla_model.expert import ActionExpert
-
-
-def reserved_mask() -> torch.Tensor:
-    """(72,) bool, True on the reserved slots."""
-    m = torch.zeros(slot_space().dim, dtype=torch.bool)
-    m[list(slot_space().reserved_indices)] = True
-    return m
-
-
-def batch_masks(batch: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
-    """(state_mask (B, 72), action_mask (B, 72)) as bool, reserved slots off.
-
-    The action mask the model sees is the slots supervised at any step of the chunk
-    (`loss_mask.any(H)`), or `action_mask` when the batch carries one (inference).
-    """
-    res = reserved_mask()
-    sm = batch["state_mask"].bool() & ~res.to(batch["state_mask"].device)
-    am = batch["action_mask"].bool() if "action_mask" in batch else batch["loss_mask"].bool().any(dim=1)
-    return sm, am & ~res.to(am.device)
+from rhinovla_model.loss import LossOutput, flow_matching_loss
+from rhinovla_model.masks import batch_masks
 
 
 class RhinoVLA(nn.Module):
@@ -100,8 +83,6 @@ class RhinoVLA(nn.Module):
                 out[n] = p
         return out
 
-    def forward(self, batch: dict[str, Any], noise: torch.Tensor | None = None, t: torch.Tensor | None = None, generator=None):
+    def forward(self, batch: dict[str, Any], noise: torch.Tensor | None = None, t: torch.Tensor | None = None, generator=None) -> LossOutput:
         """The training loss (rhinovla_model.loss.flow_matching_loss) as forward(), so wrappers (DDP) work."""
-        from rhinovla_model.loss import flow_matching_loss
-
         return flow_matching_loss(self, batch, self.cfg.loss, generator, noise=noise, t=t)

@@ -13,7 +13,7 @@
 
 The prompt is the View Registry prompt over the present views in the checkpoint's view order;
 actions are sampled with `num_steps` Euler steps (default: the config's, 10) and unnormalized
-with rhinovla_data.normalize.Normalizer and the robot's statistics stored in the checkpoint.
+with rhinovla_data.train.normalize.Normalizer and the robot's statistics stored in the checkpoint.
 """
 
 from __future__ import annotations
@@ -24,13 +24,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from rhinovla_data.loader import resize
-from rhinovla_data.normalize import Normalizer
-from rhinovla_data.schema import view_registry
+from rhinovla_data.train.images import resize
+from rhinovla_data.train.normalize import Normalizer
+from rhinovla_data.contract.schema import view_registry
 from rhinovla_model import checkpoint as ck
 from rhinovla_model.errors import ModelError
 from rhinovla_model.loss import sample_actions
-from rhinovla_model.model import RhinoVLA, reserved_mask
+from rhinovla_model.masks import reserved_mask
+from rhinovla_model.model import RhinoVLA
 
 
 class RhinoVLAPolicy:

@@ -1,33 +1,33 @@
-"""`rhinovla-train`: pre-train / post-train RhinoVLA on a mixture, with exact resume.
+"""Training library of `rhinovla-train` (the command line lives in rhinovla_cli.train): TrainOptions -> run().
 
-Examples:
-    uv run rhinovla-train --mix configs/mix.yaml --preset tiny --max-steps 50            # CPU demo
-    uv run rhinovla-train --mix configs/mix.yaml --preset tiny --max-steps 100 --out out/runs/t --resume
-    uv run rhinovla-train --mix configs/mix.yaml --preset full --vlm-path /models/Qwen3-VL-2B-Instruct --out out/runs/f
-    uv run rhinovla-train --mix g1_only.yaml --preset tiny --post-train --instance 0 --from out/runs/t --out out/runs/t_g1
+    from rhinovla_cli.demos import build_demo   # optional: builds missing `demo:` datasets
+    summary = run(TrainOptions(mix="configs/mix.yaml", preset="tiny", max_steps=50), builder=build_demo)
 
 Pre-training trains the VLM LoRA, the shared Action Expert and the routed instance LoRAs (the
-Qwen3-VL base is frozen). Post-training (`--post-train --instance ID --from RUN`) trains only the
-adapter of that instance; every dataset of the mixture must be that robot.
+Qwen3-VL base is frozen). Post-training (`post_train=True, instance=ID, from_ckpt=RUN`) trains only
+the adapter of that instance; every dataset of the mixture must be that robot.
 
 Determinism: the batch of step s is a pure function of (mixture seed, s) (the mixture sampler's
 global draw sequence), and the flow noise / time of step s come from a generator seeded with
-(seed, s, rank); with the weights and AdamW state saved in safetensors, `--resume` continues
+(seed, s, rank); with the weights and AdamW state saved in safetensors, `resume=True` continues
 exactly where the run stopped: k steps + resume + (N - k) steps == N straight steps.
 Outputs: RUN_DIR/metrics.jsonl (one line per step: step, loss, fm, fm_base, residual, lr,
 per_instance), RUN_DIR/val.jsonl (validation: masked FM loss with fixed noise, and MAE per slot
 group of the sampled chunk over the active slots, in normalized units), RUN_DIR/checkpoints/.
-An existing RUN_DIR is never overwritten without --resume. Exit status 0 on success, 2 on bad input.
+An existing RUN_DIR is never overwritten without resume; bad input raises a RhinoVLAError
+subclass before anything is written.
+
+This package never imports rhinovla_cli or converters: the demo dataset builder, if any, is
+injected by the caller (`run(..., builder=...)`).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
-import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -37,11 +37,10 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Sampler
 
-from rhinovla_data.errors import RhinoVLAError
-from rhinovla_data.loader import MixtureDataset, collate
-from rhinovla_data.mixture import Mixture, load_mixture
-from rhinovla_data.sampler import MixtureSampler
-from rhinovla_data.schema import load_yaml, schema_dir, slot_space
+from rhinovla_data.train.loader import MixtureDataset, collate
+from rhinovla_data.train.mixture import Mixture, load_mixture
+from rhinovla_data.train.sampler import MixtureSampler
+from rhinovla_data.contract.schema import load_yaml, schema_dir, slot_space
 from rhinovla_model import checkpoint as ck
 from rhinovla_model.config import PRESETS, ModelConfig, get_preset
 from rhinovla_model.errors import ModelError
@@ -79,12 +78,13 @@ class TrainOptions:
 # -- data --------------------------------------------------------------------------------------
 
 
-def open_mixture(path: str, data_dir: str | None) -> Mixture:
-    try:  # the CLI layer injects the demo builder (rhinovla_data never imports converters)
-        from converters.demos import build_demo
-    except ImportError:  # an install without converters: demo datasets must exist already
-        build_demo = None
-    return load_mixture(path, builder=build_demo, data_dir=data_dir)
+# builder(name, out_dir) writes the demo dataset `name` into out_dir (rhinovla_cli.demos.build_demo)
+DemoBuilder = Callable[[str, Path], Any]
+
+
+def open_mixture(path: str, data_dir: str | None, builder: DemoBuilder | None = None) -> Mixture:
+    """Load the mixture; missing `demo:` datasets are built with `builder` (None: they must exist already)."""
+    return load_mixture(path, builder=builder, data_dir=data_dir)
 
 
 def registered_instance_ids() -> set[int]:
@@ -215,10 +215,14 @@ def _plan(o: TrainOptions) -> tuple[Path, Path | None]:
     return out, None
 
 
-def run(o: TrainOptions) -> dict[str, Any]:
-    """Train; returns a summary. Raises RhinoVLAError subclasses on bad input (before writing)."""
+def run(o: TrainOptions, builder: DemoBuilder | None = None) -> dict[str, Any]:
+    """Train; returns a summary. Raises RhinoVLAError subclasses on bad input (before writing).
+
+    `builder` builds missing `demo:` datasets of the mixture (the CLI passes rhinovla_cli.demos.build_demo);
+    without one, every dataset must exist already.
+    """
     out, resume_ckpt = _plan(o)
-    mix = open_mixture(o.mix, o.data_dir)
+    mix = open_mixture(o.mix, o.data_dir, builder)
     mix_ids = sorted({d.instance_id for d in mix.datasets})
     state: dict[str, Any] = {}
     if resume_ckpt is not None:
@@ -353,46 +357,3 @@ def run(o: TrainOptions) -> dict[str, Any]:
     return {"run_dir": str(out), "steps": stop, "start": start, "first_loss": losses[0] if losses else None,
             "last_loss": losses[-1] if losses else None, "seconds": elapsed, "s_per_step": elapsed / max(1, len(losses)),
             "checkpoint": str(last_ckpt), "val": val}
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="rhinovla-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--mix", required=True, help="mixture YAML (configs/mix.yaml)")
-    p.add_argument("--preset", default="tiny", choices=list(PRESETS))
-    p.add_argument("--max-steps", type=int, default=1000)
-    p.add_argument("--out", default=None, help="RUN_DIR (default out/runs/{preset}-{UTC time}); refused if it exists, unless --resume")
-    p.add_argument("--resume", action="store_true", help="continue RUN_DIR from its latest checkpoint")
-    p.add_argument("--post-train", action="store_true", help="train only --instance's adapter, starting from --from")
-    p.add_argument("--instance", type=int, default=None)
-    p.add_argument("--from", dest="from_ckpt", default=None, help="pre-trained run dir or checkpoint dir (post-training)")
-    p.add_argument("--vlm-path", default=None, help="local Qwen3-VL dir (weights + tokenizer); never downloaded")
-    p.add_argument("--data-dir", default=None, help="root of relative dataset paths (default $RHINOVLA_DATA_DIR or the file's data_dir)")
-    p.add_argument("--batch-size", type=int, default=None)
-    p.add_argument("--workers", type=int, default=None, dest="num_workers")
-    p.add_argument("--lr", type=float, default=None)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--save-every", type=int, default=None)
-    p.add_argument("--val-every", type=int, default=None)
-    p.add_argument("--no-progress", action="store_true")
-    a = p.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr, force=True)
-    opts = TrainOptions(**{k: v for k, v in vars(a).items() if k != "no_progress"}, progress=not a.no_progress)
-    try:
-        s = run(opts)
-    except RhinoVLAError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    val = s["val"] or {}
-    if s["first_loss"] is None:
-        print(f"run {s['run_dir']}: already at step {s['start']} >= --max-steps {s['steps']}; nothing to do")
-        return 0
-    print(f"run {s['run_dir']}: steps {s['start']} -> {s['steps']}, loss {s['first_loss']:.4f} -> {s['last_loss']:.4f}, "
-          f"{s['s_per_step']:.3f} s/step, checkpoint {s['checkpoint']}")
-    if val:
-        mae = ", ".join(f"{g} {v:.3f}" for g, v in val["val_mae"].items())
-        print(f"validation: masked FM loss {val['val_loss']:.4f}; MAE (normalized) per group: {mae}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

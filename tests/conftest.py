@@ -1,4 +1,4 @@
-"""Shared fixtures. Raw inputs are built per test by converters.agibot_fixtures in tmp dirs."""
+"""Shared fixtures. Raw inputs are built per test by converters.fixtures.agibot in tmp dirs."""
 
 from __future__ import annotations
 

@@ -10,7 +10,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from converters.agibot import compose_task
 from converters.agibot import convert as convert_tree
-from converters.agibot_fixtures import (
+from converters.fixtures.agibot import (
     GRIPPER_MM,
     expected_depth_mm,
     expected_rgb,
@@ -18,10 +18,11 @@ from converters.agibot_fixtures import (
     truth,
     write_raw_tree,
 )
-from converters.agibot_fixtures import small_episode as small
-from rhinovla_data.errors import RhinoVLAError
-from rhinovla_data.schema import slot_space
-from rhinovla_data.validate import validate_dataset
+from converters.fixtures.agibot import small_episode as small
+from rhinovla_data.contract.errors import RhinoVLAError
+from rhinovla_data.contract.schema import slot_space
+from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.write.shards import RunOptions
 
 S = slot_space()
 ARM0 = [S.index(f"arm0_joint{j}") for j in range(7)]
@@ -223,13 +224,13 @@ def test_refuses_to_write_over_an_existing_output(tmp_path):
     with pytest.raises(RhinoVLAError, match="refusing to write over it"):
         convert_tree(raw, tmp_path / "out")
     assert (tmp_path / "out" / "keep.txt").read_text() == "precious"
-    summary = convert_tree(raw, tmp_path / "out", overwrite=True)
+    summary = convert_tree(raw, tmp_path / "out", options=RunOptions(overwrite=True))
     assert summary.episodes == 1 and not (tmp_path / "out" / "keep.txt").exists()
     assert not list(tmp_path.glob(".out.*"))  # no partial or old directories left behind
 
 
 def test_the_fixture_gripper_stroke_is_the_one_the_mapping_declares():
-    from rhinovla_data.mapping import get_robot_mapping
+    from rhinovla_data.contract.mapping import get_robot_mapping
 
     entry = get_robot_mapping("agibot_g1").entry("state", "left_gripper")
     assert entry.conversion == {"kind": "closed_ratio", "open": 0.0, "closed": GRIPPER_MM}
@@ -237,7 +238,7 @@ def test_the_fixture_gripper_stroke_is_the_one_the_mapping_declares():
 
 def test_tasks_and_episodes_select_what_is_converted(tmp_path):
     raw = write_raw_tree(tmp_path / "raw", [small(6001), small(6002), small(6003, task_id=351)])
-    summary = convert_tree(raw, tmp_path / "a", tasks=["327"], episodes=["6002"], progress=False)
+    summary = convert_tree(raw, tmp_path / "a", options=RunOptions(progress=False), tasks=["327"], episodes=["6002"])
     side = json.loads((tmp_path / "a" / "meta" / "rhinovla.json").read_text())
     assert summary.episodes == 1 and [e["source"] for e in side["episodes"]] == ["task_327/episode_6002"]
     with pytest.raises(RhinoVLAError, match="unknown task id\\(s\\) 999; known: 327, 351"):

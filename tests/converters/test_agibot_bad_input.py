@@ -7,11 +7,12 @@ import json
 import pytest
 
 from converters.agibot import convert as convert_tree
-from converters.agibot_fixtures import small_episode as small
-from converters.agibot_fixtures import write_raw_tree
-from converters.cli import main as convert_main
-from rhinovla_data.schema import schema_dir
-from rhinovla_data.validate import validate_dataset
+from converters.fixtures.agibot import small_episode as small
+from converters.fixtures.agibot import write_raw_tree
+from rhinovla_cli.convert import main as convert_main
+from rhinovla_data.contract.schema import schema_dir
+from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.write.shards import RunOptions
 
 BAD = {
     "corrupt_mp4": small(4001, corrupt_video="hand_left_color"),
@@ -107,8 +108,8 @@ def test_a_mapping_error_stops_before_any_writing(tmp_path, capsys):
 def test_overwrite_never_replaces_a_dataset_with_an_empty_one(tmp_path):
     good = write_raw_tree(tmp_path / "good", [small(4400)])
     bad = write_raw_tree(tmp_path / "bad", [BAD["missing_key"]])
-    convert_tree(good, tmp_path / "out", progress=False)
-    summary = convert_tree(bad, tmp_path / "out", overwrite=True, progress=False)
+    convert_tree(good, tmp_path / "out", options=RunOptions(progress=False))
+    summary = convert_tree(bad, tmp_path / "out", options=RunOptions(overwrite=True, progress=False))
     assert summary.episodes == 0 and len(summary.quarantined) == 1
     assert validate_dataset(tmp_path / "out").ok  # the earlier dataset is intact
 
@@ -117,7 +118,7 @@ def test_an_image_that_fails_mid_episode_quarantines_only_that_episode(tmp_path)
     eps = [small(4500), small(4501), small(4502)]
     raw = write_raw_tree(tmp_path / "raw", eps)
     (raw / "observations/327/4501/depth/head_depth_000005.png").write_bytes(b"not a png")
-    summary = convert_tree(raw, tmp_path / "out", progress=False)
+    summary = convert_tree(raw, tmp_path / "out", options=RunOptions(progress=False))
     assert summary.episodes == 2
     [q] = summary.quarantined
     assert q.episode == "task_327/episode_4501"

@@ -6,8 +6,8 @@ import json
 import subprocess
 import sys
 
-from converters.cli import main as convert_main
-from rhinovla_data.validate_cli import main as validate_main
+from rhinovla_cli.convert import main as convert_main
+from rhinovla_cli.validate import main as validate_main
 
 
 def test_demo_converts_and_validates(tmp_path, capsys):
@@ -32,7 +32,7 @@ def test_list_shows_registered_families_and_robots(capsys):
 
 def test_console_scripts_have_help_with_examples():
     for exe in ("rhinovla-convert", "rhinovla-validate"):
-        r = subprocess.run([sys.executable, "-m", "converters.cli" if exe == "rhinovla-convert" else "rhinovla_data.validate_cli", "--help"], capture_output=True, text=True)
+        r = subprocess.run([sys.executable, "-m", "rhinovla_cli.convert" if exe == "rhinovla-convert" else "rhinovla_cli.validate", "--help"], capture_output=True, text=True)
         assert r.returncode == 0 and "examples:" in r.stdout, r.stderr
 
 

@@ -7,7 +7,7 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from converters.galbot import convert
-from converters.galbot_fixtures import (
+from converters.fixtures.galbot import (
     STROKE_M,
     GalbotEpisode,
     colour,
@@ -15,8 +15,9 @@ from converters.galbot_fixtures import (
     write_mcap,
     write_robocoin,
 )
-from rhinovla_data.schema import slot_space
-from rhinovla_data.validate import validate_dataset
+from rhinovla_data.contract.schema import slot_space
+from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.write.shards import RunOptions
 
 S = slot_space()
 EPS = [GalbotEpisode(0), GalbotEpisode(1, n_frames=15)]
@@ -32,7 +33,7 @@ def arrays(root, i):
 @pytest.fixture(scope="module")
 def robocoin(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("galbot")
-    summary = convert(write_robocoin(tmp / "src", EPS), tmp / "out", progress=False)
+    summary = convert(write_robocoin(tmp / "src", EPS), tmp / "out", options=RunOptions(progress=False))
     return summary, tmp / "out"
 
 
@@ -42,7 +43,7 @@ def mcap(tmp_path_factory):
     for e in EPS:
         write_mcap(tmp / "bags", e)
     write_mcap(tmp / "bags", GalbotEpisode(9), drop_topics=("/galbot/right_arm/joint_states",))
-    summary = convert(tmp / "bags", tmp / "out", progress=False)
+    summary = convert(tmp / "bags", tmp / "out", options=RunOptions(progress=False))
     return summary, tmp / "out"
 
 

@@ -10,15 +10,16 @@ import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from converters import oxe_fixtures as fx
-from converters.cli import main as cli_main
+from converters.fixtures import oxe as fx
+from rhinovla_cli.convert import main as cli_main
 from converters.oxe import DATASETS, ROBOTS, convert, dataset_mapping, lerobot_field, scan_shard
-from rhinovla_data.conversions import apply_conversion
-from rhinovla_data.errors import RhinoVLAError
-from rhinovla_data.mapping import robot_mappings
-from rhinovla_data.schema import slot_space
-from rhinovla_data.tfrecord import read_rlds_episodes
-from rhinovla_data.validate import validate_dataset
+from rhinovla_data.contract.units import apply_conversion
+from rhinovla_data.contract.errors import RhinoVLAError
+from rhinovla_data.contract.mapping import robot_mappings
+from rhinovla_data.contract.schema import slot_space
+from rhinovla_data.sources.tfrecord import read_rlds_episodes
+from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.write.shards import RunOptions
 
 S = slot_space()
 ARM0 = [S.index(f"arm0_joint{j}") for j in range(7)]
@@ -112,7 +113,7 @@ def fixture_conversion(request, tmp_path_factory):
     tmp = tmp_path_factory.mktemp(f"oxe_{name}")
     eps = [fx.OxeEpisode(seed=1, n_steps=6, task="scoop the beans"), fx.OxeEpisode(seed=2, n_steps=7, task="pour into the cup", task_from_step=2)]
     src = fx.write_rlds(tmp / name, name, eps)
-    summary = convert(src, tmp / "out", name, progress=False)
+    summary = convert(src, tmp / "out", name, options=RunOptions(progress=False))
     return name, eps, summary, tmp / "out"
 
 
@@ -156,7 +157,7 @@ def test_fixture_shards_convert_with_the_declared_slots(fixture_conversion):
 
 @pytest.mark.skipif(not BRIDGE.is_dir(), reason="../shared/data/real/rlds_bridge is not present")
 def test_the_real_bridge_shard_converts(tmp_path):
-    summary = convert(BRIDGE, tmp_path / "out", "bridge", progress=False, shard_size=32)
+    summary = convert(BRIDGE, tmp_path / "out", "bridge", options=RunOptions(progress=False, shard_size=32))
     assert summary.episodes == 25 and summary.frames == 250 and not summary.quarantined
     report = validate_dataset(tmp_path / "out")
     assert report.ok, report.format()
@@ -196,7 +197,7 @@ def test_bad_crc_corrupt_frames_blank_cameras_and_missing_task_are_quarantined(t
     src = fx.write_rlds(tmp_path / "toto", "toto", eps, shards=2)
     shard0, shard1 = sorted(src.glob("*.tfrecord-*"))
     fx.corrupt_record(shard0, 0)
-    summary = convert(src, tmp_path / "out", "toto", progress=False)
+    summary = convert(src, tmp_path / "out", "toto", options=RunOptions(progress=False))
     assert summary.episodes == 1
     q = {e.episode: " ".join(e.reasons) for e in summary.quarantined}
     assert len(q) == 7
@@ -229,7 +230,7 @@ def test_truncated_shard_quarantines_the_unreadable_rest(tmp_path):
 def test_a_lerobot_port_converts_with_the_same_mapping(tmp_path):
     eps = [fx.OxeEpisode(seed=1, n_steps=5, task="scoop the beans"), fx.OxeEpisode(seed=2, n_steps=4, task="pour")]
     root = fx.write_lerobot_port(tmp_path / "toto_port", "toto", eps, fps=30)
-    summary = convert(root, tmp_path / "out", "toto", progress=False)
+    summary = convert(root, tmp_path / "out", "toto", options=RunOptions(progress=False))
     assert summary.episodes == 2 and not summary.quarantined, summary.quarantined
     assert validate_dataset(tmp_path / "out").ok
     ds, sidecar = read_back(tmp_path / "out")
@@ -242,8 +243,8 @@ def test_a_lerobot_port_converts_with_the_same_mapping(tmp_path):
     # a port that lacks the mapped field quarantines its episodes with a reason naming the translation
     root2 = fx.write_lerobot_port(tmp_path / "wrong_port", "droid", eps[:1], fps=30)
     with pytest.raises(RhinoVLAError):
-        convert(root2, tmp_path / "out2", "toto", progress=False, workers=2)
-    s2 = convert(root2, tmp_path / "out2", "toto", progress=False)
+        convert(root2, tmp_path / "out2", "toto", options=RunOptions(progress=False, workers=2))
+    s2 = convert(root2, tmp_path / "out2", "toto", options=RunOptions(progress=False))
     assert s2.episodes == 0 and "observation.<k>" in " ".join(s2.quarantined[0].reasons)
 
 
@@ -264,7 +265,7 @@ def test_a_lerobot_v30_port_built_with_lerobot_converts(tmp_path):
                           "observation.images.image": fx.frame_rgb(0, ep.seed, i), "task": ep.task})
         ds.save_episode()
     ds.finalize()
-    summary = convert(tmp_path / "port", tmp_path / "out", "toto", progress=False)
+    summary = convert(tmp_path / "port", tmp_path / "out", "toto", options=RunOptions(progress=False))
     assert summary.episodes == 2 and not summary.quarantined, summary.quarantined
     assert validate_dataset(tmp_path / "out").ok
     out, sidecar = read_back(tmp_path / "out")

@@ -11,8 +11,8 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from converters import rosbag
-from converters.cli import main as convert_main
-from converters.rosbag_fixtures import (
+from rhinovla_cli.convert import main as convert_main
+from converters.fixtures.rosbag import (
     GRIPPER_OPEN_M,
     LOG_DELAY_NS,
     FixtureBag,
@@ -27,10 +27,11 @@ from converters.rosbag_fixtures import (
     write_bags,
     write_mapping,
 )
-from rhinovla_data.errors import EpisodeError, SchemaError
-from rhinovla_data.frames import FrameSourceError
-from rhinovla_data.schema import slot_space
-from rhinovla_data.validate import validate_dataset
+from rhinovla_data.contract.errors import EpisodeError, SchemaError
+from rhinovla_data.sources.frames import FrameSourceError
+from rhinovla_data.contract.schema import slot_space
+from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.write.shards import RunOptions
 
 S = slot_space()
 ARM = [S.index(f"arm0_joint{j}") for j in range(3)]
@@ -49,7 +50,7 @@ GOOD = [
 
 
 def expected_alignment(bag: FixtureBag, fps: int = FPS, tol_ms: float = TOL_MS) -> dict:
-    """Brute-force nearest alignment of the fixture's stamps, independent of rhinovla_data.ros."""
+    """Brute-force nearest alignment of the fixture's stamps, independent of rhinovla_data.sources.ros."""
     st = topic_stamps(bag)
     start = max(int(st[t].min()) for t in REQUIRED)
     end = min(int(st[t].max()) for t in REQUIRED)
@@ -78,7 +79,7 @@ def converted(tmp_path_factory):
     write_bags(tmp / "bags", GOOD)
     mapping = write_mapping(tmp / "fixture_arm.yaml")
     rows: list[dict] = []
-    summary = rosbag.convert([tmp / "bags"], mapping, tmp / "out", rosbag.Settings(tolerance_ms=TOL_MS), progress=False, episodes=rows)
+    summary = rosbag.convert([tmp / "bags"], tmp / "out", mapping, options=RunOptions(progress=False), settings=rosbag.Settings(tolerance_ms=TOL_MS), episodes=rows)
     ds = LeRobotDataset("rhinovla/fixture_arm", root=tmp / "out", video_backend="pyav")
     sidecar = json.loads((tmp / "out" / "meta" / "rhinovla.json").read_text())
     by_source = {e["source"]: e for e in sidecar["episodes"]}
@@ -206,7 +207,7 @@ def test_real_bags_align_on_header_stamps_and_read_joints_by_name(real_data, sto
 
 def test_real_bags_are_quarantined_for_their_placeholder_images(real_data, tmp_path):
     rows: list[dict] = []
-    summary = rosbag.convert([real_data / "ros2_bags"], CONFIG, tmp_path / "out", progress=False, episodes=rows)
+    summary = rosbag.convert([real_data / "ros2_bags"], tmp_path / "out", CONFIG, options=RunOptions(progress=False), episodes=rows)
     assert summary.episodes == 0 and len(summary.quarantined) == 2
     assert [(r["source"], r["grid"], r["kept"], r["dropped"], r["status"]) for r in rows] == [
         ("test_bag_mcap", None, None, None, "quarantined"),  # counts are reported for written bags only
@@ -236,7 +237,7 @@ def bad_result(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("rosbag_bad")
     paths = write_bags(tmp / "bags", [FixtureBag("good", seed=30)] + list(BAD.values()))
     mapping = write_mapping(tmp / "fixture_arm.yaml")
-    summary = rosbag.convert(paths, mapping, tmp / "out", progress=False)
+    summary = rosbag.convert(paths, tmp / "out", mapping, options=RunOptions(progress=False))
     quarantine = json.loads((tmp / "out" / "meta" / "quarantine.json").read_text())
     reasons = {q["episode"]: " ".join(q["reasons"]) for q in quarantine["episodes"]}
     return summary, reasons, quarantine, tmp
@@ -277,7 +278,7 @@ def test_unknown_mapping_key_is_the_loaders_error(one_bag):
     bag, tmp = one_bag
     bad = write_mapping(tmp / "bad.yaml", fps_target=30)
     with pytest.raises(SchemaError, match=r"fps_target: unknown key \(known: robot, description, instance_id, converter"):
-        rosbag.convert([bag], bad, tmp / "never", progress=False)
+        rosbag.convert([bag], tmp / "never", bad, options=RunOptions(progress=False))
     assert not (tmp / "never").exists()
 
 
@@ -285,7 +286,7 @@ def test_mapping_of_another_converter_is_refused(one_bag):
     bag, tmp = one_bag
     other = write_mapping(tmp / "other.yaml", converter="agibot")
     with pytest.raises(Exception, match="mapping is for converter 'agibot'"):
-        rosbag.convert([bag], other, tmp / "never", progress=False)
+        rosbag.convert([bag], tmp / "never", other, options=RunOptions(progress=False))
 
 
 def test_positional_columns_on_a_shuffled_joint_state_are_refused(one_bag):
@@ -361,11 +362,11 @@ def test_two_workers_keep_the_fps_override(one_bag, tmp_path):
 def test_real_bags_convert_and_validate_with_the_joint_only_example_mapping(real_data, tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from rhinovla_data.validate import validate_dataset
+    from rhinovla_data.tools.validate import validate_dataset
 
     config = Path(CONFIG).with_name("ros2_test_bag_joints.yaml")
     rows: list[dict] = []
-    summary = rosbag.convert([real_data / "ros2_bags"], config, tmp_path / "out", progress=False, episodes=rows)
+    summary = rosbag.convert([real_data / "ros2_bags"], tmp_path / "out", config, options=RunOptions(progress=False), episodes=rows)
     assert summary.episodes == 2 and not summary.quarantined
     assert [(r["source"], r["grid"], r["kept"], r["dropped"], r["status"]) for r in rows] == [
         ("test_bag_mcap", 2, 2, 0, "written"),

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from rhinovla_data.assemble import assemble
-from rhinovla_data.mapping import get_robot_mapping
-from rhinovla_data.schema import slot_space
+from rhinovla_data.write.assemble import assemble
+from rhinovla_data.contract.mapping import get_robot_mapping
+from rhinovla_data.contract.schema import slot_space
 
 S = slot_space()
 N = 10
@@ -82,7 +82,7 @@ def test_sparse_index_must_be_increasing_and_inside_the_episode():
 
 
 def _named_mapping():
-    from rhinovla_data.mapping import parse_robot_mapping
+    from rhinovla_data.contract.mapping import parse_robot_mapping
 
     doc = {
         "robot": "named", "instance_id": 90, "converter": "test", "slot_schema_version": 1, "fps": 30,

@@ -14,9 +14,9 @@ import pytest
 from rerun.chunk import RrdReader
 
 from converters.agibot import convert
-from converters.agibot_fixtures import small_episode, write_raw_tree
-from rhinovla_data.errors import RhinoVLAError
-from rhinovla_data.inspect import (
+from converters.fixtures.agibot import small_episode, write_raw_tree
+from rhinovla_data.contract.errors import RhinoVLAError
+from rhinovla_data.tools.inspect import (
     COMPARE_ENTITY,
     compare_datasets,
     hamming_matrix,
@@ -24,9 +24,10 @@ from rhinovla_data.inspect import (
     open_dataset,
     slot_entity,
 )
-from rhinovla_data.inspect_cli import main
-from rhinovla_data.schema import slot_space
-from rhinovla_data.stats import read_vector_columns
+from rhinovla_cli.inspect import main
+from rhinovla_data.contract.schema import slot_space
+from rhinovla_data.contract.files import read_vector_columns
+from rhinovla_data.write.shards import RunOptions
 
 S = slot_space()
 G0 = S.index("gripper_0")
@@ -39,10 +40,10 @@ def datasets(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("inspect")
     g1 = tmp / "g1"
     raw = write_raw_tree(tmp / "raw_g1", [small_episode(1001), small_episode(1005, gripper_state="inverted")])
-    convert(raw, g1, progress=False)
+    convert(raw, g1, options=RunOptions(progress=False))
     dex = tmp / "g1_dex"
     raw = write_raw_tree(tmp / "raw_dex", [small_episode(2001, effector="dexhand")])
-    convert(raw, dex, robot="agibot_g1_dexhand", progress=False)
+    convert(raw, dex, options=RunOptions(progress=False), robot="agibot_g1_dexhand")
     return tmp, g1, dex
 
 
@@ -204,10 +205,10 @@ def test_error_dataset_without_sidecar(datasets, capsys):
     tmp, _, _ = datasets
     bare = tmp / "bare"
     (bare / "meta").mkdir(parents=True)
-    with pytest.raises(RhinoVLAError, match=re.escape(f"{bare}: no meta/rhinovla.json; not a dataset written by rhinovla-convert")):
+    with pytest.raises(RhinoVLAError, match=re.escape(f"{bare}/meta/rhinovla.json: sidecar missing (rule: rhinovla-inspect opens datasets written by rhinovla-convert)")):
         open_dataset(bare)
     assert main([str(bare), "--save", str(tmp / "x.rrd")]) == 2
-    assert capsys.readouterr().err == f"error: {bare}: no meta/rhinovla.json; not a dataset written by rhinovla-convert\n"
+    assert capsys.readouterr().err == f"error: {bare}/meta/rhinovla.json: sidecar missing (rule: rhinovla-inspect opens datasets written by rhinovla-convert)\n"
     assert not (tmp / "x.rrd").exists()
 
 
@@ -246,4 +247,4 @@ def test_usage_errors_exit_2(datasets, capsys):
         main(["--help"])
     assert exc.value.code == 0 and "examples:" in capsys.readouterr().out
     pyproject = tomllib.loads((Path(__file__).resolve().parents[2] / "pyproject.toml").read_text())
-    assert pyproject["project"]["scripts"]["rhinovla-inspect"] == "rhinovla_data.inspect_cli:main"
+    assert pyproject["project"]["scripts"]["rhinovla-inspect"] == "rhinovla_cli.inspect:main"

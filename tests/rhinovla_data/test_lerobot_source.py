@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from converters.lerobot_fixtures import (
+from converters.fixtures.lerobot import (
     G2_ORDER,
     G2_SUBFIELDS,
     FixtureEpisode,
@@ -19,8 +19,8 @@ from converters.lerobot_fixtures import (
     write_g2_archive,
     write_v21_dataset,
 )
-from rhinovla_data.frames import VideoFile
-from rhinovla_data.lerobot_source import LeRobotSource, LeRobotSourceError, VideoSegment
+from rhinovla_data.sources.frames import VideoFile
+from rhinovla_data.sources.lerobot import LeRobotSource, LeRobotSourceError, VideoSegment
 
 REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "real"
 SO101 = REAL / "lerobot_v30_so101"
@@ -136,7 +136,7 @@ STYLES = [
 
 @pytest.mark.parametrize("style", STYLES, ids=lambda s: "-".join(s.values()))
 def test_field_descriptions_variants_give_the_same_sub_fields(tmp_path, style):
-    from converters.lerobot_fixtures import G2Episode
+    from converters.fixtures.lerobot import G2Episode
 
     order = ("head", "waist", "right_effector", "left_arm", "left_effector", "right_arm")
     root = write_g2_archive(tmp_path, "g2", [G2Episode(0, n_frames=3)], order=order, cameras=(), **style)
@@ -153,7 +153,7 @@ def test_field_descriptions_variants_give_the_same_sub_fields(tmp_path, style):
 
 
 def test_malformed_field_descriptions_name_info_json(tmp_path):
-    from converters.lerobot_fixtures import G2Episode
+    from converters.fixtures.lerobot import G2Episode
 
     root = write_g2_archive(tmp_path, "g2", [G2Episode(0, n_frames=3)], cameras=())
     info = json.loads((root / "meta/info.json").read_text())

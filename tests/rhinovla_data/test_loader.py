@@ -15,12 +15,13 @@ import torch
 import yaml
 from torch.utils.data import DataLoader
 
-from rhinovla_data.loader import LeRobotMixtureDataset, MixtureDataset, batches_equal, collate, slot_weights
-from rhinovla_data.mixture import load_mixture
-from rhinovla_data.normalize import Normalizer
-from rhinovla_data.sampler import MixtureSampler
-from rhinovla_data.schema import slot_space, view_registry
-from rhinovla_data.stats import StatsError, read_vector_columns
+from rhinovla_data.train.loader import LeRobotMixtureDataset, MixtureDataset, batches_equal, collate, slot_weights
+from rhinovla_data.train.mixture import load_mixture
+from rhinovla_data.train.normalize import Normalizer
+from rhinovla_data.train.sampler import MixtureSampler
+from rhinovla_data.contract.schema import slot_space, view_registry
+from rhinovla_data.contract.norm_stats import StatsError
+from rhinovla_data.contract.files import read_vector_columns
 
 REPO = Path(__file__).resolve().parents[2]
 S = slot_space()

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 import yaml
 
-from converters.demos import DEMOS, build_demo
-from converters.mix_cli import main as mix_main
-from rhinovla_data.mixture import MixtureError, load_mixture
+from rhinovla_cli.demos import DEMOS, build_demo
+from rhinovla_cli.mix import main as mix_main
+from rhinovla_data.train.mixture import MixtureError, load_mixture
 
 REPO = Path(__file__).resolve().parents[2]
 MIX = REPO / "configs" / "mix.yaml"
@@ -107,7 +107,7 @@ def test_defaults_and_weight_override(demo_dir, tmp_path):
 def test_a_marked_missing_demo_is_built_with_a_log_line(demo_dir, tmp_path, caplog):
     doc = {"datasets": [{"name": "small", "path": "fresh/agibot_g1_small", "demo": "agibot_g1_small"}]}
     path = write_mix(tmp_path, doc)
-    with caplog.at_level(logging.WARNING, logger="rhinovla_data.mixture"):
+    with caplog.at_level(logging.WARNING, logger="rhinovla_data.train.mixture"):
         mix = load_mixture(path, builder=build_demo, data_dir=tmp_path / "d")
     assert mix.datasets[0].samples == 40
     assert f"{path}: demo dataset 'agibot_g1_small' missing at {tmp_path / 'd' / 'fresh' / 'agibot_g1_small'}; building it (first use)" in caplog.text

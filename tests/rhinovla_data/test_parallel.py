@@ -15,10 +15,11 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from converters.agibot import convert
-from converters.agibot_fixtures import small_episode, write_raw_tree
-from rhinovla_data.errors import RhinoVLAError
-from rhinovla_data.stats import read_vector_columns
-from rhinovla_data.validate import validate_dataset
+from converters.fixtures.agibot import small_episode, write_raw_tree
+from rhinovla_data.contract.errors import RhinoVLAError
+from rhinovla_data.contract.files import read_vector_columns
+from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.write.shards import RunOptions
 
 EPISODES = [small_episode(7000 + i, n_frames=10 + i) for i in range(6)]
 COLS = ["observation.state", "observation.state_mask", "action", "action_mask"]
@@ -32,7 +33,7 @@ def raw(tmp_path_factory):
 @pytest.fixture(scope="module")
 def single(raw, tmp_path_factory):
     out = tmp_path_factory.mktemp("single") / "out"
-    summary = convert(raw, out, progress=False, shard_size=100)
+    summary = convert(raw, out, options=RunOptions(progress=False, shard_size=100))
     assert summary.shards == 1
     return out
 
@@ -64,14 +65,14 @@ def test_source_mp4s_are_stream_copied_and_equal_frame_for_frame(raw, single):
 
 
 def test_reencode_flag_decodes_and_encodes_instead(raw, tmp_path):
-    convert(raw, tmp_path / "re", episodes=[str(EPISODES[0].episode_id)], reencode=True, progress=False)
+    convert(raw, tmp_path / "re", options=RunOptions(reencode=True, progress=False), episodes=[str(EPISODES[0].episode_id)])
     info = json.loads((tmp_path / "re" / "meta" / "info.json").read_text())
     assert "rhinovla.stream_copied" not in info["features"]["observation.images.head_rgb"]["info"]
     assert validate_dataset(tmp_path / "re").ok
 
 
 def test_shards_from_two_workers_aggregate_to_the_single_run(raw, single, tmp_path):
-    summary = convert(raw, tmp_path / "multi", workers=2, shard_size=2, progress=False)
+    summary = convert(raw, tmp_path / "multi", options=RunOptions(workers=2, shard_size=2, progress=False))
     assert summary.shards == 3 and summary.episodes == len(EPISODES)
     report = validate_dataset(tmp_path / "multi")
     assert report.ok, report.format()
@@ -93,12 +94,12 @@ def test_an_unfinished_run_needs_resume(raw, tmp_path):
     work = tmp_path / ".out.work"
     (work / "shards").mkdir(parents=True)
     with pytest.raises(RhinoVLAError, match="an unfinished conversion is there; re-run the same command with --resume"):
-        convert(raw, tmp_path / "out", progress=False)
+        convert(raw, tmp_path / "out", options=RunOptions(progress=False))
 
 
 def test_sigkill_mid_run_then_resume_finishes_every_episode_exactly_once(raw, tmp_path):
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "converters.cli", "agibot", str(raw), "--out", str(out), "--quiet", "--shard-size", "1"]
+    cmd = [sys.executable, "-m", "rhinovla_cli.convert", "agibot", str(raw), "--out", str(out), "--quiet", "--shard-size", "1"]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     shards = tmp_path / ".out.work" / "shards"
     deadline = time.time() + 120
@@ -123,7 +124,7 @@ def test_sigkill_mid_run_then_resume_finishes_every_episode_exactly_once(raw, tm
 def test_the_same_shards_run_on_a_local_ray_cluster(raw, single, tmp_path):
     ray = pytest.importorskip("ray")
     try:
-        summary = convert(raw, tmp_path / "ray", workers=2, executor="ray", shard_size=2, progress=False)
+        summary = convert(raw, tmp_path / "ray", options=RunOptions(workers=2, executor="ray", shard_size=2, progress=False))
     finally:
         ray.shutdown()
     assert summary.shards == 3 and summary.episodes == len(EPISODES)
@@ -137,16 +138,16 @@ def test_an_output_location_that_cannot_be_written_is_a_clear_error(raw, tmp_pat
     blocker = tmp_path / "not_a_dir"
     blocker.write_text("")
     with pytest.raises(RhinoVLAError, match="not_a_dir: cannot write output here"):
-        convert(raw, blocker / "out", progress=False)
+        convert(raw, blocker / "out", options=RunOptions(progress=False))
 
 
 def test_skipping_lerobots_noop_image_embedding_writes_identical_parquet(raw, single, tmp_path, monkeypatch):
     import pyarrow.parquet as pq
 
-    import rhinovla_data.writer as writer
+    import rhinovla_data.write.writer as writer
 
     monkeypatch.setattr(writer, "SKIP_NOOP_IMAGE_EMBEDDING", False)
-    convert(raw, tmp_path / "lerobot_path", shard_size=100, progress=False)
+    convert(raw, tmp_path / "lerobot_path", options=RunOptions(shard_size=100, progress=False))
     name = "data/chunk-000/file-000.parquet"
     a, b = pq.read_table(single / name), pq.read_table(tmp_path / "lerobot_path" / name)
     assert a.equals(b)  # same schema, same values

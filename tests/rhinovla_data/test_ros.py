@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from rhinovla_data import ros
-from rhinovla_data.frames import FrameSourceError
+from rhinovla_data.sources import ros
+from rhinovla_data.sources.frames import FrameSourceError
 
 MS = 1_000_000
 

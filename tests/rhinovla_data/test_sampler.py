@@ -7,8 +7,8 @@ import itertools
 import numpy as np
 import pytest
 
-from rhinovla_data.mixture import mixture_probabilities
-from rhinovla_data.sampler import MixtureSampler
+from rhinovla_data.train.mixture import mixture_probabilities
+from rhinovla_data.train.sampler import MixtureSampler
 
 SIZES = [5000, 400, 30]
 # chi-square critical values at significance 0.001 (df -> value), from the chi-square table

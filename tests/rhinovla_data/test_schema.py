@@ -7,9 +7,9 @@ import copy
 import pytest
 import yaml
 
-from rhinovla_data.errors import SchemaError
-from rhinovla_data.mapping import get_robot_mapping, parse_robot_mapping, robot_mappings
-from rhinovla_data.schema import (
+from rhinovla_data.contract.errors import SchemaError
+from rhinovla_data.contract.mapping import get_robot_mapping, parse_robot_mapping, robot_mappings
+from rhinovla_data.contract.schema import (
     load_yaml,
     parse_slot_space,
     parse_view_registry,

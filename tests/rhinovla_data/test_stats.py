@@ -13,19 +13,15 @@ import pytest
 import torch
 import yaml
 
-from converters.agibot_fixtures import small_episode, write_raw_tree
-from converters.demos import convert_in_process
-from rhinovla_data.normalize import Normalizer
-from rhinovla_data.stats import (
-    StatsError,
-    lerp,
-    linear_quantile_ranks,
-    masked_stats,
-    read_vector_columns,
-    stream_norm_stats,
-)
-from rhinovla_data.stats_cli import main as stats_main
-from rhinovla_data.validate import validate_dataset
+from converters.fixtures.agibot import small_episode, write_raw_tree
+from converters.agibot import convert
+from rhinovla_data.write.shards import RunOptions
+from rhinovla_data.train.normalize import Normalizer
+from rhinovla_data.contract.norm_stats import StatsError, masked_stats
+from rhinovla_data.write.stats import lerp, linear_quantile_ranks, stream_norm_stats
+from rhinovla_data.contract.files import read_vector_columns
+from rhinovla_cli.stats import main as stats_main
+from rhinovla_data.tools.validate import validate_dataset
 
 EPISODES = [
     small_episode(5001),
@@ -40,7 +36,7 @@ EPISODES = [
 def dataset(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("stats")
     raw = write_raw_tree(tmp / "raw", EPISODES)
-    summary = convert_in_process(raw, tmp / "out", "agibot_g1")
+    summary = convert(raw, tmp / "out", "agibot_g1", RunOptions(progress=False))
     assert summary.episodes == len(EPISODES)
     return tmp / "out"
 

@@ -1,4 +1,4 @@
-"""rhinovla_data.tfrecord: TFRecord framing, CRC32C, tf.train.Example codec, RLDS episodes.
+"""rhinovla_data.sources.tfrecord: TFRecord framing, CRC32C, tf.train.Example codec, RLDS episodes.
 
 No mocks: the real BridgeData V2 RLDS shard in ../shared (skipped when absent) plus files
 written with write_tfrecord / encode_example in tmp dirs.
@@ -15,8 +15,8 @@ import cv2
 import numpy as np
 import pytest
 
-from rhinovla_data.errors import EpisodeError, RhinoVLAError
-from rhinovla_data.tfrecord import (
+from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
+from rhinovla_data.sources.tfrecord import (
     TFRecordError,
     crc32c,
     crc32c_py,
@@ -87,7 +87,7 @@ def test_crc32c_fast_path_matches_table_loop(n):
 
 
 def test_crc32c_blocked_long_input_matches_single_pass():
-    from rhinovla_data.tfrecord import _NUMPY_BLOCK, _crc32c_lanes
+    from rhinovla_data.sources.tfrecord.crc import _NUMPY_BLOCK, _crc32c_lanes
 
     data = np.random.default_rng(1).integers(0, 256, _NUMPY_BLOCK + 12_345, dtype=np.uint8)
     assert crc32c(data.tobytes()) == _crc32c_lanes(data, 0)

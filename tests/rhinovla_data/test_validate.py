@@ -11,10 +11,10 @@ import pyarrow.parquet as pq
 import pytest
 
 from converters.agibot import convert as convert_tree
-from converters.agibot_fixtures import small_episode as small
-from converters.agibot_fixtures import write_raw_tree
-from rhinovla_data.validate import validate_dataset
-from rhinovla_data.validate_cli import main as validate_main
+from converters.fixtures.agibot import small_episode as small
+from converters.fixtures.agibot import write_raw_tree
+from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_cli.validate import main as validate_main
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from rhinovla_deploy.cli import main
+from rhinovla_cli.deploy import main
 
 SCRIPT = Path(sys.executable).parent / "rhinovla-deploy"
 

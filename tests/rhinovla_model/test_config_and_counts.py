@@ -4,8 +4,9 @@ import json
 
 import pytest
 
+from rhinovla_cli.model import main
 from rhinovla_model.config import ConfigError, ExpertConfig, ModelConfig, get_preset
-from rhinovla_model.info import count_params, main
+from rhinovla_model.info import count_params
 
 
 def test_full_preset_sizes_follow_spec_section_6():

@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import torch
 
-from rhinovla_data.schema import slot_space
+from rhinovla_data.contract.schema import slot_space
 from rhinovla_model.fakes import fake_batch
 from rhinovla_model.loss import masked_fm, sample_actions, sample_time
 

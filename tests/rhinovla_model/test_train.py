@@ -12,11 +12,12 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+from rhinovla_cli.train import main
 from rhinovla_model.checkpoint import resolve_checkpoint
 from rhinovla_model.errors import CheckpointError
 from rhinovla_model.fakes import fake_batch
 from rhinovla_model.loss import sample_time
-from rhinovla_model.train import TrainError, TrainOptions, main, run
+from rhinovla_model.train import TrainError, TrainOptions, run
 
 REPO = Path(__file__).resolve().parents[2]
 MIX = REPO / "configs" / "mix.yaml"
@@ -143,7 +144,7 @@ def test_post_train_instance_without_an_adapter_slot(tiny_run, demo_data_dir, tm
 def test_cli_tiny_50_steps_under_3_minutes_with_falling_loss(demo_data_dir, tmp_path):
     env = {**os.environ, "RHINOVLA_DATA_DIR": str(demo_data_dir)}
     t0 = time.perf_counter()
-    cmd = [sys.executable, "-m", "rhinovla_model.train", "--mix", "configs/mix.yaml", "--preset", "tiny", "--max-steps", "50",
+    cmd = [sys.executable, "-m", "rhinovla_cli.train", "--mix", "configs/mix.yaml", "--preset", "tiny", "--max-steps", "50",
            "--out", str(tmp_path / "run"), "--no-progress"]
     p = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
     elapsed = time.perf_counter() - t0

@@ -1,0 +1,173 @@
+"""`rhinovla-convert FAMILY ...`: convert raw robot data into the LeRobot v3.0 slot contract."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from converters.registry import CONVERTERS, Converter, load_converters
+from rhinovla_data.contract.errors import RhinoVLAError
+from rhinovla_data.contract.mapping import robot_mappings
+from rhinovla_data.write.shards import EXECUTORS, RunOptions
+from rhinovla_data.contract.schema import slot_space
+from rhinovla_cli.table import format_table
+from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.write.summary import WriteSummary
+
+EPILOG = """examples:
+  rhinovla-convert agibot --demo --out out/agibot_demo
+  rhinovla-convert agibot /data/agibot_world_beta --out out/g1 --tasks 327 351
+  rhinovla-convert agibot /data/agibot_world_beta --out out/g1_dex --robot agibot_g1_dexhand --overwrite
+  rhinovla-convert agibot /data/agibot_world_beta --out out/g1 --workers 2      # killed? add --resume
+  rhinovla-convert agibot /data/agibot_world_beta --out out/g1 --executor ray    # RAY_ADDRESS or local Ray
+  rhinovla-convert --list
+
+Bad episodes are quarantined (OUT_DIR/meta/quarantine.json) and the rest convert. Exit status
+is 0 when at least one episode was written and the output validates (with --strict: and nothing
+was quarantined)."""
+
+
+def _slot_ranges(indices: list[int]) -> str:
+    if not indices:
+        return "-"
+    out, start, prev = [], indices[0], indices[0]
+    for i in indices[1:] + [None]:
+        if i is not None and i == prev + 1:
+            prev = i
+            continue
+        out.append(f"D{start}" if start == prev else f"D{start}-D{prev}")
+        if i is not None:
+            start = prev = i
+    return ",".join(out)
+
+
+def run_options(args: argparse.Namespace) -> RunOptions:
+    """The options every subcommand adds (see build_parser)."""
+    return RunOptions(
+        overwrite=args.overwrite,
+        progress=not args.quiet,
+        workers=args.workers,
+        executor=args.executor,
+        resume=args.resume,
+        shard_size=args.shard_size,
+        reencode=args.reencode,
+    )
+
+
+def run(conv: Converter, args: argparse.Namespace) -> int:
+    """One family's conversion from the command line: source or --demo, convert, report, validate."""
+    inv = conv.from_args(args)  # schema errors stop here, before anything is generated or written
+    with tempfile.TemporaryDirectory(prefix=f"rhinovla-{conv.name}-demo-") as tmp:
+        if args.demo:
+            if inv.src:
+                raise RhinoVLAError(f"--demo generates its own input; do not pass {conv.src_help.split(' ')[0]} with it")
+            inv = conv.demo(Path(tmp), inv, args.demo if isinstance(args.demo, str) else None)
+            print(f"demo: generated {inv.label}")
+        elif not inv.src:
+            raise RhinoVLAError(f"give {conv.src_help} or --demo")
+        summary = conv.convert(inv.src, args.out, inv.robot, run_options(args), **inv.params)
+    table = conv.report(summary, inv) if conv.report else None
+    if table:
+        print(format_table(*table))
+    return finish_conversion(summary, args)
+
+
+def finish_conversion(summary: WriteSummary, args: argparse.Namespace) -> int:
+    """Print the summary table (and quarantine list), validate the output; returns the exit code."""
+    for q in summary.quarantined:
+        print(f"quarantined {q.episode}: " + "; ".join(q.reasons))
+    valid = "skipped"
+    if summary.episodes and not args.no_validate:
+        report = validate_dataset(summary.out_dir)
+        valid = "VALID" if report.ok else "INVALID"
+        if not report.ok:
+            print(report.format())
+    rate = summary.episodes / summary.seconds if summary.seconds else 0.0
+    print(
+        format_table(
+            ["robot", "out", "episodes", "frames", "quarantined", "warnings", "state slots", "action slots", "seconds", "episodes/s", "validate"],
+            [[
+                summary.robot,
+                summary.out_dir,
+                summary.episodes,
+                summary.frames,
+                len(summary.quarantined),
+                summary.warnings,
+                _slot_ranges(summary.active_state_slots),
+                _slot_ranges(summary.active_action_slots),
+                f"{summary.seconds:.1f}",
+                f"{rate:.2f}",
+                valid,
+            ]],
+        )
+    )
+    if summary.episodes == 0:
+        print("error: no episode was converted; see the quarantine list above", file=sys.stderr)
+        return 1
+    if valid == "INVALID" or (args.strict and summary.quarantined):
+        return 1
+    return 0
+
+
+def _list() -> int:
+    rows = []
+    robots = robot_mappings()
+    for conv in CONVERTERS.values():
+        if not conv.robots:  # e.g. rosbag: the robot is described by the --mapping file
+            rows.append([conv.name, "(--mapping FILE.yaml)", "-", "-", "-", "-", conv.help])
+        for r in conv.robots:
+            m = robots[r]
+            rows.append([conv.name, r, m.instance_id, len(m.declared_slots("state")), len(m.declared_slots("action")), len(m.views), conv.help])
+    print(format_table(["family", "robot", "instance_id", "state slots", "action slots", "views", "source"], rows))
+    print(f"slot schema version {slot_space().version}: 72 slots, D61-D71 reserved")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    load_converters()
+    p = argparse.ArgumentParser(
+        prog="rhinovla-convert", description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--list", action="store_true", help="list the registered converter families and robots")
+    sub = p.add_subparsers(dest="family", metavar="FAMILY")
+    for conv in CONVERTERS.values():
+        sp = sub.add_parser(conv.name, help=conv.help, description=conv.help, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+        conv.add_arguments(sp)
+        sp.add_argument("--out", required=True, metavar="OUT_DIR", help="output dataset directory (must not exist unless --overwrite)")
+        sp.add_argument("--overwrite", action="store_true", help="replace an existing OUT_DIR (only once the new output is complete)")
+        sp.add_argument("--strict", action="store_true", help="exit non-zero if any episode was quarantined")
+        sp.add_argument("--no-validate", action="store_true", help="skip validating the output at the end")
+        sp.add_argument("--quiet", action="store_true", help="no progress bar")
+        sp.add_argument("--workers", type=int, default=1, metavar="N", help="worker processes, each writing its own shard (default 1)")
+        sp.add_argument("--executor", choices=EXECUTORS, default="local", help="run shards on a local process pool or on Ray (RAY_ADDRESS, else local Ray)")
+        sp.add_argument("--resume", action="store_true", help="finish an interrupted run of the same command (finished shards are kept)")
+        sp.add_argument("--shard-size", type=int, default=None, metavar="EPISODES", help="episodes per shard, the unit of --resume (default 16 with one worker, else about 4 shards per worker)")
+        sp.add_argument("--reencode", action="store_true", help="decode and re-encode every video instead of stream-copying source mp4s")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.list:
+        return _list()
+    if not args.family:
+        parser.print_help()
+        return 2
+    t0 = time.perf_counter()
+    try:
+        return run(CONVERTERS[args.family], args)
+    except (RhinoVLAError, KeyError) as err:
+        print(f"error: {err.args[0] if isinstance(err, KeyError) else err}", file=sys.stderr)
+        return 2
+    finally:
+        logging.getLogger(__name__).debug("took %.1fs", time.perf_counter() - t0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

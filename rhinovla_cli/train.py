@@ -1,0 +1,88 @@
+"""`rhinovla-train`: pre-train / post-train RhinoVLA on a mixture, with exact resume.
+
+Examples:
+    uv run rhinovla-train --mix configs/mix.yaml --preset tiny --max-steps 50            # CPU demo
+    uv run rhinovla-train --mix configs/mix.yaml --preset tiny --max-steps 100 --out out/runs/t --resume
+    uv run rhinovla-train --mix configs/mix.yaml --preset full --vlm-path /models/Qwen3-VL-2B-Instruct --out out/runs/f
+    uv run rhinovla-train --mix g1_only.yaml --preset tiny --post-train --instance 0 --from out/runs/t --out out/runs/t_g1
+
+Pre-training trains the VLM LoRA, the shared Action Expert and the routed instance LoRAs (the
+Qwen3-VL base is frozen). Post-training (`--post-train --instance ID --from RUN`) trains only the
+adapter of that instance; every dataset of the mixture must be that robot.
+
+Determinism: the batch of step s is a pure function of (mixture seed, s) (the mixture sampler's
+global draw sequence), and the flow noise / time of step s come from a generator seeded with
+(seed, s, rank); with the weights and AdamW state saved in safetensors, `--resume` continues
+exactly where the run stopped: k steps + resume + (N - k) steps == N straight steps.
+Outputs: RUN_DIR/metrics.jsonl (one line per step: step, loss, fm, fm_base, residual, lr,
+per_instance), RUN_DIR/val.jsonl (validation: masked FM loss with fixed noise, and MAE per slot
+group of the sampled chunk over the active slots, in normalized units), RUN_DIR/checkpoints/.
+An existing RUN_DIR is never overwritten without --resume. Exit status 0 on success, 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from rhinovla_data.contract.errors import RhinoVLAError
+from rhinovla_model.config import PRESETS  # plain dataclasses, no torch
+
+
+def build_demo(name: str, out_dir: Path) -> object:
+    """rhinovla_cli.demos.build_demo, imported on first use (it pulls in the converters).
+
+    rhinovla_model never imports rhinovla_cli or converters, so the CLI injects this as run()'s
+    builder. If the converters are missing or broken, the mixture reports that demo entry as a
+    problem (exit status 2), as for any other failed demo build.
+    """
+    from rhinovla_cli.demos import build_demo as build
+
+    return build(name, out_dir)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="rhinovla-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--mix", required=True, help="mixture YAML (configs/mix.yaml)")
+    p.add_argument("--preset", default="tiny", choices=list(PRESETS))
+    p.add_argument("--max-steps", type=int, default=1000)
+    p.add_argument("--out", default=None, help="RUN_DIR (default out/runs/{preset}-{UTC time}); refused if it exists, unless --resume")
+    p.add_argument("--resume", action="store_true", help="continue RUN_DIR from its latest checkpoint")
+    p.add_argument("--post-train", action="store_true", help="train only --instance's adapter, starting from --from")
+    p.add_argument("--instance", type=int, default=None)
+    p.add_argument("--from", dest="from_ckpt", default=None, help="pre-trained run dir or checkpoint dir (post-training)")
+    p.add_argument("--vlm-path", default=None, help="local Qwen3-VL dir (weights + tokenizer); never downloaded")
+    p.add_argument("--data-dir", default=None, help="root of relative dataset paths (default $RHINOVLA_DATA_DIR or the file's data_dir)")
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--workers", type=int, default=None, dest="num_workers")
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--save-every", type=int, default=None)
+    p.add_argument("--val-every", type=int, default=None)
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr, force=True)
+    from rhinovla_model.train import TrainOptions, run  # torch: imported only after parsing, so --help stays fast
+
+    opts = TrainOptions(**{k: v for k, v in vars(a).items() if k != "no_progress"}, progress=not a.no_progress)
+    try:
+        s = run(opts, builder=build_demo)  # the CLI layer injects the demo builder
+    except RhinoVLAError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    val = s["val"] or {}
+    if s["first_loss"] is None:
+        print(f"run {s['run_dir']}: already at step {s['start']} >= --max-steps {s['steps']}; nothing to do")
+        return 0
+    print(f"run {s['run_dir']}: steps {s['start']} -> {s['steps']}, loss {s['first_loss']:.4f} -> {s['last_loss']:.4f}, "
+          f"{s['s_per_step']:.3f} s/step, checkpoint {s['checkpoint']}")
+    if val:
+        mae = ", ".join(f"{g} {v:.3f}" for g, v in val["val_mae"].items())
+        print(f"validation: masked FM loss {val['val_loss']:.4f}; MAE (normalized) per group: {mae}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,36 @@
+"""`rhinovla-validate DATASET_DIR ...`: check converted datasets against the slot contract."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from rhinovla_cli.table import format_table
+from rhinovla_data.tools.validate import validate_dataset
+
+EPILOG = """examples:
+  rhinovla-validate out/agibot_demo
+  rhinovla-validate out/a out/b --no-decode
+
+Exit status 0 only when every dataset satisfies every rule."""
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="rhinovla-validate", description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("datasets", nargs="+", metavar="DATASET_DIR")
+    p.add_argument("--no-decode", action="store_true", help="skip decoding the first/last frame of each episode")
+    args = p.parse_args(argv)
+    rows, ok = [], True
+    for d in args.datasets:
+        report = validate_dataset(d, decode_frames=not args.no_decode, progress=sys.stderr.isatty())
+        print(report.format())
+        ok &= report.ok
+        rows.append([d, report.episodes, report.frames, len(report.violations), "VALID" if report.ok else "INVALID"])
+    print(format_table(["dataset", "episodes", "frames", "violations", "result"], rows))
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

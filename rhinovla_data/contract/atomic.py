@@ -1,0 +1,53 @@
+"""Atomic writes: a reader (or a killed run) never sees half a file or half a dataset.
+
+Files are written to a temp file in the same directory and renamed over the target. Directories
+are built under a hidden staging name beside the target (`.NAME.partial-XXXXXXXX`) and swapped
+onto it only when complete; an existing target is moved aside first and removed afterwards.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import uuid
+from pathlib import Path
+from typing import Any
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Write via a temp file in the same directory + fsync + os.replace."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_json_atomic(path: str | Path, doc: Any) -> None:
+    write_text_atomic(path, json.dumps(doc, indent=1))
+
+
+def staging_dir(target: str | Path, kind: str = "partial") -> Path:
+    """A fresh hidden sibling of `target` to build it in (not created)."""
+    target = Path(target)
+    return target.parent / f".{target.name}.{kind}-{uuid.uuid4().hex[:8]}"
+
+
+def swap_into_place(staged: str | Path, target: str | Path) -> None:
+    """Rename the finished `staged` directory onto `target`, replacing an existing one last."""
+    staged, target = Path(staged), Path(target)
+    old = None
+    if target.exists():
+        old = staging_dir(target, "old")
+        os.rename(target, old)
+    os.rename(staged, target)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)

@@ -1,0 +1,43 @@
+"""The files of a LeRobot v3.0 dataset: data parquet discovery and (T, D) vector columns."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+
+def data_files(root: Path) -> list[Path]:
+    files = sorted((Path(root) / "data").glob("chunk-*/file-*.parquet"))
+    if not files:
+        raise FileNotFoundError(f"{root}/data: no parquet files")
+    return files
+
+
+def _flat(col) -> np.ndarray:
+    """A fixed-size list column -> (n, D) numpy."""
+    flat = pc.list_flatten(col).to_numpy(zero_copy_only=False)
+    return flat.reshape(len(col), -1) if len(col) else flat.reshape(0, 0)
+
+
+def read_vector_columns(root: Path, columns: list[str]) -> dict[str, np.ndarray]:
+    """Read (T, D) arrays of fixed-length list columns from a LeRobot v3.0 dataset's data files."""
+    parts: dict[str, list[np.ndarray]] = {c: [] for c in columns}
+    for f in data_files(root):
+        table = pq.read_table(f, columns=columns)
+        for c in columns:
+            parts[c].append(_flat(table.column(c)))
+    return {c: np.concatenate([p for p in parts[c] if p.size] or [np.zeros((0, 0))]) for c in columns}
+
+
+def iter_vector_batches(root: Path, columns: list[str], batch_rows: int = 65536) -> Iterator[tuple[Path, int, dict[str, np.ndarray]]]:
+    """(file, first row in file, {column: (n, D) array}) per record batch; bounded memory."""
+    for f in data_files(root):
+        row = 0
+        for batch in pq.ParquetFile(f).iter_batches(batch_size=batch_rows, columns=columns):
+            cols = {c: _flat(batch.column(c)) for c in columns}
+            yield f, row, cols
+            row += batch.num_rows

@@ -1,0 +1,375 @@
+"""Per-robot mappings (`schemas/robots/*.yaml`): raw field -> slot, unit, conversion, views.
+
+A mapping is data; this module validates it against the slot space and the View Registry
+when it is loaded, collecting every problem of the file into one SchemaError, e.g.
+
+    schemas/robots/x.yaml: state[left_arm].slots[3]: unknown slot 'arm0_jont3' (did you mean 'arm0_joint3'?)
+    schemas/robots/x.yaml: action[base].slots[0]: 'reserved_61' is reserved (D61-D71 are always masked)
+    schemas/robots/x.yaml: state[head].unit[1]: unit mismatch: raw 'deg' with conversion 'identity' gives 'deg', slot 'head_yaw' is 'rad'
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rhinovla_data.contract.units import RAW_UNITS, check_conversion
+from rhinovla_data.contract.errors import SchemaError
+from rhinovla_data.contract.problems import Problems, did_you_mean
+from rhinovla_data.contract.schema import (
+    SlotSpace,
+    ViewRegistry,
+    file_sha256,
+    load_yaml,
+    schema_dir,
+    slot_space,
+    view_registry,
+)
+
+TOP_KEYS = {
+    "robot": True,
+    "description": False,
+    "instance_id": True,
+    "converter": True,
+    "slot_schema_version": True,
+    "fps": True,
+    "state": True,
+    "action": True,
+    "views": True,
+}
+ENTRY_KEYS = {"name", "sources", "slots", "unit", "conversion", "required", "verify_polarity_with"}
+SOURCE_KEYS = {"field", "subfield", "index", "names", "index_field"}
+VIEW_KEYS = {"camera", "source", "role", "modality"}
+
+
+@dataclass(frozen=True)
+class Source:
+    """One place a raw value can come from, optionally sparse at the frames in `index_field`.
+
+    Columns are chosen by position (`index`) or by name (`names`, resolved by the converter from
+    the source's own metadata, e.g. JointState.name or LeRobot feature names). `subfield` first
+    narrows `field` to a named group of columns (e.g. an AgiBot G2 `field_descriptions` entry),
+    so a mapping never depends on where that group sits in a given archive.
+    """
+
+    field: str
+    index: tuple[int, ...] | None = None
+    index_field: str | None = None
+    subfield: str | None = None
+    names: tuple[str, ...] | None = None
+
+    def describe(self) -> str:
+        return f"{self.field}[{self.subfield}]" if self.subfield else self.field
+
+
+@dataclass(frozen=True)
+class Entry:
+    """A group of raw columns written to slots. The first source whose field exists is used."""
+
+    name: str
+    sources: tuple[Source, ...]
+    slots: tuple[str, ...]
+    slot_indices: tuple[int, ...]
+    units: tuple[str, ...]  # raw unit per column
+    conversion: dict[str, Any] | None
+    required: bool
+    verify_polarity_with: str | None
+
+
+@dataclass(frozen=True)
+class ViewSpec:
+    camera: str
+    source: str  # where the frames are, in the converter's terms (file pattern, video key, topic)
+    role: str
+    modality: str
+    key: str  # observation.images.{role}_{modality}
+    alternatives: tuple[str, ...] = ()  # further sources, tried in order (a robot recorded in two formats)
+
+    @property
+    def candidates(self) -> tuple[str, ...]:
+        return (self.source, *self.alternatives)
+
+    def pick(self, available) -> ViewSpec | None:
+        """This view bound to the first candidate source in `available`, or None."""
+        for c in self.candidates:
+            if c in available:
+                return dataclasses.replace(self, source=c, alternatives=())
+        return None
+
+
+@dataclass(frozen=True)
+class RobotMapping:
+    robot: str
+    description: str
+    instance_id: int
+    converter: str
+    fps: int
+    slot_schema_version: int
+    state: tuple[Entry, ...]
+    action: tuple[Entry, ...]
+    views: tuple[ViewSpec, ...]
+    path: str
+    document: dict[str, Any] = field(repr=False, compare=False)
+
+    @functools.cached_property
+    def sha256(self) -> str:
+        return file_sha256(Path(self.path))
+
+    def entry(self, kind: str, name: str) -> Entry:
+        return next(e for e in getattr(self, kind) if e.name == name)
+
+    def declared_slots(self, kind: str) -> tuple[int, ...]:
+        """Slot indices this robot can activate in `state` or `action` (sorted)."""
+        return tuple(sorted(i for e in getattr(self, kind) for i in e.slot_indices))
+
+
+def _parse_entries(kind: str, rows: Any, space: SlotSpace, problems: Problems) -> list[Entry]:
+    if not isinstance(rows, list):
+        problems.append(f"{kind}: must be a list of entries")
+        return []
+    entries: list[Entry] = []
+    names: set[str] = set()
+    owner: dict[str, str] = {}  # slot name -> entry that writes it
+    for i, row in enumerate(rows):
+        if not isinstance(row, dict):
+            problems.append(f"{kind}[{i}]: must be a mapping")
+            continue
+        name = row.get("name", f"#{i}")
+        where = f"{kind}[{name}]"
+        problems.unknown_keys(where, row, ENTRY_KEYS)
+        if name in names:
+            problems.append(f"{where}.name: duplicate entry name")
+        names.add(name)
+        slots = row.get("slots")
+        if not isinstance(slots, list) or not slots:
+            problems.append(f"{where}.slots: must be a non-empty list of slot names")
+            continue
+        ok = True
+        indices = []
+        for j, slot in enumerate(slots):
+            if not isinstance(slot, str) or not space.has(slot):
+                known = [s.name for s in space.slots]
+                problems.append(f"{where}.slots[{j}]: unknown slot {slot!r}{did_you_mean(str(slot), known)}")
+                ok = False
+                continue
+            s = space.slot(slot)
+            if s.group == space.reserved_group:
+                problems.append(f"{where}.slots[{j}]: {slot!r} is reserved (D61-D71 are always masked and never written)")
+                ok = False
+            if slot in owner:
+                problems.append(f"{where}.slots[{j}]: duplicate slot {slot!r} (already written by {kind}[{owner[slot]}])")
+                ok = False
+            owner[slot] = name
+            indices.append(s.index)
+        unit = row.get("unit")
+        units = [unit] * len(slots) if isinstance(unit, str) else unit
+        if not isinstance(units, list) or len(units) != len(slots):
+            problems.append(f"{where}.unit: give one unit or one per slot ({len(slots)}), got {unit!r}")
+            ok = False
+            units = []
+        for j, u in enumerate(units):
+            if u not in RAW_UNITS:
+                problems.unknown_value(f"{where}.unit[{j}]", "unit", u, RAW_UNITS)
+                ok = False
+                continue
+            conv_problems, produced = check_conversion(row.get("conversion"), u)
+            for p in conv_problems:
+                problems.append(f"{where}.{p}")
+            if conv_problems:
+                ok = False
+            elif ok and produced != space.slot(slots[j]).unit:
+                kind_name = (row.get("conversion") or {}).get("kind", "identity")
+                problems.append(
+                    f"{where}.unit[{j}]: unit mismatch: raw {u!r} with conversion {kind_name!r} gives "
+                    f"{produced!r}, slot {slots[j]!r} is {space.slot(slots[j]).unit!r}"
+                )
+                ok = False
+        sources = []
+        raw_sources = row.get("sources")
+        if not isinstance(raw_sources, list) or not raw_sources:
+            problems.append(f"{where}.sources: must be a non-empty list of {{field, index}}")
+            ok = False
+            raw_sources = []
+        for k, src in enumerate(raw_sources):
+            swhere = f"{where}.sources[{k}]"
+            if not isinstance(src, dict) or not isinstance(src.get("field"), str):
+                problems.append(f"{swhere}: must be a mapping with a string `field`")
+                ok = False
+                continue
+            problems.unknown_keys(swhere, src, SOURCE_KEYS)
+            index, col_names = src.get("index"), src.get("names")
+            if (index is None) == (col_names is None):
+                problems.append(f"{swhere}: give exactly one of `index` (column positions) or `names` (column names)")
+                ok = False
+                continue
+            if col_names is not None:
+                if not isinstance(col_names, list) or len(col_names) != len(slots) or not all(isinstance(x, str) for x in col_names):
+                    problems.append(f"{swhere}.names: expected {len(slots)} column names (one per slot), got {col_names!r}")
+                    ok = False
+                    continue
+            elif (
+                not isinstance(index, list)
+                or len(index) != len(slots)
+                or not all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in index)
+            ):
+                problems.append(f"{swhere}.index: expected {len(slots)} column indices >= 0 (one per slot), got {index!r}")
+                ok = False
+                continue
+            subfield = src.get("subfield")
+            if subfield is not None and not isinstance(subfield, str):
+                problems.append(f"{swhere}.subfield: expected a name, got {subfield!r}")
+                ok = False
+                continue
+            sources.append(
+                Source(
+                    src["field"],
+                    tuple(index) if index is not None else None,
+                    src.get("index_field"),
+                    subfield,
+                    tuple(col_names) if col_names is not None else None,
+                )
+            )
+        required = row.get("required", True)
+        if not isinstance(required, bool):
+            problems.append(f"{where}.required: expected true/false, got {required!r}")
+        if ok:
+            entries.append(
+                Entry(
+                    name=name,
+                    sources=tuple(sources),
+                    slots=tuple(slots),
+                    slot_indices=tuple(indices),
+                    units=tuple(units),
+                    conversion=row.get("conversion"),
+                    required=bool(required),
+                    verify_polarity_with=row.get("verify_polarity_with"),
+                )
+            )
+    return entries
+
+
+def _parse_views(rows: Any, registry: ViewRegistry, problems: Problems) -> list[ViewSpec]:
+    if not isinstance(rows, list):
+        problems.append("views: must be a list (empty for a robot recorded without cameras)")
+        return []
+    views: list[ViewSpec] = []
+    keys: dict[str, str] = {}
+    for i, row in enumerate(rows):
+        if not isinstance(row, dict):
+            problems.append(f"views[{i}]: must be a mapping")
+            continue
+        camera = row.get("camera", f"#{i}")
+        where = f"views[{camera}]"
+        problems.unknown_keys(where, row, VIEW_KEYS)
+        src = row.get("source")
+        if isinstance(src, list) and src and all(isinstance(x, str) for x in src):
+            row = {**row, "source": src[0]}
+            alternatives = tuple(src[1:])
+        else:
+            alternatives = ()
+        missing = [k for k in ("camera", "source", "role", "modality") if not isinstance(row.get(k), str)]
+        if missing:
+            problems.append(f"{where}: missing {', '.join(missing)}")
+            continue
+        try:
+            key = registry.feature_key(row["role"], row["modality"])
+        except KeyError as err:
+            problems.append(f"{where}: {err.args[0]}")
+            continue
+        if key in keys:
+            problems.append(f"{where}: view {key!r} already used by camera {keys[key]!r} (one camera per role and modality)")
+            continue
+        keys[key] = camera
+        views.append(ViewSpec(camera, row["source"], row["role"], row["modality"], key, alternatives))
+    return views
+
+
+def parse_robot_mapping(doc: Any, path: str, space: SlotSpace | None = None, registry: ViewRegistry | None = None) -> RobotMapping:
+    """Validate a parsed robot YAML. Raises SchemaError listing every problem in the file."""
+    space = space or slot_space()
+    registry = registry or view_registry()
+    if not isinstance(doc, dict):
+        raise SchemaError(path, ["top level must be a mapping"])
+    problems = Problems()
+    for key, required in TOP_KEYS.items():
+        if required and key not in doc:
+            problems.append(f"{key}: missing required key")
+    problems.unknown_keys("", doc, TOP_KEYS)
+    if "slot_schema_version" in doc and doc["slot_schema_version"] != space.version:
+        problems.append(
+            f"slot_schema_version: {doc['slot_schema_version']!r} but {Path(space.path).name} is version {space.version}"
+        )
+    iid = doc.get("instance_id")
+    if "instance_id" in doc and (not isinstance(iid, int) or isinstance(iid, bool) or iid < 0):
+        problems.append(f"instance_id: expected an integer >= 0, got {iid!r}")
+    fps = doc.get("fps")
+    if "fps" in doc and (not isinstance(fps, int) or fps <= 0):
+        problems.append(f"fps: expected a positive integer, got {fps!r}")
+    state = _parse_entries("state", doc.get("state", []), space, problems)
+    action = _parse_entries("action", doc.get("action", []), space, problems)
+    action_names = {e.name: e for e in action}
+    for e in state:
+        target = e.verify_polarity_with
+        if target is None:
+            continue
+        if target not in action_names:
+            problems.append(f"state[{e.name}].verify_polarity_with: no action entry named {target!r}")
+        elif action_names[target].slots != e.slots:
+            problems.append(
+                f"state[{e.name}].verify_polarity_with: action[{target}] writes {list(action_names[target].slots)}, "
+                f"not the same slots {list(e.slots)}"
+            )
+    views = _parse_views(doc.get("views"), registry, problems)
+    if problems:
+        raise SchemaError(path, problems)
+    return RobotMapping(
+        robot=doc["robot"],
+        description=doc.get("description", ""),
+        instance_id=iid,
+        converter=doc["converter"],
+        fps=fps,
+        slot_schema_version=doc["slot_schema_version"],
+        state=tuple(state),
+        action=tuple(action),
+        views=tuple(views),
+        path=path,
+        document=doc,
+    )
+
+
+def load_robot_mapping(path: str | Path) -> RobotMapping:
+    p = Path(path)
+    return parse_robot_mapping(load_yaml(p), str(p))
+
+
+@functools.cache
+def robot_mappings(directory: str | None = None) -> dict[str, RobotMapping]:
+    """All robots shipped in `schemas/robots/`, by name. Robot names and instance_ids are unique."""
+    d = Path(directory) if directory else schema_dir() / "robots"
+    out: dict[str, RobotMapping] = {}
+    ids: dict[int, str] = {}
+    for p in sorted(d.glob("*.yaml")):
+        m = load_robot_mapping(p)
+        problems = []
+        if m.robot != p.stem:
+            problems.append(f"robot: {m.robot!r} must equal the file name {p.stem!r}")
+        if m.instance_id in ids:
+            problems.append(f"instance_id: {m.instance_id} already used by robot {ids[m.instance_id]!r}")
+        if problems:
+            raise SchemaError(str(p), problems)
+        ids[m.instance_id] = m.robot
+        out[m.robot] = m
+    return out
+
+
+def get_robot_mapping(name_or_path: str) -> RobotMapping:
+    """A shipped robot by name, or a mapping YAML by path. Unknown names list the known ones."""
+    if name_or_path.endswith((".yaml", ".yml")):
+        return load_robot_mapping(name_or_path)
+    robots = robot_mappings()
+    if name_or_path not in robots:
+        raise KeyError(f"unknown robot {name_or_path!r}; known robots: {', '.join(sorted(robots))}")
+    return robots[name_or_path]

@@ -1,0 +1,554 @@
+"""LeRobot datasets read AS SOURCES (codebase v2.1 and v3.0): metadata, per-episode columns, videos.
+
+    src = LeRobotSource("/data/archive.tar.gz")       # or an unpacked dataset directory
+    src.version, src.fps, src.robot_type, src.features
+    for ep in src.episodes:                            # LeRobotEpisode(index, length, tasks)
+        cols = src.episode_columns(ep)                 # {"observation.state": (T, k) float32, ...}
+        frames = src.video(ep, "observation.images.head")   # a rhinovla_data.sources.frames FrameSource
+    src.close()                                        # or `with LeRobotSource(...) as src:`
+
+Layouts read (from lerobot 0.6.1's own constants and its v2.1 -> v3.0 conversion script):
+- v2.1: `meta/info.json` (`data_path` / `video_path` templates with {episode_chunk},
+  {episode_index}, {video_key}; `chunks_size`), `meta/episodes.jsonl` ({episode_index, tasks,
+  length}), `meta/tasks.jsonl` ({task_index, task}), one parquet per episode
+  (`data/chunk-000/episode_000000.parquet`) and one mp4 per episode and camera
+  (`videos/chunk-000/<video_key>/episode_000000.mp4`, read with frames.VideoFile).
+- v3.0: `meta/episodes/chunk-*/file-*.parquet` (episode_index, tasks, length,
+  dataset_from_index / dataset_to_index, data/chunk_index, data/file_index,
+  videos/<key>/chunk_index, file_index, from_timestamp, to_timestamp), `meta/tasks.parquet`,
+  `data/chunk-*/file-*.parquet` and `videos/<key>/chunk-*/file-*.mp4` shared by many episodes;
+  an episode's frames are the segment [from_timestamp, to_timestamp) of the shared mp4
+  (VideoSegment: seeks with PyAV and decodes only that segment).
+A `.tar.gz` / `.tgz` / `.tar` archive is extracted into a temporary directory first (members
+checked: no absolute paths, no `..`, no links or device files); the dataset is the archive's top
+level or its single sub-directory holding `meta/info.json`. `close()` removes the extraction.
+
+Column names (`column_names(field)`) come from the feature's `names`: a list of strings, or a
+dict of one list (`{"motors": [...]}`); lists whose total length equals the width are joined.
+
+Sub-fields (`field_descriptions`): AgiBot World 2026 (G2) archives describe which columns of a
+vector feature (e.g. `observation.state`) hold which group of joints, and the layout varies per
+archive. The real info.json could not be checked when this reader was written, so every
+plausible shape below is accepted, all meaning the same thing:
+
+    features[<field>]["field_descriptions"]   or   info["field_descriptions"][<field>]
+      = {<name>: {"indices": [i, ...]}, ...}               explicit column positions
+      = {<name>: {"start": s, "end": e}, ...}              columns s .. e-1 (`end` EXCLUSIVE)
+      = {<name>: [i, ...], ...}                            bare list of positions
+      = [{"name": <name>, "indices": [...]} | {"name": <name>, "start": s, "end": e}, ...]
+
+An entry may also carry `"names": [...]` (one per column) and any other keys (e.g. a
+free-text `description`), which are ignored. Positions are 0-based within the field's width;
+when a feature carries descriptions in both places the feature-level ones win. An entry that
+breaks these rules raises LeRobotSourceError naming info.json, the field and the entry.
+`subfield_columns(field, name)` returns the positions (None when the entry is absent) and
+`subfield_column_names(field, name)` the entry's own `names`, else the feature's `names`
+at those positions (None when neither names them).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tarfile
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import av
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from rhinovla_data.contract.errors import RhinoVLAError
+from rhinovla_data.sources.frames import FrameSource, FrameSourceError, Probe, VideoFile
+
+SUPPORTED_VERSIONS = ("v2.1", "v3.0")
+ARCHIVE_SUFFIXES = (".tar.gz", ".tgz", ".tar")
+INFO = "meta/info.json"
+
+
+class LeRobotSourceError(RhinoVLAError):
+    """A LeRobot source dataset (or archive) cannot be read; the message names the file and rule."""
+
+
+def is_archive(path: str | Path) -> bool:
+    return Path(path).name.lower().endswith(ARCHIVE_SUFFIXES)
+
+
+def archive_stem(path: str | Path) -> str:
+    name = Path(path).name
+    for suf in ARCHIVE_SUFFIXES:
+        if name.lower().endswith(suf):
+            return name[: -len(suf)]
+    return name
+
+
+def safe_extract(archive: str | Path, dest: str | Path) -> None:
+    """Extract a tar archive after checking every member; raises LeRobotSourceError on a bad one."""
+    archive, dest = Path(archive), Path(dest)
+    try:
+        with tarfile.open(archive, "r:*") as tar:
+            members = tar.getmembers()
+            for m in members:
+                name = m.name
+                parts = Path(name).parts
+                if name.startswith(("/", "\\")) or Path(name).is_absolute() or ".." in parts:
+                    raise LeRobotSourceError(f"{archive}: unsafe member {name!r} (absolute path or '..')")
+                if not (m.isfile() or m.isdir()):
+                    raise LeRobotSourceError(f"{archive}: unsafe member {name!r} (links and device files are refused)")
+                target = (dest / name).resolve()
+                if not target.is_relative_to(dest.resolve()):
+                    raise LeRobotSourceError(f"{archive}: unsafe member {name!r} (escapes the extraction directory)")
+            tar.extractall(dest, members=members, filter="data")
+    except LeRobotSourceError:
+        raise
+    except (tarfile.TarError, OSError, EOFError) as err:
+        raise LeRobotSourceError(f"{archive}: unreadable archive ({err})") from err
+
+
+def _find_dataset_root(top: Path, label: str) -> Path:
+    if (top / INFO).is_file():
+        return top
+    found = [p.parent.parent for p in sorted(top.glob("*/meta/info.json"))] + [
+        p.parent.parent for p in sorted(top.glob("*/*/meta/info.json"))
+    ]
+    if len(found) == 1:
+        return found[0]
+    if not found:
+        raise LeRobotSourceError(f"{label}: not a LeRobot dataset (no {INFO})")
+    raise LeRobotSourceError(f"{label}: holds {len(found)} LeRobot datasets; give one at a time")
+
+
+# -- column conversion ------------------------------------------------------------------
+
+
+def arrow_to_numpy(col: pa.ChunkedArray | pa.Array, name: str = "column") -> np.ndarray:
+    """A parquet column as numpy: list columns -> (T, k), scalar columns -> (T,)."""
+    arr = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
+    t = arr.type
+    if pa.types.is_fixed_size_list(t) or pa.types.is_list(t) or pa.types.is_large_list(t):
+        if arr.null_count:
+            raise LeRobotSourceError(f"column {name}: {arr.null_count} null row(s)")
+        n = len(arr)
+        if pa.types.is_fixed_size_list(t):
+            k = t.list_size
+        else:
+            lengths = pc.list_value_length(arr).to_numpy(zero_copy_only=False)
+            if n and (lengths != lengths[0]).any():
+                raise LeRobotSourceError(f"column {name}: ragged rows (lengths {sorted(set(lengths.tolist()))})")
+            k = int(lengths[0]) if n else 0
+        flat = arr.flatten()
+        if pa.types.is_list(flat.type) or pa.types.is_fixed_size_list(flat.type):
+            inner = arrow_to_numpy(flat, name)
+            return inner.reshape(n, k, *inner.shape[1:])
+        return flat.to_numpy(zero_copy_only=False).reshape(n, k)
+    return arr.to_numpy(zero_copy_only=False)
+
+
+# -- v3.0 video segments ----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class VideoSegment:
+    """Frames of one episode inside a shared mp4: presentation times in [start, end) seconds.
+
+    A frame belongs to the segment when start - tol <= pts_time < end - tol with tol half a
+    frame period (lerobot's timestamps are frame times, computed in floating point).
+    Seeks to the keyframe before `start` and decodes only up to `end`.
+    """
+
+    path: str
+    start: float
+    end: float
+    fps: float
+
+    @property
+    def _tol(self) -> float:
+        return 0.5 / self.fps
+
+    def _inside(self, t: float) -> bool:
+        return self.start - self._tol <= t < self.end - self._tol
+
+    def _open(self):
+        try:
+            container = av.open(self.path)
+        except FileNotFoundError as err:
+            raise FrameSourceError(f"{self.path}: file not found") from err
+        except (av.error.FFmpegError, OSError, ValueError) as err:
+            raise FrameSourceError(f"{self.path}: corrupt or unreadable video ({err})") from err
+        if not container.streams.video:
+            container.close()
+            raise FrameSourceError(f"{self.path}: corrupt or unreadable video (no video stream)")
+        return container
+
+    def _seek(self, container, stream) -> None:
+        if self.start - self._tol > 0 and stream.time_base:
+            target = int(max(0.0, self.start - self._tol) / float(stream.time_base))
+            container.seek(target, stream=stream, backward=True, any_frame=False)
+
+    def probe(self) -> Probe:
+        """Counts the segment's packets by presentation time (demux only, no decoding)."""
+        try:
+            with self._open() as container:
+                stream = container.streams.video[0]
+                self._seek(container, stream)
+                tb = float(stream.time_base)
+                n = 0
+                for packet in container.demux(stream):
+                    if packet.pts is None or not packet.size:
+                        continue
+                    t = packet.pts * tb
+                    if self._inside(t):
+                        n += 1
+                    elif t >= self.end + 4.0:  # well past the segment (packets are in decode order)
+                        break
+                return Probe(n, stream.codec_context.height, stream.codec_context.width, 3, "uint8")
+        except FrameSourceError:
+            raise
+        except (av.error.FFmpegError, OSError, ValueError) as err:
+            raise FrameSourceError(f"{self.path}: corrupt or unreadable video ({err})") from err
+
+    def frames(self) -> Iterator[np.ndarray]:
+        try:
+            with self._open() as container:
+                stream = container.streams.video[0]
+                stream.thread_type = "AUTO"
+                self._seek(container, stream)
+                for frame in container.decode(stream):
+                    if frame.pts is None:
+                        continue
+                    t = float(frame.pts * frame.time_base)
+                    if t >= self.end - self._tol:
+                        break
+                    if self._inside(t):
+                        yield frame.to_ndarray(format="rgb24")
+        except FrameSourceError:
+            raise
+        except (av.error.FFmpegError, OSError, ValueError) as err:
+            raise FrameSourceError(f"{self.path}: corrupt video, decoding failed ({err})") from err
+
+
+# -- the source -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LeRobotEpisode:
+    index: int
+    length: int
+    tasks: tuple[str, ...]
+    meta: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)  # the raw metadata row
+
+
+@dataclass(frozen=True)
+class SubField:
+    name: str
+    indices: tuple[int, ...]
+    names: tuple[str, ...] | None = None
+
+
+class LeRobotSource:
+    """A LeRobot v2.1 or v3.0 dataset (directory or tar archive) read as a conversion source."""
+
+    def __init__(self, root: str | Path):
+        self.origin = Path(root)
+        self._tmp: Path | None = None
+        self._table_cache: tuple[Path, pa.Table] | None = None
+        if not self.origin.exists():
+            raise LeRobotSourceError(f"{self.origin}: does not exist")
+        if self.origin.is_file():
+            if not is_archive(self.origin):
+                raise LeRobotSourceError(f"{self.origin}: not a directory or a {'/'.join(ARCHIVE_SUFFIXES)} archive")
+            self._tmp = Path(tempfile.mkdtemp(prefix=f"rhinovla-{archive_stem(self.origin)[:40]}-"))
+            try:
+                safe_extract(self.origin, self._tmp)
+                self.root = _find_dataset_root(self._tmp, str(self.origin))
+                self._load_meta()
+            except BaseException:
+                self.close()
+                raise
+        else:
+            self.root = _find_dataset_root(self.origin, str(self.origin))
+            self._load_meta()
+
+    # -- lifetime ------------------------------------------------------------------------
+    def close(self) -> None:
+        self._table_cache = None
+        if self._tmp is not None:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp = None
+
+    def __enter__(self) -> LeRobotSource:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"LeRobotSource({str(self.origin)!r}, version={self.version!r}, episodes={len(self.episodes)})"
+
+    @property
+    def name(self) -> str:
+        """The archive's name without suffix, or the directory name."""
+        return archive_stem(self.origin)
+
+    @property
+    def info_path(self) -> str:
+        """Where info.json is, as a user would name it (inside the archive when there is one)."""
+        return self.describe(self.root / INFO)
+
+    def describe(self, path: str | Path) -> str:
+        """A path inside the dataset named relative to the archive (`x.tar.gz:meta/info.json`)."""
+        p = Path(path)
+        if self._tmp is not None and p.is_relative_to(self._tmp):
+            return f"{self.origin}:{p.relative_to(self._tmp).as_posix()}"
+        return str(p)
+
+    # -- metadata ------------------------------------------------------------------------
+    def _load_meta(self) -> None:
+        info_file = self.root / INFO
+        try:
+            self.info: dict[str, Any] = json.loads(info_file.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as err:
+            raise LeRobotSourceError(f"{self.describe(info_file)}: unreadable ({err})") from err
+        if not isinstance(self.info, dict):
+            raise LeRobotSourceError(f"{self.describe(info_file)}: must be a JSON object")
+        self.version: str = str(self.info.get("codebase_version", ""))
+        if self.version not in SUPPORTED_VERSIONS:
+            raise LeRobotSourceError(
+                f"{self.describe(info_file)}: codebase_version {self.version!r} not supported (reads {', '.join(SUPPORTED_VERSIONS)})"
+            )
+        missing = [k for k in ("fps", "features", "data_path") if k not in self.info]
+        if missing:
+            raise LeRobotSourceError(f"{self.describe(info_file)}: missing {', '.join(missing)}")
+        self.fps: float = float(self.info["fps"])
+        self.features: dict[str, dict[str, Any]] = dict(self.info["features"])
+        self.robot_type: str | None = self.info.get("robot_type")
+        self.chunks_size: int = int(self.info.get("chunks_size") or 1000)
+        if self.version == "v2.1":
+            self.tasks, self.episodes = self._load_v21()
+        else:
+            self.tasks, self.episodes = self._load_v30()
+        self._by_index = {e.index: e for e in self.episodes}
+
+    def _jsonl(self, rel: str) -> list[dict[str, Any]]:
+        path = self.root / rel
+        try:
+            lines = path.read_text(encoding="utf-8").splitlines()
+        except OSError as err:
+            raise LeRobotSourceError(f"{self.describe(path)}: unreadable ({err})") from err
+        rows = []
+        for i, line in enumerate(lines):
+            if not line.strip():
+                continue
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError as err:
+                raise LeRobotSourceError(f"{self.describe(path)}: line {i + 1}: invalid JSON ({err})") from err
+        return rows
+
+    def _load_v21(self) -> tuple[dict[int, str], list[LeRobotEpisode]]:
+        tasks = {int(r["task_index"]): str(r["task"]) for r in self._jsonl("meta/tasks.jsonl")}
+        episodes = []
+        for r in self._jsonl("meta/episodes.jsonl"):
+            try:
+                t = r.get("tasks") or []
+                episodes.append(LeRobotEpisode(int(r["episode_index"]), int(r["length"]), tuple(map(str, t if isinstance(t, list) else [t])), r))
+            except (KeyError, TypeError, ValueError) as err:
+                raise LeRobotSourceError(f"{self.describe(self.root / 'meta/episodes.jsonl')}: bad row {r!r} ({err})") from err
+        return tasks, sorted(episodes, key=lambda e: e.index)
+
+    def _load_v30(self) -> tuple[dict[int, str], list[LeRobotEpisode]]:
+        tasks: dict[int, str] = {}
+        tpath = self.root / "meta/tasks.parquet"
+        if tpath.exists():
+            df = pq.read_table(tpath).to_pandas()
+            if "task" in df.columns:
+                tasks = {int(i): str(t) for i, t in zip(df["task_index"], df["task"], strict=True)}
+            else:
+                tasks = {int(i): str(t) for t, i in zip(df.index, df["task_index"], strict=True)}
+        files = sorted((self.root / "meta/episodes").glob("chunk-*/file-*.parquet"))
+        if not files:
+            raise LeRobotSourceError(f"{self.describe(self.root / 'meta/episodes')}: no episode metadata files")
+        episodes = []
+        for f in files:
+            schema = pq.read_schema(f)
+            cols = [c for c in schema.names if not c.startswith("stats/")]
+            rows = pq.read_table(f, columns=cols).to_pylist()
+            for r in rows:
+                episodes.append(LeRobotEpisode(int(r["episode_index"]), int(r["length"]), tuple(map(str, r.get("tasks") or [])), r))
+        return tasks, sorted(episodes, key=lambda e: e.index)
+
+    def episode(self, index: int) -> LeRobotEpisode:
+        if index not in self._by_index:
+            raise KeyError(f"{self.origin}: no episode {index} (has {len(self.episodes)})")
+        return self._by_index[index]
+
+    def _ep(self, ep: LeRobotEpisode | int) -> LeRobotEpisode:
+        return ep if isinstance(ep, LeRobotEpisode) else self.episode(int(ep))
+
+    @property
+    def video_keys(self) -> list[str]:
+        return [k for k, v in self.features.items() if v.get("dtype") == "video"]
+
+    # -- data ----------------------------------------------------------------------------
+    def data_file(self, ep: LeRobotEpisode | int) -> Path:
+        ep = self._ep(ep)
+        tmpl = self.info["data_path"]
+        if self.version == "v2.1":
+            return self.root / tmpl.format(episode_chunk=ep.index // self.chunks_size, episode_index=ep.index)
+        return self.root / tmpl.format(chunk_index=int(ep.meta["data/chunk_index"]), file_index=int(ep.meta["data/file_index"]))
+
+    def _table(self, path: Path) -> pa.Table:
+        if self._table_cache is not None and self._table_cache[0] == path:
+            return self._table_cache[1]
+        try:
+            table = pq.read_table(path)
+        except FileNotFoundError as err:
+            raise LeRobotSourceError(f"{self.describe(path)}: data file missing") from err
+        except (pa.ArrowException, OSError) as err:
+            raise LeRobotSourceError(f"{self.describe(path)}: unreadable parquet ({err})") from err
+        self._table_cache = (path, table)
+        return table
+
+    def episode_columns(self, ep: LeRobotEpisode | int) -> dict[str, np.ndarray]:
+        """Every non-video column of the episode: vector features (T, k), scalars (T,)."""
+        ep = self._ep(ep)
+        path = self.data_file(ep)
+        table = self._table(path)
+        if self.version == "v3.0" and "episode_index" in table.column_names:
+            table = table.filter(pc.equal(table["episode_index"], ep.index))
+        out = {}
+        for name in table.column_names:
+            try:
+                out[name] = arrow_to_numpy(table[name], f"{self.describe(path)}:{name}")
+            except (pa.ArrowException, ValueError) as err:
+                raise LeRobotSourceError(f"{self.describe(path)}: column {name}: unreadable ({err})") from err
+        return out
+
+    # -- videos --------------------------------------------------------------------------
+    def video_path(self, ep: LeRobotEpisode | int, key: str) -> Path:
+        ep = self._ep(ep)
+        if key not in self.features or self.features[key].get("dtype") != "video":
+            raise LeRobotSourceError(f"{self.info_path}: no video feature {key!r} (has: {', '.join(self.video_keys) or 'none'})")
+        tmpl = self.info.get("video_path")
+        if not tmpl:
+            raise LeRobotSourceError(f"{self.info_path}: no video_path template")
+        if self.version == "v2.1":
+            return self.root / tmpl.format(episode_chunk=ep.index // self.chunks_size, video_key=key, episode_index=ep.index)
+        return self.root / tmpl.format(
+            video_key=key, chunk_index=int(ep.meta[f"videos/{key}/chunk_index"]), file_index=int(ep.meta[f"videos/{key}/file_index"])
+        )
+
+    def video(self, ep: LeRobotEpisode | int, key: str) -> FrameSource:
+        """The episode's frames of camera `key`: the per-episode mp4 (v2.1) or its segment of a shared one (v3.0)."""
+        ep = self._ep(ep)
+        path = self.video_path(ep, key)
+        if self.version == "v2.1":
+            return VideoFile(str(path))
+        return VideoSegment(str(path), float(ep.meta[f"videos/{key}/from_timestamp"]), float(ep.meta[f"videos/{key}/to_timestamp"]), self.fps)
+
+    # -- names and sub-fields ----------------------------------------------------------
+    def width(self, field_name: str) -> int | None:
+        shape = (self.features.get(field_name) or {}).get("shape")
+        if not isinstance(shape, (list, tuple)) or not shape:
+            return None
+        return int(np.prod(shape))
+
+    def column_names(self, field_name: str) -> list[str] | None:
+        """Column names of a vector feature from its `names` (list, or {"motors": [...]}-style dict)."""
+        ft = self.features.get(field_name)
+        if not ft or ft.get("dtype") in ("video", "image"):
+            return None
+        names, width = ft.get("names"), self.width(field_name)
+        if isinstance(names, dict):
+            lists = [v for v in names.values() if isinstance(v, list) and all(isinstance(x, str) for x in v)]
+            exact = [v for v in lists if len(v) == width]
+            if len(exact) == 1:
+                return list(exact[0])
+            joined = [x for v in lists for x in v]
+            return joined if lists and len(joined) == width else None
+        if isinstance(names, list) and all(isinstance(x, str) for x in names) and len(names) == width:
+            return list(names)
+        return None
+
+    def _raw_descriptions(self, field_name: str) -> Any:
+        ft = self.features.get(field_name) or {}
+        if "field_descriptions" in ft:
+            return ft["field_descriptions"]
+        top = self.info.get("field_descriptions")
+        if isinstance(top, dict) and field_name in top:
+            return top[field_name]
+        return None
+
+    def field_descriptions(self, field_name: str) -> dict[str, SubField] | None:
+        """The field's sub-fields by name (see the module docstring), None when it has none."""
+        raw = self._raw_descriptions(field_name)
+        if raw is None:
+            return None
+        where = f"{self.info_path}: field_descriptions of {field_name}"
+        width = self.width(field_name)
+        if isinstance(raw, dict):
+            items = list(raw.items())
+        elif isinstance(raw, list):
+            items = []
+            for i, e in enumerate(raw):
+                if not isinstance(e, dict) or not isinstance(e.get("name"), str):
+                    raise LeRobotSourceError(f"{where}[{i}]: a list entry must be an object with a string `name`")
+                items.append((e["name"], e))
+        else:
+            raise LeRobotSourceError(f"{where}: must be an object or a list, got {type(raw).__name__}")
+        out: dict[str, SubField] = {}
+        for name, spec in items:
+            ew = f"{where}[{name!r}]"
+            names = None
+            if isinstance(spec, list):
+                idx = spec
+            elif isinstance(spec, dict):
+                if "indices" in spec:
+                    idx = spec["indices"]
+                elif "start" in spec and "end" in spec:
+                    s, e = spec["start"], spec["end"]
+                    if not all(isinstance(x, int) and not isinstance(x, bool) for x in (s, e)) or not 0 <= s < e:
+                        raise LeRobotSourceError(f"{ew}: start/end must be integers with 0 <= start < end (end exclusive), got {s!r}/{e!r}")
+                    idx = list(range(s, e))
+                else:
+                    raise LeRobotSourceError(f"{ew}: give `indices` or `start`/`end`")
+                names = spec.get("names")
+            else:
+                raise LeRobotSourceError(f"{ew}: expected an object or a list of indices, got {spec!r}")
+            if not isinstance(idx, list) or not idx or not all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in idx):
+                raise LeRobotSourceError(f"{ew}: indices must be a non-empty list of integers >= 0, got {idx!r}")
+            if width is not None and max(idx) >= width:
+                raise LeRobotSourceError(f"{ew}: index {max(idx)} outside the field's {width} columns")
+            if len(set(idx)) != len(idx):
+                raise LeRobotSourceError(f"{ew}: repeated indices {idx!r}")
+            if names is not None and (not isinstance(names, list) or len(names) != len(idx) or not all(isinstance(x, str) for x in names)):
+                raise LeRobotSourceError(f"{ew}: names must list one string per index ({len(idx)}), got {names!r}")
+            if name in out:
+                raise LeRobotSourceError(f"{ew}: duplicate entry")
+            out[name] = SubField(name, tuple(idx), tuple(names) if names else None)
+        return out
+
+    def subfield_columns(self, field_name: str, subfield: str) -> list[int] | None:
+        """Positions of a named sub-field's columns inside `field_name`; None when it is not described."""
+        fd = self.field_descriptions(field_name)
+        if not fd or subfield not in fd:
+            return None
+        return list(fd[subfield].indices)
+
+    def subfield_column_names(self, field_name: str, subfield: str | None = None) -> list[str] | None:
+        """Column names of a field, or of one of its sub-fields (the entry's `names`, else the feature's)."""
+        if subfield is None:
+            return self.column_names(field_name)
+        fd = self.field_descriptions(field_name) or {}
+        sf = fd.get(subfield)
+        if sf is None:
+            return None
+        if sf.names:
+            return list(sf.names)
+        names = self.column_names(field_name)
+        return [names[i] for i in sf.indices] if names else None

@@ -1,0 +1,362 @@
+"""The one conversion loop of every converter: sharded, parallel, resumable.
+
+    convert_sharded(refs, load, mapping, out_dir, RunOptions())                     # in this process
+    convert_sharded(refs, load, mapping, out_dir, RunOptions(workers=2))            # local pool
+    convert_sharded(refs, load, mapping, out_dir, RunOptions(executor="ray"))       # Ray (or local Ray)
+
+Converters (in `converters/`) provide only what is format-specific: a list of episode
+references, `load(ref, mapping) -> SlotEpisode` (or EpisodeError) and `describe(ref) -> source id`.
+One bad episode never stops the run: it is quarantined with its reasons and the rest go on.
+
+Episodes are split into shards (in source order). Each shard is an ordinary dataset written by
+SlotDatasetWriter into `.<out>.work/shards/shard-NNNNN` (atomically: a finished shard is a
+renamed, finalized dataset, an unfinished one a hidden `.partial` directory). When every shard
+is done they are merged with lerobot's `aggregate_datasets`, the sidecar is merged (episode
+list in source order, masked statistics recomputed over the merged data, quarantine lists
+joined) and the result renamed onto OUT_DIR.
+
+Crash safety: `plan.json` in the work directory fixes the episode list and shard size. A run
+killed at any moment (SIGKILL included) is finished by the same command with `--resume`:
+finished shards are kept and never rewritten, partial ones are discarded and redone, so every
+episode ends up exactly once. Memory is flat in the number of episodes: each worker holds one
+episode at a time.
+
+A worker that dies (segfault, OOM kill) while converting an episode gets that episode
+quarantined, not the run: the shards that were running are retried one at a time, each worker
+recording the episode it is on, so a second crash names the episode.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import errno
+import hashlib
+import json
+import logging
+import multiprocessing
+import os
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from rhinovla_data.contract.atomic import staging_dir, swap_into_place, write_json_atomic
+from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
+from rhinovla_data.contract.mapping import RobotMapping
+from rhinovla_data.contract.sidecar import SIDECAR, Quarantined, read_quarantine, write_quarantine
+from rhinovla_data.write.episode import SlotEpisode
+from rhinovla_data.write.writer import SlotDatasetWriter, write_sidecar
+from rhinovla_data.write.summary import WriteSummary
+
+log = logging.getLogger(__name__)
+
+EXECUTORS = ("local", "ray")
+PLAN = "plan.json"
+CRASHED = "worker process crashed while converting this episode (the episode was retried alone and crashed again)"
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How a conversion runs (the options every `rhinovla-convert` family shares)."""
+
+    overwrite: bool = False  # replace an existing OUT_DIR, only once the new output is complete
+    progress: bool = True
+    workers: int = 1
+    executor: str = "local"  # one of EXECUTORS
+    resume: bool = False  # finish an interrupted run of the same command
+    shard_size: int | None = None  # episodes per shard (the unit of resume); None: chosen from workers
+    reencode: bool = False  # decode and re-encode every video instead of stream-copying source mp4s
+
+    @property
+    def sharded(self) -> bool:
+        """True when shards would run outside this process (workers > 1 or Ray)."""
+        return self.workers not in (None, 1) or self.executor not in (None, "local")
+
+    def require_in_process(self, why: str) -> None:
+        """Refuse worker/Ray options for a source that can only be read in this process."""
+        flags = [f for f, on in (("--workers", self.workers not in (None, 1)), ("--executor", self.executor not in (None, "local"))) if on]
+        if flags:
+            raise RhinoVLAError(f"{why}; {', '.join(flags)} not supported for it")
+
+
+def convert_one(writer: SlotDatasetWriter, load: Callable[[], SlotEpisode], source_id: str) -> bool:
+    """Load one episode and write it, or quarantine it with its reasons. Returns True when written.
+
+    Any exception of the loader (a reader bug, an exotic corruption) quarantines this episode
+    only; errors of the writer itself (disk full, ...) propagate and stop the run.
+    """
+    try:
+        try:
+            ep = load()
+        except EpisodeError:
+            raise
+        except Exception as err:
+            log.debug("loading %s failed", source_id, exc_info=True)
+            raise EpisodeError(source_id, [f"unexpected {type(err).__name__}: {err}"]) from err
+        writer.write(ep)
+    except EpisodeError as err:
+        writer.quarantine(err)
+        return False
+    for w in ep.warnings + ep.arrays.warnings:
+        log.warning("%s: %s", ep.source_id, w)
+    return True
+
+
+@dataclass
+class ShardTask:
+    index: int
+    refs: list[Any]
+    shard_dir: str
+    load: Callable[[Any, RobotMapping], SlotEpisode]
+    mapping: RobotMapping  # the object itself: a converter may adjust it (e.g. a --fps override)
+    describe: Callable[[Any], str]
+    reencode: bool = False
+    exclude: dict[str, str] = field(default_factory=dict)  # source id -> quarantine reason
+
+    @property
+    def marker(self) -> Path:
+        return Path(self.shard_dir).parent / f".{Path(self.shard_dir).name}.current"
+
+
+def run_shard(task: ShardTask) -> WriteSummary:
+    """Convert one shard into its own dataset directory (runs inside a worker)."""
+    try:
+        return _run_shard(task)
+    except OSError as err:
+        if err.errno in (errno.ENOSPC, errno.EACCES, errno.EROFS, errno.EDQUOT):
+            raise RhinoVLAError(
+                f"{task.shard_dir}: {err.strerror} while writing (finished shards are kept; fix it and re-run with --resume)"
+            ) from err
+        raise
+
+
+def _run_shard(task: ShardTask) -> WriteSummary:
+    mapping = task.mapping
+    with SlotDatasetWriter(task.shard_dir, mapping, reencode=task.reencode) as writer:
+        for ref in task.refs:
+            sid = task.describe(ref)
+            if sid in task.exclude:
+                writer.quarantine(EpisodeError(sid, [task.exclude[sid]]))
+                continue
+            task.marker.write_text(sid)  # read by the parent if this process dies
+            convert_one(writer, lambda r=ref: task.load(r, mapping), sid)
+    task.marker.unlink(missing_ok=True)
+    return writer.summary
+
+
+def _plan_doc(refs: Sequence[Any], describe, mapping: RobotMapping, shard_size: int, reencode: bool) -> dict[str, Any]:
+    ids = [describe(r) for r in refs]
+    return {
+        "format": "rhinovla-plan/1",
+        "robot": mapping.robot,
+        "mapping_sha256": mapping.sha256,
+        "shard_size": shard_size,
+        "reencode": reencode,
+        "episodes": len(ids),
+        "episodes_sha256": hashlib.sha256("\n".join(ids).encode()).hexdigest(),
+    }
+
+
+class _LocalPool:
+    def __init__(self, workers: int):
+        self.workers = workers
+
+    def run(self, tasks: list[ShardTask], on_done: Callable[[ShardTask, WriteSummary], None]) -> list[ShardTask]:
+        """Run tasks; returns the tasks whose worker crashed (the pool broke under them)."""
+        if self.workers <= 1:  # in this process: no spawn cost; a crash stops the run (resume finishes it)
+            for t in tasks:
+                on_done(t, run_shard(t))
+            return []
+        crashed: list[ShardTask] = []
+        ctx = multiprocessing.get_context("spawn")  # fork + torch/encoder threads is unsafe
+        with cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx) as pool:
+            futures = {pool.submit(run_shard, t): t for t in tasks}
+            for fut in cf.as_completed(futures):
+                t = futures[fut]
+                try:
+                    on_done(t, fut.result())
+                except cf.process.BrokenProcessPool:
+                    crashed.append(t)
+        return crashed
+
+
+class _RayPool:
+    def __init__(self, workers: int):
+        try:
+            import ray
+        except ImportError as err:
+            raise RhinoVLAError(
+                "--executor ray needs the `ray` package (uv sync --extra ray); the local pool (--executor local) works without it"
+            ) from err
+        self.ray = ray
+        if not ray.is_initialized():
+            address = os.environ.get("RAY_ADDRESS")
+            try:
+                ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False, log_to_driver=False)
+            except Exception as err:
+                raise RhinoVLAError(f"cannot start or reach Ray ({'RAY_ADDRESS=' + address if address else 'local'}): {err}") from err
+        self.remote = ray.remote(max_retries=0)(run_shard)
+
+    def run(self, tasks: list[ShardTask], on_done) -> list[ShardTask]:
+        pending = {self.remote.remote(t): t for t in tasks}
+        crashed = []
+        while pending:
+            done, _ = self.ray.wait(list(pending), num_returns=1)
+            t = pending.pop(done[0])
+            try:
+                on_done(t, self.ray.get(done[0]))
+            except (self.ray.exceptions.WorkerCrashedError, self.ray.exceptions.RayTaskError) as err:
+                if isinstance(err, self.ray.exceptions.RayTaskError) and not isinstance(err.cause, (SystemExit, MemoryError)):
+                    raise
+                crashed.append(t)
+        return crashed
+
+
+def convert_sharded(
+    refs: Sequence[Any],
+    load: Callable[[Any, RobotMapping], SlotEpisode],
+    mapping: RobotMapping,
+    out_dir: str | Path,
+    options: RunOptions = RunOptions(),
+    *,
+    describe: Callable[[Any], str] = str,
+    pre_quarantined: Sequence[EpisodeError] = (),
+) -> WriteSummary:
+    """Convert `refs` into one dataset at `out_dir`; see the module doc.
+
+    With `options.sharded`, `load(ref, mapping)` and `describe(ref)` must be picklable
+    (module-level functions or functools.partial of them) because they run in worker processes.
+    """
+    t0 = time.perf_counter()
+    workers, executor, resume, overwrite = options.workers, options.executor, options.resume, options.overwrite
+    shard_size, progress, reencode = options.shard_size, options.progress, options.reencode
+    out = Path(out_dir).absolute()
+    if executor not in EXECUTORS:
+        raise RhinoVLAError(f"unknown executor {executor!r}; known: {', '.join(EXECUTORS)}")
+    if out.exists() and not overwrite:
+        raise RhinoVLAError(f"{out}: output exists; refusing to write over it (pass --overwrite to replace it)")
+    work = out.parent / f".{out.name}.work"
+    shards_dir = work / "shards"
+    # Shards are the unit of resume and of parallelism: ~4 per worker to balance load, at most 16
+    # episodes so a killed run loses little; one worker needs no balancing.
+    shard_size = shard_size or (16 if workers <= 1 else max(1, min(16, -(-len(refs) // (4 * workers)))))
+    plan = _plan_doc(refs, describe, mapping, shard_size, reencode)
+    if work.exists():
+        if not resume:
+            raise RhinoVLAError(f"{work}: an unfinished conversion is there; re-run the same command with --resume to finish it, or delete it")
+        old = json.loads((work / PLAN).read_text()) if (work / PLAN).exists() else None
+        if old is not None and old != plan:
+            diff = ", ".join(f"{k}: {old.get(k)!r} -> {plan[k]!r}" for k in plan if old.get(k) != plan[k])
+            raise RhinoVLAError(f"{work}: --resume with different inputs ({diff}); use the same arguments or delete {work}")
+    else:
+        if resume:
+            log.info("nothing to resume at %s; starting a new conversion", work)
+        try:
+            shards_dir.mkdir(parents=True)
+        except OSError as err:
+            raise RhinoVLAError(f"{out.parent}: cannot write output here ({err.strerror})") from err
+    write_json_atomic(work / PLAN, plan)
+    for stale in shards_dir.glob(".shard-*"):  # partial shards and markers of a killed run
+        shutil.rmtree(stale, ignore_errors=True) if stale.is_dir() else stale.unlink(missing_ok=True)
+
+    tasks = [
+        ShardTask(i, list(refs[s : s + shard_size]), str(shards_dir / f"shard-{i:05d}"), load, mapping, describe, reencode)
+        for i, s in enumerate(range(0, len(refs), shard_size))
+    ]
+    results: dict[int, WriteSummary] = {}
+    todo = []
+    for t in tasks:
+        if Path(t.shard_dir).exists():  # renamed into place only when finalized
+            results[t.index] = _summary_of_finished_shard(Path(t.shard_dir), mapping.robot)
+        else:
+            todo.append(t)
+    if results:
+        log.warning("resuming: %d of %d shards already finished, %d to do", len(results), len(tasks), len(todo))
+    bar = tqdm(total=len(refs), initial=sum(len(tasks[i].refs) for i in results), desc=f"convert {mapping.robot}", unit="ep", disable=not progress)
+
+    def done(t: ShardTask, summary: WriteSummary) -> None:
+        results[t.index] = summary
+        bar.update(len(t.refs))
+
+    pool = _RayPool(workers) if executor == "ray" else _LocalPool(workers)
+    crashed = pool.run(todo, done)
+    for t in crashed:  # retry alone; a crash now names its episode through the marker file
+        while True:
+            t.marker.unlink(missing_ok=True)
+            again = _LocalPool(2).run([t], done) if executor == "local" else pool.run([t], done)
+            if not again:
+                break
+            culprit = t.marker.read_text() if t.marker.exists() else None
+            if culprit is None or culprit in t.exclude:
+                raise RhinoVLAError(f"shard {t.index} keeps crashing its worker; episodes {[describe(r) for r in t.refs]}")
+            log.error("worker crashed on %s; quarantining it", culprit)
+            t.exclude[culprit] = CRASHED
+            shutil.rmtree(t.shard_dir, ignore_errors=True)
+    bar.close()
+    summary = _merge(out, work, [results[t.index] for t in tasks], [Path(t.shard_dir) for t in tasks], mapping, pre_quarantined, overwrite)
+    summary.seconds = time.perf_counter() - t0
+    summary.resumed_shards = len(tasks) - len(todo)
+    summary.shards = len(tasks)
+    shutil.rmtree(work, ignore_errors=True)
+    return summary
+
+
+def _summary_of_finished_shard(shard: Path, robot: str) -> WriteSummary:
+    s = WriteSummary(out_dir=str(shard), robot=robot)
+    s.quarantined = read_quarantine(shard)
+    if (shard / SIDECAR).exists():
+        side = json.loads((shard / SIDECAR).read_text())
+        s.episodes = len(side["episodes"])
+        s.frames = sum(e["length"] for e in side["episodes"])
+    return s
+
+
+def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Path], mapping: RobotMapping, pre: Sequence[EpisodeError], overwrite: bool) -> WriteSummary:
+    from lerobot.datasets.aggregate import aggregate_datasets
+
+    from rhinovla_data.write.encoding import mark_stream_copied
+
+    with_data = [p for p in shards if (p / SIDECAR).exists()]
+    total = WriteSummary(out_dir=str(out), robot=mapping.robot)
+    total.quarantined = [Quarantined(e.episode, e.file, e.reasons) for e in pre] + [q for s in summaries for q in s.quarantined]
+    total.warnings = sum(s.warnings for s in summaries)
+    tmp = staging_dir(out)
+    if not with_data:
+        if out.exists():
+            log.error("no episode converted; %s left unchanged", out)
+            return total
+        (tmp / "meta").mkdir(parents=True)
+    elif len(with_data) == 1:
+        os.rename(with_data[0], tmp)  # the work dir goes away anyway
+    else:
+        aggregate_datasets(
+            [f"rhinovla/{p.name}" for p in with_data], f"rhinovla/{out.name}", roots=with_data, aggr_root=tmp
+        )
+    if with_data:
+        sides = [json.loads(((tmp if len(with_data) == 1 else p) / SIDECAR).read_text()) for p in with_data]
+        episodes = [e for s in sides for e in s["episodes"]]
+        for i, e in enumerate(episodes):
+            e["episode_index"] = i
+        infos = [tmp] if len(with_data) == 1 else with_data
+        copied = sorted(
+            {
+                k
+                for p in infos
+                for k, ft in json.loads((p / "meta" / "info.json").read_text())["features"].items()
+                if (ft.get("info") or {}).get("rhinovla.stream_copied")
+            }
+        )
+        if copied:
+            mark_stream_copied(tmp / "meta" / "info.json", copied)
+        side = write_sidecar(tmp, mapping, episodes, len(total.quarantined))
+        total.episodes = len(episodes)
+        total.frames = sum(e["length"] for e in episodes)
+        total.active_state_slots = side["active_state_slots"]
+        total.active_action_slots = side["active_action_slots"]
+    write_quarantine(tmp, total.quarantined)
+    swap_into_place(tmp, out)
+    return total

@@ -1,0 +1,226 @@
+"""Masked normalization statistics of a written dataset, streamed and exact (format: contract.norm_stats).
+
+For one robot instance, per slot d: mean, std, min, max, q01, q99 and count over the frames
+where mask[:, d] is true. Slots never active get None everywhere and count 0.
+
+Two implementations with the same result format:
+
+- `masked_stats(values, mask)`: in memory, brute force (np.quantile, default 'linear').
+- `stream_norm_stats(root)`: streamed over the parquet files in record batches, never holding a
+  whole column. It is exact, not approximate:
+    pass 1  count, sum, min, max per slot (and a NaN / inf check naming file and row)
+    pass 2  sum of squared deviations from the pass-1 mean (two-pass variance, as numpy does)
+            and a histogram of each active slot over [min, max] in `bins` bins
+    pass 3+ the quantiles of numpy's 'linear' method need the order statistics of rank
+            floor((n-1)q) and the next one. The histogram gives the bin holding each needed
+            rank and the rank inside that bin; the values of that one bin are collected and
+            selected with np.partition. A bin holding more than `cap` values is refined by
+            another histogram inside it (repeatedly); a bin whose members are all equal is
+            resolved at once. Bin membership is floor((x - lo) * scale) computed the same way
+            in every pass; IEEE arithmetic is monotone, so bins are ordered and the ranks they
+            carry are exact whatever the rounding.
+  Memory is O(slots x bins + cap), whatever the dataset size. Mean/std differ from numpy's
+  pairwise summation only by float64 rounding (~1e-15 relative); min/max/q01/q99 are identical.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rhinovla_data.contract.files import iter_vector_batches
+from rhinovla_data.contract.norm_stats import KINDS, QUANTILES, STAT_KEYS, StatsError
+
+
+# -- exact quantile of numpy's default 'linear' method from order statistics -----------------
+
+
+def linear_quantile_ranks(n: int, q: float) -> tuple[int, int, float]:
+    """(lower rank, upper rank, gamma) of np.quantile(x, q) on n values, as numpy computes them."""
+    virtual = (n - 1) * q
+    lo = math.floor(virtual)
+    if virtual >= n - 1:
+        return n - 1, n - 1, virtual - lo
+    return lo, lo + 1, virtual - lo
+
+
+def lerp(a: float, b: float, t: float) -> float:
+    """numpy's `_lerp` (the t >= 0.5 branch interpolates from b), so results are bit-identical."""
+    diff = b - a
+    return float(b - diff * (1 - t)) if t >= 0.5 else float(a + diff * t)
+
+
+@dataclass
+class _Target:
+    """Order statistic `rank` (0-based, among the active values of one slot) being located."""
+
+    kind: str
+    slot: int
+    rank: int
+    levels: list[tuple[float, float, int]] = field(default_factory=list)  # (lo, scale, bin) per refinement
+    rank_in: int = 0  # rank among the members of the current innermost bin
+    members: int = 0  # how many values the innermost bin holds
+    value: float | None = None
+
+
+def _bin_index(x: np.ndarray, lo: float, scale: float, bins: int) -> np.ndarray:
+    return np.clip(np.floor((x - lo) * scale), 0, bins - 1).astype(np.int64)
+
+
+def _range(lo: float, hi: float, bins: int) -> tuple[float, float]:
+    """(lo, scale) for a histogram over [lo, hi]; a collapsed range puts everything in bin 0."""
+    width = hi - lo
+    scale = bins / width if width > 0 and math.isfinite(bins / width) else 0.0
+    return lo, scale
+
+
+def _members(x: np.ndarray, t: _Target, bins: int) -> np.ndarray:
+    """The active values x of t's slot that fall inside t's innermost bin."""
+    for lo, scale, b in t.levels:
+        x = x[_bin_index(x, lo, scale, bins) == b]
+    return x
+
+
+def _locate(t: _Target, hist: np.ndarray, rank: int, lo: float, scale: float) -> None:
+    cum = np.cumsum(hist)
+    b = int(np.searchsorted(cum, rank, side="right"))
+    before = int(cum[b - 1]) if b else 0
+    t.levels.append((lo, scale, b))
+    t.rank_in = rank - before
+    t.members = int(hist[b])
+
+
+def stream_norm_stats(root: Path, *, bins: int = 2048, cap: int = 1 << 20, batch_rows: int = 65536) -> dict[str, Any]:
+    """Exact masked stats of `observation.state` and `action`, streamed (see the module docstring).
+
+    Returns {"state": {stat: [72], "count": [72]}, "action": {...}} like `masked_stats`.
+    Raises StatsError naming the file, row and slot of a non-finite active value.
+    """
+    root = Path(root)
+    columns = [c for pair in KINDS.values() for c in pair]
+    count: dict[str, np.ndarray] = {}
+    total: dict[str, np.ndarray] = {}
+    vmin: dict[str, np.ndarray] = {}
+    vmax: dict[str, np.ndarray] = {}
+
+    def batches():
+        for f, row0, cols in iter_vector_batches(root, columns, batch_rows):
+            yield f, row0, {kind: (cols[v].astype(np.float64), cols[m].astype(bool)) for kind, (v, m) in KINDS.items()}
+
+    # pass 1: count, sum, min, max
+    for f, row0, data in batches():
+        for kind, (v, m) in data.items():
+            bad = m & ~np.isfinite(v)
+            if bad.any():
+                r, d = (int(i) for i in np.argwhere(bad)[0])
+                raise StatsError(
+                    f"{f}: row {row0 + r}: {KINDS[kind][0]}[{d}] = {v[r, d]!r} in an active slot "
+                    "(rule: active values must be finite; mask the slot or fix the source)"
+                )
+            if kind not in count:
+                dim = v.shape[1]
+                count[kind], total[kind] = np.zeros(dim, np.int64), np.zeros(dim)
+                vmin[kind], vmax[kind] = np.full(dim, np.inf), np.full(dim, -np.inf)
+            count[kind] += m.sum(axis=0)
+            total[kind] += np.where(m, v, 0.0).sum(axis=0)
+            vmin[kind] = np.minimum(vmin[kind], np.where(m, v, np.inf).min(axis=0, initial=np.inf))
+            vmax[kind] = np.maximum(vmax[kind], np.where(m, v, -np.inf).max(axis=0, initial=-np.inf))
+    if not count:
+        raise StatsError(f"{root}/data: no rows (rule: statistics need a non-empty dataset)")
+    mean = {k: np.where(count[k] > 0, total[k] / np.maximum(count[k], 1), 0.0) for k in count}
+
+    # pass 2: squared deviations and the level-1 histograms
+    ranges = {
+        k: [_range(float(vmin[k][d]), float(vmax[k][d]), bins) if count[k][d] else (0.0, 0.0) for d in range(len(count[k]))]
+        for k in count
+    }
+    sq = {k: np.zeros(len(count[k])) for k in count}
+    hist = {k: np.zeros((len(count[k]), bins), np.int64) for k in count}
+    for _, _, data in batches():
+        for kind, (v, m) in data.items():
+            sq[kind] += np.square(np.where(m, v - mean[kind], 0.0)).sum(axis=0)
+            lo = np.array([r[0] for r in ranges[kind]])
+            scale = np.array([r[1] for r in ranges[kind]])
+            b = np.clip(np.floor((np.where(m, v, lo) - lo) * scale), 0, bins - 1).astype(np.int64)
+            flat = (np.arange(v.shape[1]) * bins + b)[m]
+            hist[kind] += np.bincount(flat, minlength=v.shape[1] * bins).reshape(v.shape[1], bins)
+
+    targets: list[_Target] = []
+    for kind in count:
+        for d in range(len(count[kind])):
+            n = int(count[kind][d])
+            if n == 0:
+                continue
+            for r in sorted({r for q in QUANTILES for r in linear_quantile_ranks(n, q)[:2]}):
+                t = _Target(kind, d, r)
+                if vmin[kind][d] == vmax[kind][d]:
+                    t.value = float(vmin[kind][d])
+                else:
+                    _locate(t, hist[kind][d], r, *ranges[kind][d])
+                targets.append(t)
+
+    # passes 3+: collect small bins, refine large ones, until every order statistic is known
+    while pending := [t for t in targets if t.value is None]:
+        collect = [t for t in pending if t.members <= cap]
+        refine = [t for t in pending if t.members > cap]
+        got: dict[int, list[np.ndarray]] = {id(t): [] for t in collect}
+        sub = {id(t): np.zeros(bins, np.int64) for t in refine}
+        lo_hi = {id(t): [math.inf, -math.inf] for t in refine}
+        new_range = {}
+        for t in refine:
+            lo, scale, b = t.levels[-1]
+            new_range[id(t)] = _range(lo + b / scale, lo + (b + 1) / scale, bins)
+        for _, _, data in batches():
+            active: dict[tuple[str, int], np.ndarray] = {}  # one column extraction per slot and batch
+            transposed = {k: (np.ascontiguousarray(v.T), np.ascontiguousarray(m.T)) for k, (v, m) in data.items()}
+            for t in pending:
+                if (t.kind, t.slot) not in active:
+                    vt, mt = transposed[t.kind]
+                    active[t.kind, t.slot] = vt[t.slot][mt[t.slot]]
+                x = _members(active[t.kind, t.slot], t, bins)
+                if id(t) in got:
+                    got[id(t)].append(x)
+                elif x.size:
+                    sub[id(t)] += np.bincount(_bin_index(x, *new_range[id(t)], bins), minlength=bins)
+                    lo_hi[id(t)] = [min(lo_hi[id(t)][0], float(x.min())), max(lo_hi[id(t)][1], float(x.max()))]
+        for t in collect:
+            x = np.concatenate(got[id(t)])
+            t.value = float(np.partition(x, t.rank_in)[t.rank_in])
+        for t in refine:
+            lo, hi = lo_hi[id(t)]
+            if lo == hi:  # every member equal (e.g. a gripper parked at 0): the value is known
+                t.value = lo
+            else:
+                _locate(t, sub[id(t)], t.rank_in, *new_range[id(t)])
+                if new_range[id(t)][1] == 0.0:  # the bin is too narrow to subdivide: collect it whatever its size
+                    t.members = 0
+
+    value = {(t.kind, t.slot, t.rank): t.value for t in targets}
+    out: dict[str, Any] = {}
+    for kind in count:
+        res: dict[str, list[Any]] = {k: [] for k in (*STAT_KEYS, "count")}
+        for d in range(len(count[kind])):
+            n = int(count[kind][d])
+            res["count"].append(n)
+            if n == 0:
+                for k in STAT_KEYS:
+                    res[k].append(None)
+                continue
+            qs = []
+            for q in QUANTILES:
+                a, b, g = linear_quantile_ranks(n, q)
+                qs.append(lerp(value[kind, d, a], value[kind, d, b], g))
+            std = math.sqrt(sq[kind][d] / n)
+            for k, x in zip(STAT_KEYS, (mean[kind][d], std, vmin[kind][d], vmax[kind][d], *qs), strict=True):
+                res[k].append(float(x))
+        out[kind] = res
+    return out
+
+
+def dataset_norm_stats(root: Path) -> dict[str, Any]:
+    """Masked stats of `observation.state` and `action` of a dataset written by our writer (streamed, exact)."""
+    return stream_norm_stats(root)

@@ -1,0 +1,340 @@
+"""The LeRobot v3.0 writer of the slot contract (SPEC section 3), through the lerobot package.
+
+    with SlotDatasetWriter(out_dir, mapping) as w:
+        for ep in episodes:
+            try:
+                w.write(ep)
+            except EpisodeError as err:
+                w.quarantine(err)
+    summary = w.summary
+
+Per-frame features (the contract): `observation.state` (72,) float32, `action` (72,) float32,
+`observation.state_mask` / `action_mask` (72,) bool, `instance_id` int64,
+`observation.images.{role}_{modality}` videos (rgb: (H, W, 3) uint8; depth: (H, W, 1) uint16 mm).
+Sidecar `meta/rhinovla.json` and `meta/quarantine.json` are written at the end.
+
+Output is atomic: everything is written into a hidden sibling directory and renamed onto
+OUT_DIR only when complete, so a killed run never leaves a half dataset under OUT_DIR, and
+`overwrite=True` replaces an existing OUT_DIR only once the new one is finished.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import datasets
+import numpy as np
+
+from rhinovla_data.write.episode import SlotEpisode
+from rhinovla_data.contract.atomic import staging_dir, swap_into_place
+from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
+from rhinovla_data.contract.sidecar import SIDECAR_FORMAT, Quarantined, write_quarantine, write_sidecar_doc
+from rhinovla_data.write.encoding import ConversionEncoder, RemuxError, StreamSignature, check_remuxable, mark_stream_copied
+from rhinovla_data.sources.frames import FrameSourceError, Probe, VideoFile
+from rhinovla_data.contract.mapping import RobotMapping
+from rhinovla_data.sources.media import depth_encoder, quiet_media_logs, video_backend
+from rhinovla_data.contract.schema import SLOT_DIM, slot_space, view_registry
+from rhinovla_data.write.stats import dataset_norm_stats
+from rhinovla_data.write.summary import WriteSummary
+
+log = logging.getLogger(__name__)
+
+EXPECTED_DTYPE = {"rgb": ("uint8", 3), "depth": ("uint16", 1), "rgbd": ("uint16", 4)}
+
+
+SKIP_NOOP_IMAGE_EMBEDDING = True  # False runs lerobot's own path (tests compare both)
+
+
+@contextlib.contextmanager
+def _no_noop_image_embedding():
+    """Skip lerobot's per-row `embed_images` pass when no feature is an image.
+
+    lerobot runs `dataset.map(embed_table_storage)` row by row on every episode before writing
+    its parquet; with no `image` features it changes nothing but costs ~half of a whole
+    episode write. Our datasets store cameras as videos, so the pass is skipped; the parquet
+    bytes are identical (tests/rhinovla_data/test_parallel.py compares them with lerobot's own path).
+    """
+    import lerobot.datasets.dataset_writer as dw
+
+    if not SKIP_NOOP_IMAGE_EMBEDDING:
+        yield
+        return
+    original = dw.embed_images
+
+    def embed_if_images(dataset):
+        has_images = any(isinstance(f, datasets.Image) for f in dataset.features.values())
+        return original(dataset) if has_images else dataset
+
+    dw.embed_images = embed_if_images
+    try:
+        yield
+    finally:
+        dw.embed_images = original
+
+
+def contract_features(mapping: RobotMapping, probes: dict[str, Probe]) -> dict[str, dict]:
+    """LeRobot feature spec of a dataset for this robot; `probes` gives each view's frame size."""
+    names = [s.name for s in slot_space().slots]
+    feats: dict[str, dict] = {
+        "observation.state": {"dtype": "float32", "shape": (SLOT_DIM,), "names": names},
+        "observation.state_mask": {"dtype": "bool", "shape": (SLOT_DIM,), "names": names},
+        "action": {"dtype": "float32", "shape": (SLOT_DIM,), "names": names},
+        "action_mask": {"dtype": "bool", "shape": (SLOT_DIM,), "names": names},
+        "instance_id": {"dtype": "int64", "shape": (1,), "names": None},
+    }
+    for view in mapping.views:
+        p = probes[view.key]
+        ft: dict[str, Any] = {"dtype": "video", "shape": (p.height, p.width, p.channels), "names": ["height", "width", "channels"]}
+        if view.modality == "depth":
+            ft["info"] = {"is_depth_map": True}
+        feats[view.key] = ft
+    return feats
+
+
+def write_sidecar(root: Path, mapping: RobotMapping, episodes: list[dict[str, Any]], quarantined: int) -> dict[str, Any]:
+    """Write `meta/rhinovla.json` for a finalized dataset at `root`; returns the document.
+
+    Active slots and the masked statistics are computed from the written data, so the sidecar
+    always describes exactly what is on disk.
+    """
+    space, registry = slot_space(), view_registry()
+    info = json.loads((Path(root) / "meta" / "info.json").read_text())
+    stats = dataset_norm_stats(Path(root))
+    doc = {
+        "format": SIDECAR_FORMAT,
+        "slot_schema_version": space.version,
+        "slot_schema_sha256": space.sha256,
+        "view_registry_version": registry.version,
+        "robot": mapping.robot,
+        "instance_id": mapping.instance_id,
+        "converter": mapping.converter,
+        "fps": mapping.fps,
+        "view_map": {
+            v.key: {"camera": v.camera, "source": v.source, "role": v.role, "modality": v.modality}
+            for v in mapping.views
+            if v.key in info["features"]
+        },
+        "prompt_template": {"header": registry.header, "view_line": registry.view_line, "image_token": registry.image_token},
+        "mapping": {"file": Path(mapping.path).name, "sha256": mapping.sha256, "document": mapping.document},
+        "active_state_slots": [d for d, c in enumerate(stats["state"]["count"]) if c],
+        "active_action_slots": [d for d, c in enumerate(stats["action"]["count"]) if c],
+        "norm_stats": {str(mapping.instance_id): stats},
+        "episodes": episodes,
+        "quarantined": quarantined,
+    }
+    write_sidecar_doc(root, doc)
+    return doc
+
+
+class SlotDatasetWriter:
+    def __init__(
+        self,
+        out_dir: str | Path,
+        mapping: RobotMapping,
+        *,
+        overwrite: bool = False,
+        repo_id: str | None = None,
+        reencode: bool = False,
+    ):
+        """reencode: decode and re-encode every view even when its source mp4 could be stream-copied."""
+        self.out_dir = Path(out_dir).absolute()
+        self.reencode = reencode
+        self._signatures: dict[str, StreamSignature] = {}  # view -> stream of its copied episodes
+        self._copied_views: set[str] = set()
+        self.mapping = mapping
+        self.overwrite = overwrite
+        self.repo_id = repo_id or f"rhinovla/{mapping.robot}"
+        self._tmp = staging_dir(self.out_dir)
+        self._ds = None  # LeRobotDataset, created on the first valid episode (frame sizes come from it)
+        self._features: dict[str, dict] | None = None
+        self._episodes: list[dict[str, Any]] = []
+        self.summary = WriteSummary(out_dir=str(self.out_dir), robot=mapping.robot)
+        self._t0 = 0.0
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def __enter__(self) -> SlotDatasetWriter:
+        if self.out_dir.exists() and not self.overwrite:
+            raise RhinoVLAError(f"{self.out_dir}: output exists; refusing to write over it (pass --overwrite to replace it)")
+        try:
+            self.out_dir.parent.mkdir(parents=True, exist_ok=True)
+            probe = staging_dir(self.out_dir, "write-test")
+            probe.touch()
+            probe.unlink()
+        except OSError as err:
+            raise RhinoVLAError(f"{self.out_dir.parent}: cannot write output here ({err.strerror})") from err
+        quiet_media_logs()
+        self._t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self._finish()
+        else:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+
+    # -- episodes --------------------------------------------------------------------------
+    def quarantine(self, err: EpisodeError) -> None:
+        self.summary.quarantined.append(Quarantined(err.episode, err.file, err.reasons))
+        log.debug("quarantined %s", err)
+
+    def _check_views(self, ep: SlotEpisode) -> dict[str, Probe]:
+        reasons, probes = [], {}
+        have = {v.spec.key for v in ep.views}
+        for spec in self.mapping.views:
+            if spec.key not in have:
+                reasons.append(f"view {spec.key} (camera {spec.camera}): source missing")
+        for view in ep.views:
+            try:
+                p = view.source.probe()
+            except FrameSourceError as err:
+                reasons.append(str(err))
+                continue
+            probes[view.spec.key] = p
+            want_dtype, want_ch = EXPECTED_DTYPE[view.spec.modality]
+            if (p.dtype, p.channels) != (want_dtype, want_ch):
+                reasons.append(
+                    f"{view.source.path}: {p.channels}-channel {p.dtype} frames, a {view.spec.modality} view needs {want_ch}-channel {want_dtype}"
+                )
+            if p.n_frames != ep.n_frames:
+                reasons.append(
+                    f"{view.source.path}: frame count mismatch: video has {p.n_frames} frames, proprio has {ep.n_frames}"
+                )
+            if self._features is not None:
+                want = tuple(self._features[view.spec.key]["shape"])
+                if (p.height, p.width, p.channels) != want:
+                    reasons.append(f"{view.source.path}: frame size {(p.height, p.width, p.channels)} != dataset {want}")
+        if reasons:
+            raise EpisodeError(ep.source_id, reasons, file=ep.source_file)
+        return probes
+
+    def _dataset(self, probes: dict[str, Probe]):
+        if self._ds is None:
+            from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+            self._features = contract_features(self.mapping, probes)
+            self._ds = LeRobotDataset.create(
+                self.repo_id,
+                fps=self.mapping.fps,
+                features=self._features,
+                root=self._tmp,
+                robot_type=self.mapping.robot,
+                use_videos=True,
+                depth_encoder=depth_encoder(),
+                video_backend=video_backend(),
+            )
+            # lerobot's writer runs its streaming path with our encoder: no dropped frames, stream copy
+            self._encoder = ConversionEncoder(self.mapping.fps, depth_encoder=depth_encoder())
+            self._ds.writer._streaming_encoder = self._encoder
+        return self._ds
+
+    def _plan_copies(self, ep: SlotEpisode) -> dict[str, str]:
+        """Views of this episode whose source mp4 is copied as is (the rest are encoded)."""
+        if self.reencode:
+            return {}
+        plan = {}
+        for view in ep.views:
+            key = view.spec.key
+            if not isinstance(view.source, VideoFile) or view.spec.modality != "rgb":
+                continue
+            if self._ds is not None and self._ds.meta.total_episodes > 0 and key not in self._copied_views:
+                continue  # the dataset's first episode encoded this view; keep encoding it
+            try:
+                sig = check_remuxable(view.source.path, self.mapping.fps, ep.n_frames, self._signatures.get(key))
+            except RemuxError as err:
+                if key in self._copied_views:  # the shared mp4 holds copied streams: they must match
+                    raise EpisodeError(ep.source_id, [str(err)], file=ep.source_file) from err
+                continue
+            plan[key] = view.source.path
+            self._signatures.setdefault(key, sig)
+        return plan
+
+    def write(self, ep: SlotEpisode) -> int:
+        """Append one episode; returns its episode_index. Raises EpisodeError (nothing written) on bad views."""
+        if ep.n_frames == 0:
+            raise EpisodeError(ep.source_id, ["episode has 0 frames"], file=ep.source_file)
+        probes = self._check_views(ep)
+        ds = self._dataset(probes)
+        copies = self._plan_copies(ep)
+        a = ep.arrays
+        n = ep.n_frames
+        video_keys = list(ds.meta.video_keys)
+        buf = ds.writer._create_episode_buffer()
+        buf.update(
+            {
+                "size": n,
+                "task": [ep.task] * n,
+                "frame_index": list(range(n)),
+                "timestamp": [i / ds.meta.fps for i in range(n)],
+                "observation.state": a.state,
+                "observation.state_mask": a.state_mask,
+                "action": a.action,
+                "action_mask": a.action_mask,
+                "instance_id": np.full((n, 1), self.mapping.instance_id, dtype=np.int64),
+                **{k: [None] * n for k in video_keys},
+            }
+        )
+        self._encoder.remux_next(copies)
+        self._encoder.start_episode(video_keys=video_keys, temp_dir=self._tmp, depth_video_keys=list(ds.meta.depth_keys))
+        try:
+            # frames of all encoded views in lockstep, so every view's encoder thread stays busy
+            iters = {v.spec.key: iter(v.source.frames()) for v in ep.views if v.spec.key not in copies}
+            for i in range(n):
+                for key, it in iters.items():
+                    img = next(it, None)
+                    if img is None:
+                        raise FrameSourceError(f"view {key}: source ended at frame {i} of {n}")
+                    self._encoder.feed_frame(key, img)
+            for key, it in iters.items():
+                if next(it, None) is not None:
+                    raise FrameSourceError(f"view {key}: source has more than {n} frames")
+            with _no_noop_image_embedding():
+                ds.save_episode(episode_data=buf)
+        except FrameSourceError as err:
+            self._encoder.cancel_episode()
+            raise EpisodeError(ep.source_id, [str(err)], file=ep.source_file) from err
+        self._copied_views |= set(copies)
+        index = len(self._episodes)
+        self._episodes.append(
+            {
+                "episode_index": index,
+                "source": ep.source_id,
+                "length": ep.n_frames,
+                "task": ep.task,
+                "subtasks": [s.as_dict() for s in ep.subtasks],
+                "warnings": ep.warnings + a.warnings,
+                "fields": a.sources,
+                **({"metadata": ep.metadata} if ep.metadata else {}),
+            }
+        )
+        self.summary.episodes += 1
+        self.summary.frames += ep.n_frames
+        self.summary.warnings += len(ep.warnings) + len(a.warnings)
+        return index
+
+    # -- finish ----------------------------------------------------------------------------
+    def _finish(self) -> None:
+        s = self.summary
+        if self._ds is not None:
+            self._ds.finalize()
+            if self._copied_views:
+                mark_stream_copied(self._tmp / "meta" / "info.json", sorted(self._copied_views))
+            sidecar = write_sidecar(self._tmp, self.mapping, self._episodes, len(s.quarantined))
+            s.active_state_slots = sidecar["active_state_slots"]
+            s.active_action_slots = sidecar["active_action_slots"]
+        write_quarantine(self._tmp, s.quarantined)
+        if self._ds is None and self.out_dir.exists():
+            # Nothing converted: never replace an existing dataset with an empty one.
+            log.error("no episode converted; %s left unchanged", self.out_dir)
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            s.seconds = time.perf_counter() - self._t0
+            return
+        swap_into_place(self._tmp, self.out_dir)  # with overwrite: the old one goes only now
+        s.seconds = time.perf_counter() - self._t0
