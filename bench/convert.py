@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+
 from rhinovla_data.write.shards import RunOptions
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,10 +55,10 @@ def _lerobot_loop(raw: Path, out: Path, mapping_path: Path, copy_videos: bool) -
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from converters.agibot import discover, load_episode
-    from rhinovla_data.write.encoding import ConversionEncoder, mark_stream_copied
-    from rhinovla_data.sources.frames import VideoFile
     from rhinovla_data.contract.mapping import load_robot_mapping
+    from rhinovla_data.sources.frames import VideoFile
     from rhinovla_data.sources.media import quiet_media_logs
+    from rhinovla_data.write.encoding import ConversionEncoder, mark_stream_copied
     from rhinovla_data.write.writer import contract_features, write_sidecar
 
     quiet_media_logs()
@@ -127,8 +128,9 @@ def _ours(raw: Path, out: Path, mapping_path: Path, workers: int) -> int:
 
 def child(args: argparse.Namespace) -> None:
     raw, out, mapping = Path(args.raw), Path(args.out), Path(args.mapping)
-    import converters.agibot  # noqa: F401  (imports are not what is measured; they cost the same for all)
     import lerobot.datasets.lerobot_dataset  # noqa: F401
+
+    import converters.agibot  # noqa: F401  (imports are not what is measured; they cost the same for all)
 
     t0 = time.perf_counter()
     if args.child == "a":

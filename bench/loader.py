@@ -32,8 +32,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from rhinovla_cli.demos import build_demo  # noqa: E402
-from rhinovla_data.train.loader import LeRobotMixtureDataset, MixtureDataset, collate  # noqa: E402
 from rhinovla_data.sources.media import video_backend  # noqa: E402
+from rhinovla_data.train.loader import LeRobotMixtureDataset, MixtureDataset, collate  # noqa: E402
 from rhinovla_data.train.mixture import load_mixture  # noqa: E402
 from rhinovla_data.train.sampler import MixtureSampler  # noqa: E402
 

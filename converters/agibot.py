@@ -21,12 +21,12 @@ import h5py
 import numpy as np
 
 from converters.registry import Invocation
-from rhinovla_data.write.assemble import assemble
-from rhinovla_data.write.shards import RunOptions, convert_sharded
-from rhinovla_data.write.episode import SlotEpisode, Subtask, View
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
-from rhinovla_data.sources.frames import FrameSource, PngSequence, VideoFile
 from rhinovla_data.contract.mapping import RobotMapping, get_robot_mapping
+from rhinovla_data.sources.frames import FrameSource, PngSequence, VideoFile
+from rhinovla_data.write.assemble import assemble
+from rhinovla_data.write.episode import SlotEpisode, Subtask, View
+from rhinovla_data.write.shards import RunOptions, convert_sharded
 from rhinovla_data.write.summary import WriteSummary
 
 ROBOTS = ("agibot_g1", "agibot_g1_dexhand")
@@ -200,13 +200,8 @@ def _describe(ref: EpisodeRef) -> str:
 
 
 def convert(
-    raw_root: str | Path,
-    out_dir: str | Path,
-    robot: str = "agibot_g1",
-    options: RunOptions = RunOptions(),
-    *,
-    tasks: list[str] | None = None,
-    episodes: list[str] | None = None,
+    raw_root: str | Path, out_dir: str | Path, robot: str = "agibot_g1", options: RunOptions = RunOptions(),
+    *, tasks: list[str] | None = None, episodes: list[str] | None = None,
 ) -> WriteSummary:
     """Convert an AgiBot World Beta raw tree into one LeRobot v3.0 dataset at `out_dir`.
 

@@ -25,8 +25,8 @@ import contextlib
 from pathlib import Path
 
 from converters.registry import Invocation
-from rhinovla_data.write.lerobot_ingest import load_episode, open_archives
 from rhinovla_data.contract.mapping import get_robot_mapping
+from rhinovla_data.write.lerobot_ingest import load_episode, open_archives
 from rhinovla_data.write.shards import RunOptions, convert_sharded
 from rhinovla_data.write.summary import WriteSummary
 
@@ -38,12 +38,8 @@ ROBOT_TYPE = "g2a"
 
 
 def convert(
-    src: str | Path,
-    out_dir: str | Path,
-    robot: str = "agibot_g2",
-    options: RunOptions = RunOptions(),
-    *,
-    episodes: list[int] | None = None,
+    src: str | Path, out_dir: str | Path, robot: str = "agibot_g2", options: RunOptions = RunOptions(),
+    *, episodes: list[int] | None = None,
 ) -> WriteSummary:
     """Convert AgiBot World 2026 archives (one, or a directory of them) into one LeRobot v3.0 dataset.
 

@@ -17,9 +17,9 @@ from pathlib import Path
 from converters import rosbag
 from converters.registry import Invocation
 from rhinovla_data.contract.errors import RhinoVLAError
-from rhinovla_data.write.lerobot_ingest import load_episode, open_archives
-from rhinovla_data.sources.lerobot import INFO, is_archive
 from rhinovla_data.contract.mapping import RobotMapping, get_robot_mapping
+from rhinovla_data.sources.lerobot import INFO, is_archive
+from rhinovla_data.write.lerobot_ingest import load_episode, open_archives
 from rhinovla_data.write.shards import RunOptions, convert_sharded
 from rhinovla_data.write.summary import WriteSummary
 
@@ -47,12 +47,8 @@ def _load_bag(ref: rosbag.BagRef, _mapping: RobotMapping, *, mapping: RobotMappi
 
 
 def convert(
-    src: str | Path,
-    out_dir: str | Path,
-    robot: str = "galbot_g1",
-    options: RunOptions = RunOptions(),
-    *,
-    settings: rosbag.Settings = rosbag.Settings(),
+    src: str | Path, out_dir: str | Path, robot: str = "galbot_g1", options: RunOptions = RunOptions(),
+    *, settings: rosbag.Settings = rosbag.Settings(),
 ) -> WriteSummary:
     """Convert Galbot G1 recordings (RoboCOIN LeRobot releases or MCAP bags) into one dataset."""
     mapping = get_robot_mapping(robot)

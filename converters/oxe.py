@@ -53,13 +53,13 @@ import cv2
 import numpy as np
 
 from converters.registry import Invocation
+from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
+from rhinovla_data.contract.mapping import RobotMapping, get_robot_mapping
+from rhinovla_data.sources.frames import FrameSourceError, Probe
+from rhinovla_data.sources.tfrecord import TFRecordError, load_features_json, masked_crc32c, parse_example, rlds_episode
 from rhinovla_data.write.assemble import assemble
 from rhinovla_data.write.episode import SlotEpisode, View
-from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
-from rhinovla_data.sources.frames import FrameSourceError, Probe
-from rhinovla_data.contract.mapping import RobotMapping, get_robot_mapping
 from rhinovla_data.write.shards import RunOptions, convert_sharded
-from rhinovla_data.sources.tfrecord import TFRecordError, load_features_json, masked_crc32c, parse_example, rlds_episode
 from rhinovla_data.write.summary import WriteSummary
 
 log = logging.getLogger(__name__)
@@ -464,15 +464,7 @@ def load_lerobot_episode(src, mapping: RobotMapping, ref: LeRobotRef, warnings: 
         views.append(View(spec, src.video(ep, key)))
     if problems:
         raise EpisodeError(ref.source_id, problems, file=data_file)
-    return SlotEpisode(
-        source_id=ref.source_id,
-        source_file=data_file,
-        arrays=arrays,
-        task=task,
-        views=views,
-        metadata={"episode_index": ep.index, "codebase_version": src.version, "robot_type": src.robot_type},
-        warnings=list(warnings),
-    )
+    return SlotEpisode(ref.source_id, data_file, arrays, task, views, metadata=src.episode_metadata(ep), warnings=list(warnings))
 
 
 def is_lerobot(src: str | Path) -> bool:
@@ -495,16 +487,9 @@ def _select(refs: list, episodes: list[int] | None, max_episodes: int | None) ->
 
 
 def convert(
-    src: str | Path,
-    out_dir: str | Path,
-    dataset: str,
-    options: RunOptions = RunOptions(),
-    *,
-    mapping: str | None = None,
-    split: str | None = None,
-    episodes: list[int] | None = None,
-    max_episodes: int | None = None,
-    blank_views: str = "quarantine",
+    src: str | Path, out_dir: str | Path, dataset: str, options: RunOptions = RunOptions(),
+    *, mapping: str | None = None, split: str | None = None, episodes: list[int] | None = None,
+    max_episodes: int | None = None, blank_views: str = "quarantine",
 ) -> WriteSummary:
     """Convert an OXE dataset (RLDS shards or a LeRobot port) into one LeRobot v3.0 dataset.
 

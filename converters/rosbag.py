@@ -32,13 +32,13 @@ from typing import Any
 import numpy as np
 
 from converters.registry import Invocation
+from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
+from rhinovla_data.contract.mapping import RobotMapping, get_robot_mapping
+from rhinovla_data.contract.sidecar import SIDECAR
 from rhinovla_data.sources import ros
 from rhinovla_data.write.assemble import assemble
 from rhinovla_data.write.episode import SlotEpisode, View
-from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
-from rhinovla_data.contract.mapping import RobotMapping, get_robot_mapping
 from rhinovla_data.write.shards import RunOptions, convert_sharded
-from rhinovla_data.contract.sidecar import SIDECAR
 from rhinovla_data.write.summary import WriteSummary
 
 log = logging.getLogger(__name__)
@@ -487,13 +487,8 @@ def load_mapping(path: str | Path) -> RobotMapping:
 
 
 def convert(
-    bags: list[str | Path],
-    out_dir: str | Path,
-    mapping: str | Path,
-    options: RunOptions = RunOptions(),
-    *,
-    settings: Settings = Settings(),
-    episodes: list[dict[str, Any]] | None = None,
+    bags: list[str | Path], out_dir: str | Path, mapping: str | Path, options: RunOptions = RunOptions(),
+    *, settings: Settings = Settings(), episodes: list[dict[str, Any]] | None = None,
 ) -> WriteSummary:
     """Convert bags (one episode each) into one LeRobot v3.0 dataset at `out_dir`.
 

@@ -1,0 +1,1 @@
+"""Every console script of the toolkit; the only layer that composes converters, model and deploy."""

@@ -10,12 +10,12 @@ import time
 from pathlib import Path
 
 from converters.registry import CONVERTERS, Converter, load_converters
+from rhinovla_cli.table import format_table
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.mapping import robot_mappings
-from rhinovla_data.write.shards import EXECUTORS, RunOptions
 from rhinovla_data.contract.schema import slot_space
-from rhinovla_cli.table import format_table
 from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.write.shards import EXECUTORS, RunOptions
 from rhinovla_data.write.summary import WriteSummary
 
 EPILOG = """examples:

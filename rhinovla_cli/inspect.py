@@ -8,8 +8,8 @@ import sys
 import time
 from urllib.parse import quote
 
-from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_cli.table import format_table
+from rhinovla_data.contract.errors import RhinoVLAError
 
 EPILOG = """examples:
   rhinovla-inspect out/agibot_demo --spawn                        # every episode, native viewer
@@ -65,6 +65,17 @@ def _serve_forever(url: str | None, web_port: int, grpc_port: int) -> None:
         pass
 
 
+def _outputs(args: argparse.Namespace, saved: str | None, url: str | None) -> int:
+    """Report the written files and serve until Ctrl-C if asked (the caller still holds the recordings)."""
+    if args.png:
+        print(f"wrote {args.png}")
+    if saved:
+        print(f"wrote {saved}; view with: rerun {args.save}")
+    if args.serve:
+        _serve_forever(url, args.web_port, args.grpc_port)
+    return 0
+
+
 def _run_inspect(args: argparse.Namespace) -> int:
     from rhinovla_data.tools.inspect import inspect_dataset, rerun_version
 
@@ -82,12 +93,10 @@ def _run_inspect(args: argparse.Namespace) -> int:
             [[r.episode, r.source, r.frames, r.views, r.state_slots, r.action_slots, r.task[:60]] for r in rows],
         )
     )
-    if args.save:
-        print(f"wrote {args.save} ({len(rows)} recording(s), rerun-sdk {rerun_version()}); view with: rerun {args.save}")
-    if args.serve:
-        _serve_forever(url, args.web_port, args.grpc_port)
-    del recs
-    return 0
+    saved = f"{args.save} ({len(rows)} recording(s), rerun-sdk {rerun_version()})" if args.save else None
+    code = _outputs(args, saved, url)
+    del recs  # flush and close the recordings before returning
+    return code
 
 
 def _run_compare(args: argparse.Namespace) -> int:
@@ -106,14 +115,9 @@ def _run_compare(args: argparse.Namespace) -> int:
     rows = [[n, r, int(m.sum()), *map(int, h)] for n, r, m, h in zip(cmp.names, cmp.roots, cmp.masks, cmp.hamming, strict=True)]
     print("action-mask Hamming distance (slots that differ)")
     print(format_table(headers, [[f"#{i} {row[0]}", *row[1:]] for i, row in enumerate(rows)]))
-    if args.png:
-        print(f"wrote {args.png}")
-    if args.save:
-        print(f"wrote {args.save}; view with: rerun {args.save}")
-    if args.serve:
-        _serve_forever(url, args.web_port, args.grpc_port)
-    del rec
-    return 0
+    code = _outputs(args, args.save, url)
+    del rec  # flush and close the recording before returning
+    return code
 
 
 def main(argv: list[str] | None = None) -> int:

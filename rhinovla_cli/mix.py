@@ -14,9 +14,9 @@ import sys
 import time
 
 from rhinovla_cli.demos import build_demo
+from rhinovla_cli.table import format_table
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.train.mixture import DATA_DIR_ENV, Mixture, load_mixture
-from rhinovla_cli.table import format_table
 
 EPILOG = f"""examples:
   rhinovla-mix configs/mix.yaml --dry-run

@@ -17,12 +17,12 @@ from pathlib import Path
 
 import yaml
 
+from rhinovla_cli.table import format_table
+from rhinovla_data.contract.atomic import write_text_atomic
 from rhinovla_data.contract.errors import RhinoVLAError
+from rhinovla_data.contract.sidecar import SIDECAR, read_sidecar
 from rhinovla_data.tools.reference import reference_mapping, reference_norm
 from rhinovla_data.write.stats import stream_norm_stats
-from rhinovla_data.contract.atomic import write_text_atomic
-from rhinovla_cli.table import format_table
-from rhinovla_data.contract.sidecar import SIDECAR, read_sidecar
 
 NORM_JSON = "meta/norm.json"
 MAPPING_YAML = "meta/native72.yaml"

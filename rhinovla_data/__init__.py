@@ -1,0 +1,9 @@
+"""Datasets in the 72-D slot contract, in layers that import downward only.
+
+    contract/  the contract as code: slot space, View Registry, robot mappings, units, sidecar files,
+               norm-stats format, dataset files, config problems, atomic writes, errors
+    sources/   readers of raw inputs (video and PNG frames, LeRobot datasets, ROS bags, TFRecord/RLDS)
+    write/     converting: slot placement and masks, the LeRobot writer, the one conversion loop, stats
+    train/     training data: mixtures, sampler, normalization, the loader (never imports write/)
+    tools/     validation, Rerun inspection, the reference-trainer export
+"""

@@ -36,13 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rhinovla_deploy.errors import DeployError
-from rhinovla_deploy.graphs import (
-    DEFAULTS,
-    MODELS,
-    Graph,
-    build_graph,
-    graph_from_config,
-)
+from rhinovla_deploy.graphs import DEFAULTS, MODELS, Graph, build_graph, graph_from_config
 from rhinovla_deploy.hardware import Hardware, load_hardware
 from rhinovla_deploy.trace import Op
 

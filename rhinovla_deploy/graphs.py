@@ -143,12 +143,7 @@ def _rhinovla(views: int, horizon: int, prompt_tokens: int, cfg=None) -> Graph:
 
 
 def _pi05(views: int, horizon: int, prompt_tokens: int) -> Graph:
-    from transformers import (
-        GemmaConfig,
-        GemmaModel,
-        SiglipVisionConfig,
-        SiglipVisionModel,
-    )
+    from transformers import GemmaConfig, GemmaModel, SiglipVisionConfig, SiglipVisionModel
 
     from rhinovla_model.config import ExpertConfig
     from rhinovla_model.expert import ActionExpert

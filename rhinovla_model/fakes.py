@@ -13,8 +13,8 @@ from typing import Any
 
 import torch
 
-from rhinovla_data.train.loader import collate, slot_weights
 from rhinovla_data.contract.schema import view_registry
+from rhinovla_data.train.loader import collate, slot_weights
 from rhinovla_model.config import ModelConfig
 
 

@@ -24,9 +24,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from rhinovla_data.contract.schema import view_registry
 from rhinovla_data.train.images import resize
 from rhinovla_data.train.normalize import Normalizer
-from rhinovla_data.contract.schema import view_registry
 from rhinovla_model import checkpoint as ck
 from rhinovla_model.errors import ModelError
 from rhinovla_model.loss import sample_actions

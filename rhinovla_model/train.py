@@ -37,10 +37,10 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Sampler
 
+from rhinovla_data.contract.schema import load_yaml, schema_dir, slot_space
 from rhinovla_data.train.loader import MixtureDataset, collate
 from rhinovla_data.train.mixture import Mixture, load_mixture
 from rhinovla_data.train.sampler import MixtureSampler
-from rhinovla_data.contract.schema import load_yaml, schema_dir, slot_space
 from rhinovla_model import checkpoint as ck
 from rhinovla_model.config import PRESETS, ModelConfig, get_preset
 from rhinovla_model.errors import ModelError

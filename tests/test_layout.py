@@ -12,6 +12,7 @@ import ast
 import json
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -172,3 +173,32 @@ def test_fixture_generators_are_not_converters():
     mods = {c.convert.__module__ for c in convs.values()}
     assert not any(m.startswith("converters.fixtures") for m in mods)
     assert (REPO / "converters" / "fixtures").is_dir() and not list((REPO / "converters").glob("*_fixtures.py"))
+
+
+def test_loss_does_not_import_the_model():
+    mods = _modules_after("import rhinovla_model.loss")
+    assert "rhinovla_model.masks" in mods and "rhinovla_model.model" not in mods
+
+
+def test_model_package_never_imports_cli_or_converters():
+    mods = _modules_after("import rhinovla_model.train, rhinovla_model.info, rhinovla_model.policy")
+    bad = sorted(m for m in mods if m.split(".")[0] in ("rhinovla_cli", "converters"))
+    assert not bad, bad
+
+
+def test_cli_help_does_not_import_torch():
+    code = (
+        "import contextlib, io\n"
+        "import rhinovla_cli.model, rhinovla_cli.train\n"
+        "for main in (rhinovla_cli.train.main, rhinovla_cli.model.main):\n"
+        "    with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
+        "        main(['--help'])\n"
+    )
+    assert "torch" not in _modules_after(code)
+
+
+def test_console_scripts_live_in_the_cli_layer():
+    scripts = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))["project"]["scripts"]
+    assert sorted(scripts) == sorted(f"rhinovla-{n}" for n in ("convert", "validate", "stats", "mix", "inspect", "train", "model", "deploy"))
+    for name, target in scripts.items():
+        assert target == f"rhinovla_cli.{name.removeprefix('rhinovla-')}:main", (name, target)

@@ -16,18 +16,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from rhinovla_data.contract.units import RAW_UNITS, check_conversion
 from rhinovla_data.contract.errors import SchemaError
 from rhinovla_data.contract.problems import Problems, did_you_mean
-from rhinovla_data.contract.schema import (
-    SlotSpace,
-    ViewRegistry,
-    file_sha256,
-    load_yaml,
-    schema_dir,
-    slot_space,
-    view_registry,
-)
+from rhinovla_data.contract.schema import SlotSpace, ViewRegistry, file_sha256, load_yaml, schema_dir, slot_space, view_registry
+from rhinovla_data.contract.units import RAW_UNITS, check_conversion
 
 TOP_KEYS = {
     "robot": True,
@@ -133,13 +125,8 @@ def _parse_entries(kind: str, rows: Any, space: SlotSpace, problems: Problems) -
     entries: list[Entry] = []
     names: set[str] = set()
     owner: dict[str, str] = {}  # slot name -> entry that writes it
-    for i, row in enumerate(rows):
-        if not isinstance(row, dict):
-            problems.append(f"{kind}[{i}]: must be a mapping")
-            continue
+    for where, i, row in problems.mappings(kind, rows, ENTRY_KEYS, label="name"):
         name = row.get("name", f"#{i}")
-        where = f"{kind}[{name}]"
-        problems.unknown_keys(where, row, ENTRY_KEYS)
         if name in names:
             problems.append(f"{where}.name: duplicate entry name")
         names.add(name)
@@ -257,13 +244,8 @@ def _parse_views(rows: Any, registry: ViewRegistry, problems: Problems) -> list[
         return []
     views: list[ViewSpec] = []
     keys: dict[str, str] = {}
-    for i, row in enumerate(rows):
-        if not isinstance(row, dict):
-            problems.append(f"views[{i}]: must be a mapping")
-            continue
+    for where, i, row in problems.mappings("views", rows, VIEW_KEYS, label="camera"):
         camera = row.get("camera", f"#{i}")
-        where = f"views[{camera}]"
-        problems.unknown_keys(where, row, VIEW_KEYS)
         src = row.get("source")
         if isinstance(src, list) and src and all(isinstance(x, str) for x in src):
             row = {**row, "source": src[0]}

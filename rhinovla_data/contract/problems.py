@@ -11,7 +11,7 @@ It is a list of strings, so helpers that take `problems: list[str]` can append t
 from __future__ import annotations
 
 import difflib
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 
 from rhinovla_data.contract.errors import SchemaError
 
@@ -42,6 +42,23 @@ class Problems(list[str]):
         for key in bad:
             self.add(f"{where}.{key}" if where else str(key), f"unknown key (known: {known_list(known, sort=sort)})")
         return bad
+
+    def mappings(self, where: str, rows: Iterable, known: Iterable[str], *, label: str | None = None,
+                 expected: str = "a mapping") -> Iterator[tuple[str, int, dict]]:
+        """The rows of a list that are mappings, as (where of the row, index, row).
+
+        A row that is not a mapping is a problem ("must be a mapping"); unknown keys of the others
+        are reported. A row is named by its `label` key when it has one (`views[head_camera]`),
+        else by its index (`views[2]`).
+        """
+        known = known if isinstance(known, (set, frozenset)) else list(known)
+        for i, row in enumerate(rows):
+            if not isinstance(row, dict):
+                self.add(f"{where}[{i}]", f"must be {expected}" if expected == "a mapping" else f"expected {expected}, got {row!r}")
+                continue
+            here = f"{where}[{row.get(label, f'#{i}') if label else i}]"
+            self.unknown_keys(here, row, known)
+            yield here, i, row
 
     def unknown_value(self, where: str, what: str, value: object, known: Iterable[str]) -> None:
         known = list(known)

@@ -1,0 +1,1 @@
+"""Readers of raw inputs: frames, media backends, LeRobot datasets, ROS bags, TFRecord/RLDS."""

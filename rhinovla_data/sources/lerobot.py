@@ -300,6 +300,10 @@ class LeRobotSource:
         """Where info.json is, as a user would name it (inside the archive when there is one)."""
         return self.describe(self.root / INFO)
 
+    def episode_metadata(self, ep: LeRobotEpisode) -> dict[str, Any]:
+        """What the sidecar records about a source episode read from this dataset."""
+        return {"episode_index": ep.index, "codebase_version": self.version, "robot_type": self.robot_type}
+
     def describe(self, path: str | Path) -> str:
         """A path inside the dataset named relative to the archive (`x.tar.gz:meta/info.json`)."""
         p = Path(path)

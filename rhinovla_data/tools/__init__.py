@@ -1,0 +1,1 @@
+"""Tools over finished datasets: the validator, Rerun inspection, the reference-trainer export."""

@@ -28,7 +28,6 @@ and `save_heatmap_png` draws it with matplotlib.
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 import tempfile
@@ -41,9 +40,9 @@ import numpy as np
 from tqdm import tqdm
 
 from rhinovla_data.contract.errors import RhinoVLAError
-from rhinovla_data.contract.sidecar import SIDECAR, read_sidecar
-from rhinovla_data.contract.schema import SLOT_DIM, slot_space
 from rhinovla_data.contract.files import read_vector_columns
+from rhinovla_data.contract.schema import SLOT_DIM, slot_space
+from rhinovla_data.contract.sidecar import SIDECAR, read_sidecar
 
 APP_ID = "rhinovla-inspect"
 COMPARE_ENTITY = "compare/action_mask_hamming"

@@ -8,7 +8,6 @@ from typing import Any
 from rhinovla_data.contract.norm_stats import KINDS
 from rhinovla_data.contract.schema import slot_space
 
-
 REFERENCE_MIN_HALF_RANGE = 0.01  # the reference trainer floors half-ranges below this to 1.0
 
 

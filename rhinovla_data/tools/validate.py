@@ -19,9 +19,9 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from rhinovla_data.sources.media import video_backend
 from rhinovla_data.contract.schema import SLOT_DIM, slot_space, view_registry
 from rhinovla_data.contract.sidecar import SIDECAR, SIDECAR_FORMAT
+from rhinovla_data.sources.media import video_backend
 
 # Per rule, at most this many occurrences are listed; the count says how many there were.
 MAX_EXAMPLES = 5

@@ -1,0 +1,1 @@
+"""Training data: mixtures, power-law sampling, normalization and the loader (no writer code)."""

@@ -41,13 +41,13 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from rhinovla_data.contract.files import read_vector_columns
+from rhinovla_data.contract.norm_stats import KINDS, StatsError
+from rhinovla_data.contract.schema import slot_space, view_registry
+from rhinovla_data.contract.sidecar import SIDECAR
 from rhinovla_data.train.images import resize
 from rhinovla_data.train.mixture import MixDataset, Mixture
 from rhinovla_data.train.normalize import Normalizer
-from rhinovla_data.contract.schema import slot_space, view_registry
-from rhinovla_data.contract.norm_stats import KINDS, StatsError
-from rhinovla_data.contract.files import read_vector_columns
-from rhinovla_data.contract.sidecar import SIDECAR
 
 TOLERANCE_S = 1e-4  # lerobot's default timestamp tolerance
 VECTOR_COLUMNS = ["observation.state", "observation.state_mask", "action", "action_mask"]

@@ -38,11 +38,11 @@ from typing import Any
 import numpy as np
 
 from rhinovla_data.contract.errors import SchemaError
-from rhinovla_data.contract.problems import Problems
-from rhinovla_data.train.normalize import MODES
-from rhinovla_data.contract.schema import load_yaml, slot_space, view_registry
 from rhinovla_data.contract.norm_stats import StatsError, check_stats
+from rhinovla_data.contract.problems import Problems
+from rhinovla_data.contract.schema import load_yaml, slot_space, view_registry
 from rhinovla_data.contract.sidecar import SIDECAR, SidecarError, read_sidecar
+from rhinovla_data.train.normalize import MODES
 
 log = logging.getLogger(__name__)
 
@@ -222,12 +222,7 @@ def load_mixture(
         entries = []
     names: dict[str, int] = {}
     robots: dict[int, tuple[str, int]] = {}  # instance_id -> (robot, entry index)
-    for i, e in enumerate(entries):
-        where = f"datasets[{i}]"
-        if not isinstance(e, dict):
-            problems.append(f"{where}: expected a mapping with name and path, got {e!r}")
-            continue
-        problems.unknown_keys(where, e, ENTRY_KEYS)
+    for where, i, e in problems.mappings("datasets", entries, ENTRY_KEYS, expected="a mapping with name and path"):
         if not isinstance(e.get("path"), str) or not e["path"]:
             problems.append(f"{where}.path: missing (a dataset directory)")
             continue

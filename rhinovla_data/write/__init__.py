@@ -1,0 +1,1 @@
+"""The write path: source episodes into slot space, through one conversion loop, into LeRobot v3.0."""

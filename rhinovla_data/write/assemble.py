@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rhinovla_data.contract.units import RATIO_TOLERANCE, apply_conversion
 from rhinovla_data.contract.mapping import Entry, RobotMapping, Source
 from rhinovla_data.contract.schema import SLOT_DIM, SlotSpace, slot_space
+from rhinovla_data.contract.units import RATIO_TOLERANCE, apply_conversion
 
 FieldGetter = Callable[[str], "np.ndarray | None"]
 """Returns the raw array of a field, or None when the field does not exist."""
@@ -188,6 +188,11 @@ def _polarity(state: np.ndarray, action: np.ndarray) -> tuple[bool, str]:
     return same <= flipped, f"near-constant signal: mean |s - a| = {same:.2f}, mean |s - (1 - a)| = {flipped:.2f}"
 
 
+def first_frame(bad: np.ndarray) -> int | None:
+    """Index of the first True of a (T,) bool array, or None."""
+    return int(np.argmax(bad)) if bad.any() else None
+
+
 def assemble(
     mapping: RobotMapping,
     get: FieldGetter,
@@ -232,9 +237,7 @@ def assemble(
                 col, okj = vals[:, j], ok[:, j]
                 slot = space.slot(slot_name)
                 if slot.unit == "closed_ratio":
-                    over = okj & ((col < -RATIO_TOLERANCE) | (col > 1 + RATIO_TOLERANCE))
-                    if over.any():
-                        f = int(np.argmax(over))
+                    if (f := first_frame(okj & ((col < -RATIO_TOLERANCE) | (col > 1 + RATIO_TOLERANCE)))) is not None:
                         problems.append(
                             f"field {src.field} column {cols[j]} frame {f}: raw {float(raw[f, j])!r} gives closed ratio "
                             f"{col[f]:.3f} outside [0, 1] (check open/closed in {mapping.path})"
@@ -242,9 +245,7 @@ def assemble(
                         continue
                     col = np.clip(col, 0.0, 1.0)
                 lo, hi = slot.limits
-                out_of = okj & ((col < lo) | (col > hi))
-                if out_of.any():
-                    f = int(np.argmax(out_of))
+                if (f := first_frame(okj & ((col < lo) | (col > hi)))) is not None:
                     problems.append(
                         f"field {src.field} column {cols[j]} frame {f}: value {col[f]:.4g} {slot.unit} outside "
                         f"the limits [{lo}, {hi}] of slot {slot.label} (rule: values inside nominal slot limits; check the unit)"

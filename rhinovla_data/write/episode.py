@@ -5,9 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from rhinovla_data.write.assemble import SlotArrays
-from rhinovla_data.sources.frames import FrameSource
 from rhinovla_data.contract.mapping import ViewSpec
+from rhinovla_data.sources.frames import FrameSource
+from rhinovla_data.write.assemble import SlotArrays
 
 
 @dataclass(frozen=True)

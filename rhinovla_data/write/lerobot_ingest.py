@@ -20,18 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
+from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
+from rhinovla_data.contract.mapping import Entry, RobotMapping, Source
+from rhinovla_data.sources.lerobot import INFO, LeRobotEpisode, LeRobotSource, LeRobotSourceError, archive_stem, is_archive
 from rhinovla_data.write.assemble import assemble
 from rhinovla_data.write.episode import SlotEpisode, View
-from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
-from rhinovla_data.sources.lerobot import (
-    INFO,
-    LeRobotEpisode,
-    LeRobotSource,
-    LeRobotSourceError,
-    archive_stem,
-    is_archive,
-)
-from rhinovla_data.contract.mapping import Entry, RobotMapping, Source
 
 
 def find_archives(src: str | Path) -> list[Path]:
@@ -199,20 +192,8 @@ def load_episode(arc: Archive, ref: EpisodeRef) -> SlotEpisode:
     if problems:
         raise EpisodeError(ref.source_id, problems, file=data_file)
     views = [View(spec, src.video(ep, spec.source)) for spec in mapping.views]
-    return SlotEpisode(
-        source_id=ref.source_id,
-        source_file=data_file,
-        arrays=arrays,
-        task=task,
-        views=views,
-        metadata={
-            "archive": str(arc.path),
-            "episode_index": ep.index,
-            "codebase_version": src.version,
-            "robot_type": src.robot_type,
-        },
-        warnings=warnings,
-    )
+    metadata = {"archive": str(arc.path), **src.episode_metadata(ep)}
+    return SlotEpisode(ref.source_id, data_file, arrays, task, views, metadata=metadata, warnings=warnings)
 
 
 def open_archives(

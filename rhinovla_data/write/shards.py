@@ -49,8 +49,8 @@ from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.contract.mapping import RobotMapping
 from rhinovla_data.contract.sidecar import SIDECAR, Quarantined, read_quarantine, write_quarantine
 from rhinovla_data.write.episode import SlotEpisode
-from rhinovla_data.write.writer import SlotDatasetWriter, write_sidecar
 from rhinovla_data.write.summary import WriteSummary
+from rhinovla_data.write.writer import SlotDatasetWriter, write_sidecar
 
 log = logging.getLogger(__name__)
 

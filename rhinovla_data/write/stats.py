@@ -35,7 +35,6 @@ import numpy as np
 from rhinovla_data.contract.files import iter_vector_batches
 from rhinovla_data.contract.norm_stats import KINDS, QUANTILES, STAT_KEYS, StatsError
 
-
 # -- exact quantile of numpy's default 'linear' method from order statistics -----------------
 
 

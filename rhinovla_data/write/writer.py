@@ -23,25 +23,23 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import os
 import shutil
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import datasets
 import numpy as np
 
-from rhinovla_data.write.episode import SlotEpisode
 from rhinovla_data.contract.atomic import staging_dir, swap_into_place
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
-from rhinovla_data.contract.sidecar import SIDECAR_FORMAT, Quarantined, write_quarantine, write_sidecar_doc
-from rhinovla_data.write.encoding import ConversionEncoder, RemuxError, StreamSignature, check_remuxable, mark_stream_copied
-from rhinovla_data.sources.frames import FrameSourceError, Probe, VideoFile
 from rhinovla_data.contract.mapping import RobotMapping
-from rhinovla_data.sources.media import depth_encoder, quiet_media_logs, video_backend
 from rhinovla_data.contract.schema import SLOT_DIM, slot_space, view_registry
+from rhinovla_data.contract.sidecar import SIDECAR_FORMAT, Quarantined, write_quarantine, write_sidecar_doc
+from rhinovla_data.sources.frames import FrameSourceError, Probe, VideoFile
+from rhinovla_data.sources.media import depth_encoder, quiet_media_logs, video_backend
+from rhinovla_data.write.encoding import ConversionEncoder, RemuxError, StreamSignature, check_remuxable, mark_stream_copied
+from rhinovla_data.write.episode import SlotEpisode
 from rhinovla_data.write.stats import dataset_norm_stats
 from rhinovla_data.write.summary import WriteSummary
 
@@ -60,7 +58,7 @@ def _no_noop_image_embedding():
     lerobot runs `dataset.map(embed_table_storage)` row by row on every episode before writing
     its parquet; with no `image` features it changes nothing but costs ~half of a whole
     episode write. Our datasets store cameras as videos, so the pass is skipped; the parquet
-    bytes are identical (tests/rhinovla_data/test_parallel.py compares them with lerobot's own path).
+    bytes are identical (tests/rhinovla_data/write/test_shards.py compares them with lerobot's own path).
     """
     import lerobot.datasets.dataset_writer as dw
 

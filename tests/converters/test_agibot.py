@@ -10,15 +10,9 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from converters.agibot import compose_task
 from converters.agibot import convert as convert_tree
-from converters.fixtures.agibot import (
-    GRIPPER_MM,
-    expected_depth_mm,
-    expected_rgb,
-    sparse_index,
-    truth,
-    write_raw_tree,
-)
+from converters.fixtures.agibot import GRIPPER_MM, expected_depth_mm, expected_rgb, sparse_index, truth, write_raw_tree
 from converters.fixtures.agibot import small_episode as small
+from converters.fixtures.readback import episode_arrays
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.schema import slot_space
 from rhinovla_data.tools.validate import validate_dataset
@@ -50,11 +44,6 @@ def converted(tmp_path_factory):
     by_source = {e["source"]: e["episode_index"] for e in sidecar["episodes"]}
     return summary, ds, sidecar, by_source, tmp / "out"
 
-
-def episode_arrays(ds, index: int) -> dict[str, np.ndarray]:
-    ep = ds.meta.episodes[index]
-    rows = ds.hf_dataset.select(range(ep["dataset_from_index"], ep["dataset_to_index"]))
-    return {k: np.asarray(rows[k]) for k in ("observation.state", "observation.state_mask", "action", "action_mask", "instance_id")}
 
 
 def test_every_good_episode_is_written_and_the_output_validates(converted):

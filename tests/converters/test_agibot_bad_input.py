@@ -50,37 +50,26 @@ def test_good_episodes_convert_and_every_bad_one_is_quarantined(result):
         assert q["file"] and q["reasons"], q
 
 
-def test_corrupt_mp4(result):
-    r = reason(result, "corrupt_mp4")
-    assert "observations/327/4001/videos/hand_left_color.mp4: corrupt or unreadable video" in r
+# each bad raw input -> its episode is quarantined with a reason naming the file and the rule
+REASONS = {
+    "corrupt_mp4": "observations/327/4001/videos/hand_left_color.mp4: corrupt or unreadable video",
+    "empty_required": "required field missing: tried state/joint/position (empty (0,))",
+    "action_longer": "field action/joint/position: 15 rows but the episode has 12 frames (action length exceeds state length)",
+    "frame_mismatch": "videos/head_color.mp4: frame count mismatch: video has 14 frames, proprio has 12",
+    "not_in_task_info": "task_info/task_327.json: task_info has no entry for episode 4006",
+    "no_timestamp": "field timestamp: missing or empty",
+}
+
+
+@pytest.mark.parametrize("case", sorted(REASONS))
+def test_bad_input_is_quarantined_with_its_reason(result, case):
+    assert REASONS[case] in reason(result, case)
 
 
 def test_hdf5_with_a_missing_key(result):
     r = reason(result, "missing_key")
     assert "state[left_arm]: required field missing: tried state/joint/position (absent)" in r
     assert "state[right_arm]" in r  # every problem of the episode is reported at once
-
-
-def test_empty_zero_length_required_dataset(result):
-    assert "required field missing: tried state/joint/position (empty (0,))" in reason(result, "empty_required")
-
-
-def test_action_longer_than_state(result):
-    r = reason(result, "action_longer")
-    assert "field action/joint/position: 15 rows but the episode has 12 frames (action length exceeds state length)" in r
-
-
-def test_frame_count_mismatch_between_video_and_proprio(result):
-    r = reason(result, "frame_mismatch")
-    assert "videos/head_color.mp4: frame count mismatch: video has 14 frames, proprio has 12" in r
-
-
-def test_task_info_without_the_episode(result):
-    assert "task_info/task_327.json: task_info has no entry for episode 4006" in reason(result, "not_in_task_info")
-
-
-def test_missing_timestamp(result):
-    assert "field timestamp: missing or empty" in reason(result, "no_timestamp")
 
 
 def test_quarantine_is_in_the_cli_summary(tmp_path, capsys):

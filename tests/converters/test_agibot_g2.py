@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from rhinovla_data.write.lerobot_ingest import find_archives, prepare_archive
-from rhinovla_cli.convert import main as convert_main
 from converters.fixtures.lerobot import G2_CAMERAS, G2Episode, default_color, g2_truth, write_g2_archive
+from rhinovla_cli.convert import main as convert_main
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.mapping import get_robot_mapping
 from rhinovla_data.contract.schema import slot_space
 from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.write.lerobot_ingest import find_archives, prepare_archive
 
 S = slot_space()
 ARM0 = [S.index(f"arm0_joint{j}") for j in range(7)]

@@ -6,15 +6,8 @@ import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from converters.fixtures.galbot import STROKE_M, GalbotEpisode, colour, truth, write_mcap, write_robocoin
 from converters.galbot import convert
-from converters.fixtures.galbot import (
-    STROKE_M,
-    GalbotEpisode,
-    colour,
-    truth,
-    write_mcap,
-    write_robocoin,
-)
 from rhinovla_data.contract.schema import slot_space
 from rhinovla_data.tools.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions

@@ -11,12 +11,13 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from converters.fixtures import oxe as fx
-from rhinovla_cli.convert import main as cli_main
+from converters.fixtures.readback import episode_arrays
 from converters.oxe import DATASETS, ROBOTS, convert, dataset_mapping, lerobot_field, scan_shard
-from rhinovla_data.contract.units import apply_conversion
+from rhinovla_cli.convert import main as cli_main
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.mapping import robot_mappings
 from rhinovla_data.contract.schema import slot_space
+from rhinovla_data.contract.units import apply_conversion
 from rhinovla_data.sources.tfrecord import read_rlds_episodes
 from rhinovla_data.tools.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions
@@ -33,12 +34,6 @@ def read_back(out: Path):
     sidecar = json.loads((out / "meta" / "rhinovla.json").read_text())
     return ds, sidecar
 
-
-def episode_arrays(ds, index: int) -> dict[str, np.ndarray]:
-    ep = ds.meta.episodes[index]
-    rows = ds.hf_dataset.select(range(ep["dataset_from_index"], ep["dataset_to_index"]))
-    keys = ("observation.state", "observation.state_mask", "action", "action_mask", "instance_id", "task_index")
-    return {k: np.asarray(rows[k]) for k in keys}
 
 
 def expected_slots(mapping, kind: str, values: dict[str, np.ndarray], n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -227,18 +222,24 @@ def test_truncated_shard_quarantines_the_unreadable_rest(tmp_path):
 # -- LeRobot-format ports ----------------------------------------------------------------------
 
 
-def test_a_lerobot_port_converts_with_the_same_mapping(tmp_path):
-    eps = [fx.OxeEpisode(seed=1, n_steps=5, task="scoop the beans"), fx.OxeEpisode(seed=2, n_steps=4, task="pour")]
-    root = fx.write_lerobot_port(tmp_path / "toto_port", "toto", eps, fps=30)
-    summary = convert(root, tmp_path / "out", "toto", options=RunOptions(progress=False))
-    assert summary.episodes == 2 and not summary.quarantined, summary.quarantined
-    assert validate_dataset(tmp_path / "out").ok
-    ds, sidecar = read_back(tmp_path / "out")
+def convert_toto_port(src, out, eps):
+    """Convert a toto LeRobot port; every episode's arm state and task must come through. Returns (dataset, sidecar)."""
+    summary = convert(src, out, "toto", options=RunOptions(progress=False))
+    assert summary.episodes == len(eps) and not summary.quarantined, summary.quarantined
+    assert validate_dataset(out).ok
+    ds, sidecar = read_back(out)
     for i, ep in enumerate(eps):
         a = episode_arrays(ds, i)
         np.testing.assert_allclose(a["observation.state"][:, ARM0], fx.step_values("toto", ep)["observation/state"], atol=1e-6)
         assert a["observation.state_mask"][:, ARM0].all() and not a["action_mask"].any()
-        assert sidecar["episodes"][i]["task"] == ep.task
+        assert sidecar["episodes"][i]["task"] == ep.task and sidecar["episodes"][i]["length"] == ep.n_steps
+    return ds, sidecar
+
+
+def test_a_lerobot_port_converts_with_the_same_mapping(tmp_path):
+    eps = [fx.OxeEpisode(seed=1, n_steps=5, task="scoop the beans"), fx.OxeEpisode(seed=2, n_steps=4, task="pour")]
+    root = fx.write_lerobot_port(tmp_path / "toto_port", "toto", eps, fps=30)
+    ds, sidecar = convert_toto_port(root, tmp_path / "out", eps)
     assert list(sidecar["view_map"]) == ["observation.images.third_person_rgb"]
     # a port that lacks the mapped field quarantines its episodes with a reason naming the translation
     root2 = fx.write_lerobot_port(tmp_path / "wrong_port", "droid", eps[:1], fps=30)
@@ -265,13 +266,6 @@ def test_a_lerobot_v30_port_built_with_lerobot_converts(tmp_path):
                           "observation.images.image": fx.frame_rgb(0, ep.seed, i), "task": ep.task})
         ds.save_episode()
     ds.finalize()
-    summary = convert(tmp_path / "port", tmp_path / "out", "toto", options=RunOptions(progress=False))
-    assert summary.episodes == 2 and not summary.quarantined, summary.quarantined
-    assert validate_dataset(tmp_path / "out").ok
-    out, sidecar = read_back(tmp_path / "out")
-    for i, ep in enumerate(eps):
-        a = episode_arrays(out, i)
-        np.testing.assert_allclose(a["observation.state"][:, ARM0], fx.step_values("toto", ep)["observation/state"], atol=1e-6)
-        assert sidecar["episodes"][i]["task"] == ep.task and sidecar["episodes"][i]["length"] == ep.n_steps
+    out, sidecar = convert_toto_port(tmp_path / "port", tmp_path / "out", eps)
     img = out[eps[0].n_steps]["observation.images.third_person_rgb"].permute(1, 2, 0).numpy() * 255  # episode 1, frame 0
     assert np.abs(img - fx.frame_rgb(0, eps[1].seed, 0)).mean() < 15

@@ -11,7 +11,7 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from converters import rosbag
-from rhinovla_cli.convert import main as convert_main
+from converters.fixtures.readback import episode_arrays
 from converters.fixtures.rosbag import (
     GRIPPER_OPEN_M,
     LOG_DELAY_NS,
@@ -27,9 +27,10 @@ from converters.fixtures.rosbag import (
     write_bags,
     write_mapping,
 )
+from rhinovla_cli.convert import main as convert_main
 from rhinovla_data.contract.errors import EpisodeError, SchemaError
-from rhinovla_data.sources.frames import FrameSourceError
 from rhinovla_data.contract.schema import slot_space
+from rhinovla_data.sources.frames import FrameSourceError
 from rhinovla_data.tools.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions
 
@@ -86,11 +87,6 @@ def converted(tmp_path_factory):
     return summary, ds, by_source, rows, tmp
 
 
-def episode_rows(ds, index: int) -> dict[str, np.ndarray]:
-    ep = ds.meta.episodes[index]
-    rows = ds.hf_dataset.select(range(ep["dataset_from_index"], ep["dataset_to_index"]))
-    return {k: np.asarray(rows[k]) for k in ("observation.state", "observation.state_mask", "action", "action_mask", "instance_id")}
-
 
 def test_every_fixture_bag_converts_and_validates(converted):
     summary, ds, by_source, rows, tmp = converted
@@ -127,7 +123,7 @@ def test_joints_by_name_commands_and_gripper_at_the_aligned_stamps(converted, ba
     _, ds, by_source, _, _ = converted
     exp = expected_alignment(bag)
     st, pick, ok = exp["stamps"], exp["pick"], exp["ok"]
-    a = episode_rows(ds, by_source[bag.name]["episode_index"])
+    a = episode_arrays(ds, by_source[bag.name]["episode_index"])
     state, smask, action, amask = a["observation.state"], a["observation.state_mask"], a["action"], a["action_mask"]
     # the name order differs between messages: only a by-name mapping gets these values right
     assert len(set(joint_orders(bag, len(st["/joint_states"])))) > 1

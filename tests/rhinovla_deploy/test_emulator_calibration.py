@@ -4,11 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from rhinovla_deploy.calibrate import (
-    PAPER_R1,
-    PAPER_R1_BASELINE_HZ,
-    PAPER_R1_SEQUENTIAL_VISION_MS,
-)
+from rhinovla_deploy.calibrate import PAPER_R1, PAPER_R1_BASELINE_HZ, PAPER_R1_SEQUENTIAL_VISION_MS
 from rhinovla_deploy.emulator import emulate
 
 TOL = 0.10

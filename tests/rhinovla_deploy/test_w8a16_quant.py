@@ -9,14 +9,7 @@ import torch
 from torch import nn
 
 from rhinovla_deploy.errors import DeployError
-from rhinovla_deploy.quant import (
-    HAS_INT8PACK_MM,
-    W8A16Config,
-    W8A16Linear,
-    quantize_,
-    quantize_per_channel,
-    weight_bytes,
-)
+from rhinovla_deploy.quant import HAS_INT8PACK_MM, W8A16Config, W8A16Linear, quantize_, quantize_per_channel, weight_bytes
 
 
 def test_per_channel_error_is_at_most_half_a_step():

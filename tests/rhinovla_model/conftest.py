@@ -26,11 +26,6 @@ def tiny_model(tiny_cfg):
 
 
 @pytest.fixture(scope="session")
-def demo_data_dir(tmp_path_factory) -> Path:
-    """configs/mix.yaml's three demo datasets, built once per session (seconds) into a tmp data dir."""
-    from rhinovla_cli.demos import build_demo
-    from rhinovla_data.train.mixture import load_mixture
-
-    d = tmp_path_factory.mktemp("model_demo_data")
-    load_mixture(MIX, builder=build_demo, data_dir=d)
-    return d
+def demo_data_dir(demo_dir) -> Path:
+    """configs/mix.yaml's demo datasets (the shared session factory in tests/conftest.py)."""
+    return demo_dir

@@ -4,10 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,30 +15,11 @@ from rhinovla_cli.demos import DEMOS, build_demo
 from rhinovla_cli.mix import main as mix_main
 from rhinovla_data.train.mixture import MixtureError, load_mixture
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 MIX = REPO / "configs" / "mix.yaml"
 
 
-def demo_data(tmp_path_factory) -> tuple[Path, dict]:
-    """The three demo datasets, built ONCE per session by the console script as a user runs it on a
-    fresh checkout (`rhinovla-mix configs/mix.yaml --dry-run`, data dir pointed away from the repo).
-    The run's output is recorded next to the data; test_loader.py shares the same helper."""
-    d = tmp_path_factory.getbasetemp() / "rhinovla-demo-data"
-    record = tmp_path_factory.getbasetemp() / "rhinovla-demo-data.cli.json"
-    if not record.exists():
-        assert not d.exists()
-        env = {**os.environ, "RHINOVLA_DATA_DIR": str(d)}
-        exe = Path(sys.executable).with_name("rhinovla-mix")
-        r = subprocess.run([str(exe), "configs/mix.yaml", "--dry-run"], cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
-        record.write_text(json.dumps({"returncode": r.returncode, "stdout": r.stdout, "stderr": r.stderr}))
-    return d, json.loads(record.read_text())
 
-
-@pytest.fixture(scope="module")
-def demo_dir(tmp_path_factory) -> Path:
-    d, run = demo_data(tmp_path_factory)
-    assert run["returncode"] == 0, run["stderr"][-3000:]
-    return d
 
 
 def write_mix(tmp_path: Path, doc: dict) -> Path:
@@ -74,8 +52,8 @@ def test_committed_mix_names_three_marked_demo_datasets_under_data_demo():
     assert len(marked) >= 3 and all(e["demo"] in DEMOS and e["path"].startswith("demo/") for e in marked)
 
 
-def test_dry_run_on_a_fresh_checkout_builds_the_demos_and_prints_the_plan(tmp_path_factory):
-    d, run = demo_data(tmp_path_factory)
+def test_dry_run_on_a_fresh_checkout_builds_the_demos_and_prints_the_plan(demo_mix):
+    d, run = demo_mix
     assert run["returncode"] == 0, run["stderr"][-3000:]
     for name in ("agibot_g1", "agibot_g1_dexhand", "agibot_g1_small", "galbot_g1"):
         assert f"demo dataset {name!r} missing at {d / 'demo' / name}; building it (first use)" in run["stderr"]

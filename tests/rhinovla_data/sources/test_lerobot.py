@@ -22,7 +22,7 @@ from converters.fixtures.lerobot import (
 from rhinovla_data.sources.frames import VideoFile
 from rhinovla_data.sources.lerobot import LeRobotSource, LeRobotSourceError, VideoSegment
 
-REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "real"
+REAL = Path(__file__).resolve().parents[4] / "shared" / "data" / "real"
 SO101 = REAL / "lerobot_v30_so101"
 
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from rhinovla_data.write.assemble import assemble
 from rhinovla_data.contract.mapping import get_robot_mapping
 from rhinovla_data.contract.schema import slot_space
+from rhinovla_data.write.assemble import assemble
 
 S = slot_space()
 N = 10

@@ -3,10 +3,7 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,30 +12,19 @@ import torch
 import yaml
 from torch.utils.data import DataLoader
 
+from rhinovla_data.contract.files import read_vector_columns
+from rhinovla_data.contract.norm_stats import StatsError
+from rhinovla_data.contract.schema import slot_space, view_registry
 from rhinovla_data.train.loader import LeRobotMixtureDataset, MixtureDataset, batches_equal, collate, slot_weights
 from rhinovla_data.train.mixture import load_mixture
 from rhinovla_data.train.normalize import Normalizer
 from rhinovla_data.train.sampler import MixtureSampler
-from rhinovla_data.contract.schema import slot_space, view_registry
-from rhinovla_data.contract.norm_stats import StatsError
-from rhinovla_data.contract.files import read_vector_columns
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 S = slot_space()
 VIEWS = ["head_rgb", "left_wrist_rgb", "right_wrist_rgb", "head_depth"]
 
 
-def demo_data(tmp_path_factory) -> tuple[Path, dict]:
-    """Same helper as test_mixture.py: the demos built once per session by `rhinovla-mix --dry-run`."""
-    d = tmp_path_factory.getbasetemp() / "rhinovla-demo-data"
-    record = tmp_path_factory.getbasetemp() / "rhinovla-demo-data.cli.json"
-    if not record.exists():
-        assert not d.exists()
-        env = {**os.environ, "RHINOVLA_DATA_DIR": str(d)}
-        exe = Path(sys.executable).with_name("rhinovla-mix")
-        r = subprocess.run([str(exe), "configs/mix.yaml", "--dry-run"], cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
-        record.write_text(json.dumps({"returncode": r.returncode, "stdout": r.stdout, "stderr": r.stderr}))
-    return d, json.loads(record.read_text())
 
 
 def write_mix(path: Path, demo_dir: Path, **top) -> Path:
@@ -50,12 +36,6 @@ def write_mix(path: Path, demo_dir: Path, **top) -> Path:
     path.write_text(yaml.safe_dump(doc))
     return path
 
-
-@pytest.fixture(scope="module")
-def demo_dir(tmp_path_factory) -> Path:
-    d, run = demo_data(tmp_path_factory)
-    assert run["returncode"] == 0, run["stderr"][-3000:]
-    return d
 
 
 @pytest.fixture(scope="module")

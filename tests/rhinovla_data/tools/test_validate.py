@@ -13,8 +13,8 @@ import pytest
 from converters.agibot import convert as convert_tree
 from converters.fixtures.agibot import small_episode as small
 from converters.fixtures.agibot import write_raw_tree
-from rhinovla_data.tools.validate import validate_dataset
 from rhinovla_cli.validate import main as validate_main
+from rhinovla_data.tools.validate import validate_dataset
 
 
 @pytest.fixture(scope="module")

@@ -15,18 +15,11 @@ from rerun.chunk import RrdReader
 
 from converters.agibot import convert
 from converters.fixtures.agibot import small_episode, write_raw_tree
-from rhinovla_data.contract.errors import RhinoVLAError
-from rhinovla_data.tools.inspect import (
-    COMPARE_ENTITY,
-    compare_datasets,
-    hamming_matrix,
-    inspect_dataset,
-    open_dataset,
-    slot_entity,
-)
 from rhinovla_cli.inspect import main
-from rhinovla_data.contract.schema import slot_space
+from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.files import read_vector_columns
+from rhinovla_data.contract.schema import slot_space
+from rhinovla_data.tools.inspect import COMPARE_ENTITY, compare_datasets, hamming_matrix, inspect_dataset, open_dataset, slot_entity
 from rhinovla_data.write.shards import RunOptions
 
 S = slot_space()
@@ -246,5 +239,5 @@ def test_usage_errors_exit_2(datasets, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["--help"])
     assert exc.value.code == 0 and "examples:" in capsys.readouterr().out
-    pyproject = tomllib.loads((Path(__file__).resolve().parents[2] / "pyproject.toml").read_text())
+    pyproject = tomllib.loads((Path(__file__).resolve().parents[3] / "pyproject.toml").read_text())
     assert pyproject["project"]["scripts"]["rhinovla-inspect"] == "rhinovla_cli.inspect:main"

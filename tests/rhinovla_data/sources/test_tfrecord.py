@@ -40,7 +40,7 @@ def _find_bridge_dir() -> Path:
     for parent in here.parents:
         if (parent / rel).is_dir():
             return parent / rel
-    return here.parents[3] / rel
+    return here.parents[4] / rel
 
 
 BRIDGE = _find_bridge_dir()

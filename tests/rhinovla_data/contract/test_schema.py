@@ -9,14 +9,7 @@ import yaml
 
 from rhinovla_data.contract.errors import SchemaError
 from rhinovla_data.contract.mapping import get_robot_mapping, parse_robot_mapping, robot_mappings
-from rhinovla_data.contract.schema import (
-    load_yaml,
-    parse_slot_space,
-    parse_view_registry,
-    schema_dir,
-    slot_space,
-    view_registry,
-)
+from rhinovla_data.contract.schema import load_yaml, parse_slot_space, parse_view_registry, schema_dir, slot_space, view_registry
 
 
 def test_slot_table_matches_the_spec():
