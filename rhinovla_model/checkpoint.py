@@ -16,13 +16,12 @@ raises CheckpointError naming it.
 from __future__ import annotations
 
 import json
-import os
-import shutil
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from rhinovla_data.contract.atomic import staging_dir, swap_into_place, write_text_atomic
 from rhinovla_model.config import ConfigError, ModelConfig
 from rhinovla_model.errors import CheckpointError
 
@@ -89,21 +88,16 @@ def save_checkpoint(run_dir: Path, step: int, *, model, optimizer, opt_names, tr
     ckdir = Path(run_dir) / "checkpoints"
     ckdir.mkdir(parents=True, exist_ok=True)
     name = f"step_{step:06d}"
-    final, tmp = ckdir / name, ckdir / f".{name}.tmp-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
+    final = ckdir / name
+    tmp = staging_dir(final)
     tmp.mkdir()
     meta = {"format": FORMAT, "preset": config["model"]["preset"], "step": str(step)}
     _save_tensors(model_tensors(model, vlm_from_path), tmp / "model.safetensors", meta)
     _save_tensors(optimizer_tensors(optimizer, opt_names), tmp / "optimizer.safetensors", meta)
     for fname, obj in (("trainer_state.json", trainer_state), ("config.json", config), ("norm_stats.json", norm_stats)):
         (tmp / fname).write_text(json.dumps(obj, indent=1), encoding="utf-8")
-    if final.exists():
-        shutil.rmtree(final)
-    tmp.rename(final)
-    latest = ckdir / "LATEST"
-    latest.with_suffix(".tmp").write_text(name, encoding="utf-8")
-    latest.with_suffix(".tmp").replace(latest)
+    swap_into_place(tmp, final)
+    write_text_atomic(ckdir / "LATEST", name)
     return final
 
 
