@@ -79,8 +79,8 @@ def _lerobot_loop(raw: Path, out: Path, mapping_path: Path, copy_videos: bool) -
             enc.remux_next({v.spec.key: v.source.path for v in ep.views if isinstance(v.source, VideoFile)})
         for i in range(ep.n_frames):
             frame = {
-                "observation.state": a.state[i], "observation.state_mask": a.state_mask[i],
-                "action": a.action[i], "action_mask": a.action_mask[i],
+                "observation.state": a.state[i], "mask.state": a.state_mask[i],
+                "action": a.action[i], "mask.action": a.action_mask[i],
                 "instance_id": np.array([mapping.instance_id], dtype=np.int64), "task": ep.task,
             }
             for key, it in iters.items():

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from converters.registry import CONVERTERS, Converter, load_converters
+from rhinovla_cli.common import LOG_LEVELS, add_log_level, setup_logging
 from rhinovla_cli.table import format_table
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.mapping import robot_mappings
@@ -133,6 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="rhinovla-convert", description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("--list", action="store_true", help="list the registered converter families and robots")
+    add_log_level(p)
     sub = p.add_subparsers(dest="family", metavar="FAMILY")
     for conv in CONVERTERS.values():
         sp = sub.add_parser(conv.name, help=conv.help, description=conv.help, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -146,14 +148,15 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--executor", choices=EXECUTORS, default="local", help="run shards on a local process pool or on Ray (RAY_ADDRESS, else local Ray)")
         sp.add_argument("--resume", action="store_true", help="finish an interrupted run of the same command (finished shards are kept)")
         sp.add_argument("--shard-size", type=int, default=None, metavar="EPISODES", help="episodes per shard, the unit of --resume (default 16 with one worker, else about 4 shards per worker)")
+        sp.add_argument("--log-level", choices=LOG_LEVELS, default=argparse.SUPPRESS, help="as before the family (default warning)")
         sp.add_argument("--reencode", action="store_true", help="decode and re-encode every video instead of stream-copying source mp4s")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     parser = build_parser()
     args = parser.parse_args(argv)
+    setup_logging(args.log_level)
     if args.list:
         return _list()
     if not args.family:

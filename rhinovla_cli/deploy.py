@@ -17,6 +17,7 @@ import json
 import sys
 from pathlib import Path
 
+from rhinovla_cli.common import add_log_level, setup_logging
 from rhinovla_data.contract.errors import RhinoVLAError
 
 
@@ -97,7 +98,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    p = build_parser()
+    add_log_level(p)
+    args = p.parse_args(argv)
+    setup_logging(args.log_level)
     try:
         return args.fn(args)
     except RhinoVLAError as err:

@@ -8,6 +8,7 @@ import sys
 import time
 from urllib.parse import quote
 
+from rhinovla_cli.common import add_log_level, setup_logging
 from rhinovla_cli.table import format_table
 from rhinovla_data.contract.errors import RhinoVLAError
 
@@ -18,10 +19,12 @@ EPILOG = """examples:
   rhinovla-inspect --compare out/g1 out/g1_dex --png masks.png --save compare.rrd
 
 One Rerun recording per episode, all with the same entity paths:
-  views/{role}_{modality}  (+ /label "[role | modality]"), state/{group}/{slot}, action/{group}/{slot}
+  views/{role}_{modality}  (+ /label "[role | modality]"): rgb = the dataset's own mp4 (AssetVideo) with a
+  VideoFrameReference per frame, depth = DepthImage every --depth-every frames; state/{group}/{slot}, action/{group}/{slot}
   (active slots only; masked frames are gaps), masks/state, masks/action (72 x T), summary, task, subtasks.
 Timelines: frame (frame_index) and time (seconds). --save with several episodes writes one .rrd
 holding one recording per episode. --compare logs compare/action_mask_hamming.
+A plain LeRobot dataset (no meta/rhinovla.json) opens too: its cameras, and state/action per named dimension.
 
 Exit status: 0 on success, 2 for usage errors and unreadable or unknown datasets."""
 
@@ -30,8 +33,13 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rhinovla-inspect", description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("datasets", nargs="+", metavar="DATASET_DIR", help="dataset written by rhinovla-convert (several with --compare)")
-    p.add_argument("--episode", "--episodes", dest="episodes", type=int, nargs="+", metavar="N", help="episode indices (default: all)")
+    p.add_argument("datasets", nargs="+", metavar="DATASET_DIR",
+                   help="dataset written by rhinovla-convert, or any LeRobot v3.0 dataset (several with --compare)")
+    p.add_argument("--episode", "--episodes", dest="episodes", type=int, nargs="+", metavar="N",
+                   help="dataset episode indices (0-based, as in meta/episodes; not source ids) (default: all)")
+    p.add_argument("--depth-every", type=int, default=10, metavar="N",
+                   help="log depth views as DepthImage every N frames (default 10): Rerun's video decoder cannot demux "
+                        "lerobot's 12-bit HEVC depth mp4s, so depth is decoded here; rgb views reference the dataset's own mp4s")
     p.add_argument("--compare", action="store_true", help="compare the union action masks of the datasets (Hamming distance)")
     p.add_argument("--png", metavar="OUT.png", help="with --compare: save the Hamming heat map as a PNG")
     sink = p.add_mutually_exclusive_group()
@@ -85,7 +93,7 @@ def _run_inspect(args: argparse.Namespace) -> int:
         raise RhinoVLAError("--png is for --compare")
     rows, recs, url = inspect_dataset(
         args.datasets[0], args.episodes, save=args.save, spawn=args.spawn, serve=args.serve,
-        grpc_port=args.grpc_port, progress=sys.stderr.isatty(),
+        grpc_port=args.grpc_port, progress=sys.stderr.isatty(), depth_every=args.depth_every,
     )
     print(
         format_table(
@@ -122,7 +130,9 @@ def _run_compare(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     p = _parser()
+    add_log_level(p)
     args = p.parse_args(argv)
+    setup_logging(args.log_level)
     if not args.compare and not (args.save or args.spawn or args.serve):
         p.error("choose an output: --save OUT.rrd, --spawn or --serve")
     try:

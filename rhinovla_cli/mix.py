@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import sys
 import time
 
+from rhinovla_cli.common import add_log_level, setup_logging
 from rhinovla_cli.demos import build_demo
 from rhinovla_cli.table import format_table
 from rhinovla_data.contract.errors import RhinoVLAError
@@ -70,8 +70,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batches", type=int, default=2, help="batches to draw without --dry-run (default 2)")
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--workers", type=int, default=0)
+    add_log_level(p, default="info")
     args = p.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr, force=True)
+    setup_logging(args.log_level, fmt="%(message)s")
     import datasets
 
     datasets.disable_progress_bars()  # demo builds would print one bar per episode

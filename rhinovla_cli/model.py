@@ -16,6 +16,7 @@ import argparse
 import json
 import sys
 
+from rhinovla_cli.common import add_log_level, setup_logging
 from rhinovla_model.config import PRESETS  # plain dataclasses, no torch
 
 
@@ -25,7 +26,9 @@ def main(argv: list[str] | None = None) -> int:
     info = sub.add_parser("info", help="parameter counts of a preset (meta device)")
     info.add_argument("--preset", default="full", choices=list(PRESETS))
     info.add_argument("--json", action="store_true")
+    add_log_level(p)
     args = p.parse_args(argv)
+    setup_logging(args.log_level)
     from rhinovla_model.info import REFERENCE, count_params  # imports torch: only after parsing, so --help stays fast
 
     counts = count_params(args.preset)

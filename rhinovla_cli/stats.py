@@ -1,7 +1,8 @@
 """`rhinovla-stats DATASET_DIR ...`: recompute the masked normalization statistics of datasets.
 
 Streams the parquet files (exact quantiles, bounded memory; see rhinovla_data/write/stats.py) and
-writes them into the sidecar meta/rhinovla.json atomically (temp file + os.replace). With
+writes them into the sidecar meta/rhinovla.json and, mask-aware, into lerobot's meta/stats.json
+(state and action), atomically (temp file + os.replace). With
 --export-reference also writes meta/norm.json and meta/native72.yaml for the public RhinoVLA
 reference trainer.
 """
@@ -10,19 +11,21 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import sys
 import time
 from pathlib import Path
 
 import yaml
 
+from rhinovla_cli.common import add_log_level, setup_logging
 from rhinovla_cli.table import format_table
 from rhinovla_data.contract.atomic import write_text_atomic
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.sidecar import SIDECAR, read_sidecar
+from rhinovla_data.tools.migrate import migrate_mask_names
 from rhinovla_data.tools.reference import reference_mapping, reference_norm
-from rhinovla_data.write.stats import stream_norm_stats
+from rhinovla_data.write.stats import dataset_norm_stats, sidecar_stats, write_masked_lerobot_stats
+from rhinovla_data.write.writer import rebuild_sidecar
 
 NORM_JSON = "meta/norm.json"
 MAPPING_YAML = "meta/native72.yaml"
@@ -30,20 +33,29 @@ MAPPING_YAML = "meta/native72.yaml"
 EPILOG = """examples:
   rhinovla-stats out/g1
   rhinovla-stats out/g1 out/g1_dex --export-reference
+  rhinovla-stats out/old_dataset --migrate       # mask names of datasets written before the rename
+  lerobot-edit-dataset --repo_id rhinovla/g1 --root out/g1 --new_root out/g1_cut --operation.type delete_episodes --operation.episode_indices "[0]"
+  rhinovla-stats out/g1_cut --rebuild            # lerobot's edit tools drop meta/rhinovla.json: rebuild it
 
 Exit status 0 only when every dataset's statistics were written."""
 
 
-def recompute(root: Path, *, export_reference: bool = False, horizon: int = 30, image_size: int = 256) -> dict:
+def recompute(root: Path, *, export_reference: bool = False, horizon: int = 30, image_size: int = 256, migrate: bool = False,
+              rebuild: bool = False, robot: str | None = None) -> dict:
     """Recompute one dataset's stats into its sidecar; returns a summary row as a dict."""
     root = Path(root)
     path = root / SIDECAR
+    migrated = migrate_mask_names(root) if migrate else []
+    if rebuild:
+        rebuild_sidecar(root, robot)
     sidecar = read_sidecar(root, rule="rhinovla-stats updates the sidecar of a converted dataset; convert it first")
     iid = sidecar.get("instance_id")
     if not isinstance(iid, int):
         raise RhinoVLAError(f"{path}: instance_id {iid!r} is not an integer")
     t0 = time.perf_counter()
-    stats = stream_norm_stats(root)
+    full = dataset_norm_stats(root)
+    write_masked_lerobot_stats(root, full)  # lerobot's own meta/stats.json, mask-aware
+    stats = sidecar_stats(full)
     seconds = time.perf_counter() - t0
     old = (sidecar.get("norm_stats") or {}).get(str(iid))
     sidecar.setdefault("norm_stats", {})[str(iid)] = stats
@@ -51,7 +63,7 @@ def recompute(root: Path, *, export_reference: bool = False, horizon: int = 30, 
     sidecar["active_state_slots"] = [d for d, n in enumerate(stats["state"]["count"]) if n]
     sidecar["active_action_slots"] = [d for d, n in enumerate(stats["action"]["count"]) if n]
     write_text_atomic(path, json.dumps(sidecar, indent=1))
-    written = [SIDECAR]
+    written = [SIDECAR, "meta/stats.json"] + ([f"{len(migrated)} files with renamed masks"] if migrated else [])
     if export_reference:
         norm = reference_norm(stats, robot=str(sidecar.get("robot")), instance_id=iid, dataset=root.name)
         write_text_atomic(root / NORM_JSON, json.dumps(norm, indent=1))
@@ -74,15 +86,22 @@ def main(argv: list[str] | None = None) -> int:
         prog="rhinovla-stats", description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("datasets", nargs="+", metavar="DATASET_DIR")
+    p.add_argument("--migrate", action="store_true", help="rename the masks of a dataset written before SPEC 3's rename "
+                   "(observation.state_mask / action_mask -> mask.state / mask.action) in every file, then recompute")
+    p.add_argument("--rebuild", action="store_true", help="rebuild meta/rhinovla.json of a dataset edited by lerobot's tools "
+                   "(delete episodes, split, merge drop it) from the data and the mapping recorded in meta/info.json")
+    p.add_argument("--robot", metavar="NAME|FILE.yaml", help="with --rebuild: the mapping, when info.json records none")
     p.add_argument("--export-reference", action="store_true", help=f"also write {NORM_JSON} and {MAPPING_YAML} for the reference trainer")
     p.add_argument("--horizon", type=int, default=30, help="action_horizon written into the reference mapping (default 30)")
     p.add_argument("--image-size", type=int, default=256, help="image_size written into the reference mapping (default 256)")
+    add_log_level(p, default="info")
     args = p.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    setup_logging(args.log_level, fmt="%(message)s")
     rows, ok = [], True
     for d in args.datasets:
         try:
-            rows.append(recompute(Path(d), export_reference=args.export_reference, horizon=args.horizon, image_size=args.image_size))
+            rows.append(recompute(Path(d), export_reference=args.export_reference, horizon=args.horizon, image_size=args.image_size,
+                                  migrate=args.migrate, rebuild=args.rebuild, robot=args.robot))
         except (RhinoVLAError, OSError) as err:
             print(f"error: {err}", file=sys.stderr)
             ok = False

@@ -23,10 +23,10 @@ An existing RUN_DIR is never overwritten without --resume. Exit status 0 on succ
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 from pathlib import Path
 
+from rhinovla_cli.common import add_log_level, setup_logging
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_model.config import PRESETS  # plain dataclasses, no torch
 
@@ -62,11 +62,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--save-every", type=int, default=None)
     p.add_argument("--val-every", type=int, default=None)
     p.add_argument("--no-progress", action="store_true")
+    add_log_level(p, default="info")
     a = p.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr, force=True)
+    setup_logging(a.log_level, fmt="%(message)s")
     from rhinovla_model.train import TrainOptions, run  # torch: imported only after parsing, so --help stays fast
 
-    opts = TrainOptions(**{k: v for k, v in vars(a).items() if k != "no_progress"}, progress=not a.no_progress)
+    opts = TrainOptions(**{k: v for k, v in vars(a).items() if k not in ("no_progress", "log_level")}, progress=not a.no_progress)
     try:
         s = run(opts, builder=build_demo)  # the CLI layer injects the demo builder
     except RhinoVLAError as err:

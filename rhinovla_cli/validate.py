@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from rhinovla_cli.common import add_log_level, setup_logging
 from rhinovla_cli.table import format_table
 from rhinovla_data.tools.validate import validate_dataset
 
@@ -21,7 +22,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("datasets", nargs="+", metavar="DATASET_DIR")
     p.add_argument("--no-decode", action="store_true", help="skip decoding the first/last frame of each episode")
+    add_log_level(p)
     args = p.parse_args(argv)
+    setup_logging(args.log_level)
     rows, ok = [], True
     for d in args.datasets:
         report = validate_dataset(d, decode_frames=not args.no_decode, progress=sys.stderr.isatty())

@@ -1,4 +1,4 @@
-"""The files of a LeRobot v3.0 dataset: data parquet discovery and (T, D) vector columns."""
+"""The files of a LeRobot v3.0 dataset: data parquet discovery and (T, D) vector columns (legacy mask names read too)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
+
+from rhinovla_data.contract.columns import resolve
 
 
 def data_files(root: Path) -> list[Path]:
@@ -23,13 +25,19 @@ def _flat(col) -> np.ndarray:
     return flat.reshape(len(col), -1) if len(col) else flat.reshape(0, 0)
 
 
+def _names(f: Path, columns: list[str]) -> dict[str, str]:
+    """Column to read for each wanted column of file `f` (legacy mask names resolved)."""
+    return resolve(columns, pq.ParquetFile(f).schema_arrow.names)
+
+
 def read_vector_columns(root: Path, columns: list[str]) -> dict[str, np.ndarray]:
     """Read (T, D) arrays of fixed-length list columns from a LeRobot v3.0 dataset's data files."""
     parts: dict[str, list[np.ndarray]] = {c: [] for c in columns}
     for f in data_files(root):
-        table = pq.read_table(f, columns=columns)
+        names = _names(f, columns)
+        table = pq.read_table(f, columns=list(names.values()))
         for c in columns:
-            parts[c].append(_flat(table.column(c)))
+            parts[c].append(_flat(table.column(names[c])))
     return {c: np.concatenate([p for p in parts[c] if p.size] or [np.zeros((0, 0))]) for c in columns}
 
 
@@ -37,7 +45,8 @@ def iter_vector_batches(root: Path, columns: list[str], batch_rows: int = 65536)
     """(file, first row in file, {column: (n, D) array}) per record batch; bounded memory."""
     for f in data_files(root):
         row = 0
-        for batch in pq.ParquetFile(f).iter_batches(batch_size=batch_rows, columns=columns):
-            cols = {c: _flat(batch.column(c)) for c in columns}
+        names = _names(f, columns)
+        for batch in pq.ParquetFile(f).iter_batches(batch_size=batch_rows, columns=list(names.values())):
+            cols = {c: _flat(batch.column(names[c])) for c in columns}
             yield f, row, cols
             row += batch.num_rows

@@ -12,11 +12,12 @@ from typing import Any
 
 import numpy as np
 
+from rhinovla_data.contract.columns import ACTION, ACTION_MASK, STATE, STATE_MASK
 from rhinovla_data.contract.errors import RhinoVLAError
 
 STAT_KEYS = ("mean", "std", "min", "max", "q01", "q99")
 QUANTILES = (0.01, 0.99)
-KINDS = {"state": ("observation.state", "observation.state_mask"), "action": ("action", "action_mask")}
+KINDS = {"state": (STATE, STATE_MASK), "action": (ACTION, ACTION_MASK)}  # kind -> (values, mask) columns
 
 
 class StatsError(RhinoVLAError):

@@ -10,12 +10,26 @@ import importlib
 import logging
 import os
 
-import av
+_verbose = False
 
 
-def quiet_media_logs() -> None:
+def quiet_media_logs(verbose: bool | None = None) -> None:
+    """Keep libav/SVT-AV1 chatter off stderr (errors reach us as exceptions); `verbose` lets libav talk.
+
+    Both PyAV's callback and libav's own level are set: lerobot restores FFmpeg's default
+    callback after its encodes, which then prints everything at or below libav's level.
+    """
+    import av
+
+    global _verbose
+    if verbose is not None:
+        _verbose = verbose
     os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1: errors only
-    av.logging.set_level(av.logging.ERROR)
+    av.logging.set_level(av.logging.INFO if _verbose else av.logging.ERROR)
+    av.logging.set_libav_level(av.logging.INFO if _verbose else av.logging.FATAL)
+    # lerobot logs torchcodec's 100-line loader traceback as a warning when it probes a backend
+    # itself; our code always names the backend (video_backend()), so the probe says nothing new.
+    logging.getLogger("lerobot.utils.import_utils").setLevel(logging.DEBUG if _verbose else logging.ERROR)
 
 
 def depth_encoder():

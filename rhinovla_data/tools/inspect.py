@@ -10,7 +10,11 @@ One Rerun **recording per episode** (application id `rhinovla-inspect`, recordin
 `{robot}/{dataset dir}/episode_{N}`), so every episode has the same entity paths and the same
 blueprint; the viewer's recording list switches between episodes. Entity paths of a recording:
 
-    views/{role}_{modality}          one image per frame (depth: DepthImage, meter=1000 -> mm)
+    views/{role}_{modality}          rgb: the dataset's own mp4 as a static AssetVideo + one
+                                     VideoFrameReference per frame (no pixels re-logged: the .rrd
+                                     holds the mp4 bytes once); depth: DepthImage (meter=1000, mm)
+                                     every `depth_every` frames (Rerun's decoder cannot demux
+                                     lerobot's 12-bit HEVC depth mp4s)
     views/{role}_{modality}/label    static TextDocument with the View Registry tag `[role | modality]`
     state/{group}/{slot name}        Scalars, ACTIVE slots only (mask true in >= 1 frame), named
     action/{group}/{slot name}       by the slot label (`D14 gripper_0 closed_ratio`); masked frames
@@ -21,6 +25,10 @@ blueprint; the viewer's recording list switches between episodes. Entity paths o
 
 Timelines: `frame` (sequence = frame_index) and `time` (duration, seconds = lerobot timestamp).
 
+A plain LeRobot dataset without our sidecar opens too: its video features are the views, and
+its `observation.state` / `action` columns are plotted per named dimension (`state/{name}`),
+without slot names or masks.
+
 `compare_action_masks` computes the pairwise Hamming distances between the union action masks
 of several datasets (one per robot); `log_compare` logs it at `compare/action_mask_hamming`
 and `save_heatmap_png` draws it with matplotlib.
@@ -28,6 +36,7 @@ and `save_heatmap_png` draws it with matplotlib.
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import tempfile
@@ -39,6 +48,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from rhinovla_data.contract.columns import ACTION, ACTION_MASK, STATE, STATE_MASK, VECTORS, resolve
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.files import read_vector_columns
 from rhinovla_data.contract.schema import SLOT_DIM, slot_space
@@ -54,15 +64,24 @@ COMPARE_ENTITY = "compare/action_mask_hamming"
 @dataclass(frozen=True)
 class DatasetInfo:
     root: Path
-    sidecar: dict[str, Any]
+    sidecar: dict[str, Any] | None  # None: a plain LeRobot dataset (no slot contract)
+    info: dict[str, Any] = field(default_factory=dict)  # meta/info.json
+
+    @property
+    def is_contract(self) -> bool:
+        return self.sidecar is not None
 
     @property
     def robot(self) -> str:
-        return str(self.sidecar.get("robot", self.root.name))
+        if self.sidecar is not None:
+            return str(self.sidecar.get("robot", self.root.name))
+        return str(self.info.get("robot_type") or self.root.name)
 
     @property
     def episodes(self) -> list[dict[str, Any]]:
-        return list(self.sidecar.get("episodes", []))
+        if self.sidecar is not None:
+            return list(self.sidecar.get("episodes", []))
+        return [{"episode_index": i} for i in range(int(self.info.get("total_episodes", 0)))]
 
     @property
     def num_episodes(self) -> int:
@@ -70,27 +89,40 @@ class DatasetInfo:
 
     @property
     def fps(self) -> float:
-        return float(self.sidecar.get("fps") or 30)
+        return float((self.sidecar or {}).get("fps") or self.info.get("fps") or 30)
 
     def view_keys(self) -> list[str]:
-        """Video feature keys of the views, in sidecar order."""
-        return list(self.sidecar.get("view_map", {}))
+        """Video feature keys of the views, in sidecar (else info.json) order."""
+        if self.sidecar is not None:
+            return list(self.sidecar.get("view_map", {}))
+        return [k for k, ft in self.info.get("features", {}).items() if ft.get("dtype") == "video"]
 
     def view(self, key: str) -> tuple[str, str]:
-        v = self.sidecar["view_map"][key]
-        return v["role"], v["modality"]
+        """(role, modality) of a view; a plain dataset's camera is named by its key."""
+        if self.sidecar is not None:
+            v = self.sidecar["view_map"][key]
+            return v["role"], v["modality"]
+        ft = self.info["features"][key]
+        depth = bool((ft.get("info") or {}).get("is_depth_map"))
+        return key.removeprefix("observation.images.").replace(".", "_"), "depth" if depth else "rgb"
 
 
 def open_dataset(root: str | Path) -> DatasetInfo:
-    """Read and check the sidecar of a dataset written by rhinovla-convert."""
+    """A dataset written by rhinovla-convert (sidecar checked), or any LeRobot v3.0 dataset."""
     root = Path(root)
+    info_path = root / "meta" / "info.json"
+    if not (root / SIDECAR).is_file():
+        if not info_path.is_file():
+            raise RhinoVLAError(f"{root}: neither {SIDECAR} nor meta/info.json; not a LeRobot dataset")
+        return DatasetInfo(root=root, sidecar=None, info=json.loads(info_path.read_text(encoding="utf-8")))
     path = root / SIDECAR
     sidecar = read_sidecar(root, rule="rhinovla-inspect opens datasets written by rhinovla-convert")
     known = slot_space().version
     version = sidecar.get("slot_schema_version")
     if version != known:
         raise RhinoVLAError(f"{path}: schema version {version} not known, this toolkit knows {known}")
-    return DatasetInfo(root=root, sidecar=sidecar)
+    info = json.loads(info_path.read_text(encoding="utf-8")) if info_path.is_file() else {}
+    return DatasetInfo(root=root, sidecar=sidecar, info=info)
 
 
 def check_episode(info: DatasetInfo, index: int) -> None:
@@ -98,6 +130,15 @@ def check_episode(info: DatasetInfo, index: int) -> None:
     if not 0 <= index < n:
         valid = f"0..{n - 1}" if n else "none, the dataset has no episodes"
         raise RhinoVLAError(f"{info.root}: episode {index} out of range; valid episode indices: {valid}")
+
+
+@dataclass(frozen=True)
+class VideoRef:
+    """Where an episode's frames of one view live: a (shared, v3.0) mp4 and the episode's span in it."""
+
+    path: Path
+    from_s: float  # episode frame 0 is at this time in the file
+    to_s: float
 
 
 @dataclass
@@ -109,15 +150,22 @@ class EpisodeData:
     warnings: list[str]
     frame_index: np.ndarray  # (T,) int64
     time_s: np.ndarray  # (T,) float64 seconds
-    state: np.ndarray  # (T, 72) float32
-    state_mask: np.ndarray  # (T, 72) bool
-    action: np.ndarray  # (T, 72) float32
-    action_mask: np.ndarray  # (T, 72) bool
-    frames: dict[str, list[np.ndarray]] = field(default_factory=dict)  # view key -> T images (HWC uint8 / HW uint16 mm)
+    state: np.ndarray  # (T, D) float32 (D = 72 for the slot contract)
+    state_mask: np.ndarray  # (T, D) bool (all true for a plain LeRobot dataset)
+    action: np.ndarray  # (T, D) float32
+    action_mask: np.ndarray  # (T, D) bool
+    state_names: list[str] | None = None  # plain datasets: the feature's names; None: slot labels
+    action_names: list[str] | None = None
+    videos: dict[str, VideoRef] = field(default_factory=dict)  # rgb view key -> its mp4 span
+    depth: dict[str, tuple[np.ndarray, list[np.ndarray]]] = field(default_factory=dict)  # key -> (frame rows, HW uint16 mm)
 
     @property
     def length(self) -> int:
         return len(self.frame_index)
+
+    @property
+    def view_keys(self) -> list[str]:
+        return [*self.videos, *self.depth]
 
     def active_state(self) -> np.ndarray:
         return self.state_mask.any(axis=0)
@@ -137,48 +185,70 @@ def open_lerobot(info: DatasetInfo):
         raise RhinoVLAError(f"{info.root}: cannot be loaded by LeRobotDataset ({type(err).__name__}: {err})") from err
 
 
-def _to_image(value: Any, modality: str) -> np.ndarray:
-    """A decoded lerobot frame (C, H, W) -> HWC uint8 (rgb) or HW uint16 millimetres (depth)."""
-    a = value.numpy() if hasattr(value, "numpy") else np.asarray(value)
-    if a.ndim == 3 and a.shape[0] in (1, 3, 4) and a.shape[-1] not in (1, 3, 4):
-        a = np.moveaxis(a, 0, -1)
-    if modality == "depth":
-        a = a[..., 0] if a.ndim == 3 else a
-        return np.clip(np.rint(a), 0, 65535).astype(np.uint16)
-    if a.dtype != np.uint8:
-        a = np.clip(np.rint(a.astype(np.float32) * 255.0), 0, 255).astype(np.uint8)
-    return a
+def _vectors(rows: Any, info: DatasetInfo) -> dict[str, Any]:
+    """State/action arrays, masks and dimension names of one episode's rows."""
+    n = len(rows)
+    if info.is_contract:
+        names = resolve(list(VECTORS), rows.column_names)  # legacy mask names read too
+        arr = {c: np.asarray(rows[col]).reshape(n, SLOT_DIM) for c, col in names.items()}
+        return {"state": arr[STATE].astype(np.float32), "state_mask": arr[STATE_MASK].astype(bool),
+                "action": arr[ACTION].astype(np.float32), "action_mask": arr[ACTION_MASK].astype(bool)}
+    out: dict[str, Any] = {}
+    for kind, key in (("state", STATE), ("action", ACTION)):
+        ft = info.info["features"].get(key)
+        v = np.asarray(rows[key], dtype=np.float32).reshape(n, -1) if ft is not None else np.zeros((n, 0), np.float32)
+        names = ft.get("names") if ft else None
+        while isinstance(names, dict) or (isinstance(names, list) and names and isinstance(names[0], list)):
+            names = next(iter(names.values())) if isinstance(names, dict) else names[0]  # nested name lists
+        out[kind], out[f"{kind}_mask"] = v, np.ones(v.shape, bool)
+        out[f"{kind}_names"] = [str(x) for x in names] if isinstance(names, list) and len(names) == v.shape[1] else [f"{key}[{d}]" for d in range(v.shape[1])]
+    return out
 
 
-def load_episode(info: DatasetInfo, index: int, *, ds: Any = None, progress: bool = False) -> EpisodeData:
-    """Numeric columns and every decoded view frame of episode `index` (one pass over its frames)."""
+def _depth_frames(info: DatasetInfo, key: str, ref: VideoRef, times: np.ndarray, tolerance_s: float) -> list[np.ndarray]:
+    """Depth frames (HW uint16 mm) at episode times `times`, decoded and dequantized as lerobot does."""
+    from lerobot.configs import video as vcfg
+    from lerobot.datasets.depth_utils import dequantize_depth
+    from lerobot.datasets.video_utils import decode_video_frames
+
+    vi = info.info["features"][key].get("info") or {}
+    frames = decode_video_frames(ref.path, [ref.from_s + float(t) for t in times], tolerance_s, "pyav", is_depth=True)
+    mm = dequantize_depth(
+        frames, depth_min=vi.get("video.depth_min", vcfg.DEFAULT_DEPTH_MIN), depth_max=vi.get("video.depth_max", vcfg.DEFAULT_DEPTH_MAX),
+        shift=vi.get("video.shift", vcfg.DEFAULT_DEPTH_SHIFT), use_log=vi.get("video.use_log", vcfg.DEFAULT_DEPTH_USE_LOG),
+        output_unit="mm",
+    )
+    mm = mm.numpy() if hasattr(mm, "numpy") else np.asarray(mm)
+    return [np.clip(np.rint(f.reshape(f.shape[-2], f.shape[-1])), 0, 65535).astype(np.uint16) for f in mm]
+
+
+def load_episode(info: DatasetInfo, index: int, *, ds: Any = None, progress: bool = False, depth_every: int = 10) -> EpisodeData:
+    """Numeric columns, the mp4 span of every rgb view and depth frames every `depth_every` frames."""
     check_episode(info, index)
+    if depth_every < 1:
+        raise RhinoVLAError(f"--depth-every must be >= 1, got {depth_every}")
     ds = ds if ds is not None else open_lerobot(info)
     ep = ds.meta.episodes[index]
     lo, hi = int(ep["dataset_from_index"]), int(ep["dataset_to_index"])
-    cols = ["observation.state", "observation.state_mask", "action", "action_mask", "frame_index", "timestamp"]
     rows = ds.hf_dataset.select(range(lo, hi)).with_format(None)
-    arr = {c: np.asarray(rows[c]) for c in cols}
-    side = info.episodes[index]
+    side = info.episodes[index] if info.is_contract else {"task": (ep.get("tasks") or [""])[0]}
     data = EpisodeData(
         index=index,
-        source=str(side.get("source", "")),
+        source=str(side.get("source") or ""),
         task=str(side.get("task", "")),
         subtasks=list(side.get("subtasks", [])),
         warnings=list(side.get("warnings", [])),
-        frame_index=arr["frame_index"].reshape(-1).astype(np.int64),
-        time_s=arr["timestamp"].reshape(-1).astype(np.float64),
-        state=arr["observation.state"].astype(np.float32).reshape(-1, SLOT_DIM),
-        state_mask=arr["observation.state_mask"].astype(bool).reshape(-1, SLOT_DIM),
-        action=arr["action"].astype(np.float32).reshape(-1, SLOT_DIM),
-        action_mask=arr["action_mask"].astype(bool).reshape(-1, SLOT_DIM),
+        frame_index=np.asarray(rows["frame_index"]).reshape(-1).astype(np.int64),
+        time_s=np.asarray(rows["timestamp"]).reshape(-1).astype(np.float64),
+        **_vectors(rows, info),
     )
-    keys = [k for k in info.view_keys() if k in ds.meta.features]
-    data.frames = {k: [] for k in keys}
-    for r in tqdm(range(lo, hi), desc=f"episode {index}: frames", unit="frame", disable=not progress, leave=False):
-        item = ds[r]
-        for k in keys:
-            data.frames[k].append(_to_image(item[k], info.view(k)[1]))
+    for k in tqdm([k for k in info.view_keys() if k in ds.meta.features], desc=f"episode {index}: views", disable=not progress, leave=False):
+        ref = VideoRef(info.root / ds.meta.get_video_file_path(index, k), float(ep[f"videos/{k}/from_timestamp"]), float(ep[f"videos/{k}/to_timestamp"]))
+        if info.view(k)[1] == "depth":
+            picked = np.arange(0, data.length, depth_every)
+            data.depth[k] = (picked, _depth_frames(info, k, ref, data.time_s[picked], ds.tolerance_s))
+        else:
+            data.videos[k] = ref
     return data
 
 
@@ -193,8 +263,10 @@ def view_entity(role: str, modality: str) -> str:
     return f"views/{role}_{modality}"
 
 
-def slot_entity(kind: str, index: int) -> str:
-    """`state/grippers/gripper_0` for kind "state" and slot 14."""
+def slot_entity(kind: str, index: int, names: list[str] | None = None) -> str:
+    """`state/grippers/gripper_0` for kind "state" and slot 14; `state/{name}` for a plain dataset."""
+    if names is not None:
+        return f"{kind}/{names[index]}"
     s = slot_space().slots[index]
     return f"{kind}/{s.group}/{s.name}"
 
@@ -215,9 +287,13 @@ def episode_blueprint(info: DatasetInfo, data: EpisodeData):
     mask tensors, task/sub-task log and the summary (right)."""
     import rerun.blueprint as rrb
 
-    views = [rrb.Spatial2DView(origin=view_entity(*info.view(k)), name=view_tag(*info.view(k))) for k in data.frames]
+    views = [rrb.Spatial2DView(origin=view_entity(*info.view(k)), name=view_tag(*info.view(k))) for k in data.view_keys]
     series = []
     for kind, active in (("state", data.active_state()), ("action", data.active_action())):
+        if not info.is_contract:  # no slot groups: one plot of every dimension
+            if active.size:
+                series.append(rrb.TimeSeriesView(origin=kind, name=kind))
+            continue
         tabs = [rrb.TimeSeriesView(origin=f"{kind}/{g}", name=f"{kind} {g}") for g in active_groups(active)]
         if tabs:
             series.append(rrb.Tabs(*tabs, name=kind))
@@ -254,10 +330,15 @@ def summary_markdown(info: DatasetInfo, data: EpisodeData) -> str:
         f"- source: `{data.source}`",
         f"- frames: {data.length}",
         f"- task: {data.task}",
-        f"- views: {', '.join(view_tag(*info.view(k)) for k in data.frames) or 'none'}",
+        f"- views: {', '.join(view_tag(*info.view(k)) for k in data.view_keys) or 'none'}",
     ]
-    for kind, active in (("state", data.active_state()), ("action", data.active_action())):
+    if not info.is_contract:
+        lines += ["", "a plain LeRobot dataset (no meta/rhinovla.json): no slot names or masks"]
+    for kind, active, names in (("state", data.active_state(), data.state_names), ("action", data.active_action(), data.action_names)):
         idx = np.flatnonzero(active)
+        if names is not None:
+            lines += ["", f"## {kind} ({len(idx)} dimensions)", ""] + ([f"- {names[i]}" for i in idx] or ["- none"])
+            continue
         lines += ["", f"## active {kind} slots ({len(idx)} of {SLOT_DIM})", ""]
         lines += [f"- {space.slots[i].label}" for i in idx] or ["- none"]
     if data.warnings:
@@ -271,33 +352,37 @@ def log_episode(rec: Any, info: DatasetInfo, data: EpisodeData, *, progress: boo
 
     space = slot_space()
     rec.log("summary", rr.TextDocument(summary_markdown(info, data), media_type=rr.MediaType.MARKDOWN), static=True)
-    for kind, mask in (("state", data.state_mask), ("action", data.action_mask)):
-        rec.log(f"masks/{kind}", rr.Tensor(mask.T.astype(np.uint8), dim_names=["slot", "frame"]), static=True)
-    for k in data.frames:
+    if info.is_contract:
+        for kind, mask in (("state", data.state_mask), ("action", data.action_mask)):
+            rec.log(f"masks/{kind}", rr.Tensor(mask.T.astype(np.uint8), dim_names=["slot", "frame"]), static=True)
+    for k in data.view_keys:
         role, modality = info.view(k)
         rec.log(f"{view_entity(role, modality)}/label", rr.TextDocument(view_tag(role, modality)), static=True)
+    indexes = [rr.TimeColumn("frame", sequence=data.frame_index), rr.TimeColumn("time", duration=data.time_s)]
 
-    for t in tqdm(range(data.length), desc=f"episode {data.index}: log", unit="frame", disable=not progress, leave=False):
-        _set_frame(rec, data.frame_index[t], data.time_s[t])
-        for k, images in data.frames.items():
-            role, modality = info.view(k)
-            img = images[t]
-            if modality == "depth":
-                rec.log(view_entity(role, modality), rr.DepthImage(img, meter=1000.0))
-            else:
-                rec.log(view_entity(role, modality), rr.Image(img))
+    for k, ref in data.videos.items():  # the dataset's own mp4 bytes, referenced frame by frame
+        entity = view_entity(*info.view(k))
+        asset = rr.AssetVideo(path=ref.path)
+        rec.log(entity, asset, static=True)
+        pts = asset.read_frame_timestamps_nanos()  # exact frame times in the (shared) file
+        want = np.rint((ref.from_s + data.time_s) * 1e9).astype(np.int64)
+        nearest = pts[np.clip(np.searchsorted(pts, want), 0, len(pts) - 1)] if len(pts) else want
+        rec.send_columns(entity, indexes=indexes, columns=rr.VideoFrameReference.columns_nanos(nearest))
+    for k, (picked, frames) in data.depth.items():
+        entity = view_entity(*info.view(k))
+        for t, img in tqdm(list(zip(picked, frames, strict=True)), desc=f"episode {data.index}: depth", unit="frame", disable=not progress, leave=False):
+            _set_frame(rec, data.frame_index[t], data.time_s[t])
+            rec.log(entity, rr.DepthImage(img, meter=1000.0))
 
-    for kind, values, mask in (("state", data.state, data.state_mask), ("action", data.action, data.action_mask)):
+    for kind, values, mask, names in (("state", data.state, data.state_mask, data.state_names),
+                                      ("action", data.action, data.action_mask, data.action_names)):
         for d in np.flatnonzero(mask.any(axis=0)):
             rows = np.flatnonzero(mask[:, d])
-            path = slot_entity(kind, int(d))
-            rec.log(path, rr.SeriesLines(names=space.slots[d].label), static=True)
+            path = slot_entity(kind, int(d), names)
+            rec.log(path, rr.SeriesLines(names=names[d] if names is not None else space.slots[d].label), static=True)
             rec.send_columns(
                 path,
-                indexes=[
-                    rr.TimeColumn("frame", sequence=data.frame_index[rows]),
-                    rr.TimeColumn("time", duration=data.time_s[rows]),
-                ],
+                indexes=[rr.TimeColumn("frame", sequence=data.frame_index[rows]), rr.TimeColumn("time", duration=data.time_s[rows])],
                 columns=rr.Scalars.columns(scalars=values[rows, d].astype(np.float64)),
             )
 
@@ -356,6 +441,7 @@ def inspect_dataset(
     serve: bool = False,
     grpc_port: int | None = None,
     progress: bool = False,
+    depth_every: int = 10,
 ) -> tuple[list[EpisodeRow], list[Any], str | None]:
     """Log episodes of a dataset, one recording each, to a .rrd file, a spawned viewer or a gRPC server.
 
@@ -379,7 +465,7 @@ def inspect_dataset(
     parts: list[Path] = []
     try:
         for i in chosen:
-            data = load_episode(info, i, ds=ds, progress=progress)
+            data = load_episode(info, i, ds=ds, progress=progress, depth_every=depth_every)
             rec = episode_recording(info, data)
             bp = episode_blueprint(info, data)
             if save:
@@ -399,7 +485,7 @@ def inspect_dataset(
                 rec.disconnect()
             recs.append(rec)
             rows.append(
-                EpisodeRow(i, data.source, data.length, len(data.frames), int(data.active_state().sum()), int(data.active_action().sum()), data.task)
+                EpisodeRow(i, data.source, data.length, len(data.view_keys), int(data.active_state().sum()), int(data.active_action().sum()), data.task)
             )
         if tmpdir is not None and save:
             merge_rrd(parts, save)
@@ -421,8 +507,8 @@ class Comparison:
 
 
 def union_action_mask(root: str | Path) -> np.ndarray:
-    cols = read_vector_columns(Path(root), ["action_mask"])
-    m = cols["action_mask"].astype(bool)
+    cols = read_vector_columns(Path(root), ["mask.action"])
+    m = cols["mask.action"].astype(bool)
     if m.size == 0:
         return np.zeros(SLOT_DIM, dtype=bool)
     return m.reshape(-1, SLOT_DIM).any(axis=0)
@@ -435,6 +521,9 @@ def hamming_matrix(masks: np.ndarray) -> np.ndarray:
 
 def compare_action_masks(roots: Iterable[str | Path]) -> Comparison:
     infos = [open_dataset(r) for r in roots]
+    for i in infos:
+        if not i.is_contract:
+            raise RhinoVLAError(f"{i.root}: --compare compares slot masks; it needs datasets written by rhinovla-convert ({SIDECAR})")
     names: list[str] = []
     for info in infos:
         name = info.robot

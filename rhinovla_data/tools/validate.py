@@ -19,6 +19,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
+from rhinovla_data.contract.columns import ACTION_MASK, CURRENT_TO_LEGACY, STATE_MASK
 from rhinovla_data.contract.schema import SLOT_DIM, slot_space, view_registry
 from rhinovla_data.contract.sidecar import SIDECAR, SIDECAR_FORMAT
 from rhinovla_data.sources.media import video_backend
@@ -90,7 +91,7 @@ def _check_vectors(report: ValidationReport, cols: dict[str, np.ndarray], episod
     lo, hi = space.lower, space.upper
     grippers = [s.index for s in space.slots if s.unit == "closed_ratio"]
 
-    for kind, vkey, mkey in (("state", "observation.state", "observation.state_mask"), ("action", "action", "action_mask")):
+    for kind, vkey, mkey in (("state", "observation.state", "mask.state"), ("action", "action", "mask.action")):
         v, m = cols[vkey].astype(np.float64), cols[mkey]
         if v.shape[1:] != (SLOT_DIM,) or m.shape[1:] != (SLOT_DIM,):
             report.add("shapes", vkey, f"expected (T, 72), got values {v.shape}, mask {m.shape}")
@@ -170,12 +171,15 @@ def validate_dataset(root: str | Path, *, decode_frames: bool = True, progress: 
     for key, dtype, shape in (
         ("observation.state", ("float32",), [SLOT_DIM]),
         ("action", ("float32",), [SLOT_DIM]),
-        ("observation.state_mask", ("bool", "uint8"), [SLOT_DIM]),
-        ("action_mask", ("bool", "uint8"), [SLOT_DIM]),
+        ("mask.state", ("bool", "uint8"), [SLOT_DIM]),
+        ("mask.action", ("bool", "uint8"), [SLOT_DIM]),
         ("instance_id", ("int64",), [1]),
     ):
         ft = features.get(key)
-        if ft is None:
+        if ft is None and CURRENT_TO_LEGACY.get(key) in features:
+            report.add("contract features", f"meta/info.json features.{CURRENT_TO_LEGACY[key]}",
+                       f"legacy mask name (rule: the masks are {STATE_MASK} / {ACTION_MASK}, SPEC section 3; run rhinovla-stats DIR --migrate)")
+        elif ft is None:
             report.add("contract features", f"meta/info.json features.{key}", "missing")
         elif ft.get("dtype") not in dtype or list(ft.get("shape", [])) not in (shape, [] if shape == [1] else shape):
             report.add(
@@ -228,9 +232,9 @@ def validate_dataset(root: str | Path, *, decode_frames: bool = True, progress: 
                 except KeyError as err:
                     report.add("view map matches video features", f"{SIDECAR}.view_map.{k}", err.args[0])
 
-    needed = ["observation.state", "observation.state_mask", "action", "action_mask"]
+    needed = ["observation.state", "mask.state", "action", "mask.action"]
     if all(k in features for k in needed) and (root / "data").is_dir():
-        counts = {"observation.state_mask": np.zeros(SLOT_DIM, np.int64), "action_mask": np.zeros(SLOT_DIM, np.int64)}
+        counts = {"mask.state": np.zeros(SLOT_DIM, np.int64), "mask.action": np.zeros(SLOT_DIM, np.int64)}
         want_iid = sidecar.get("instance_id") if sidecar is not None else None
         for f in sorted((root / "data").glob("chunk-*/file-*.parquet")):  # streamed: memory flat in dataset size
             for batch in pq.ParquetFile(f).iter_batches(batch_size=65536, columns=needed + ["episode_index", "frame_index", "instance_id"]):
@@ -258,7 +262,7 @@ def _check_stats(report: ValidationReport, sidecar: dict[str, Any], active_count
     if stats is None:
         report.add("norm stats over active slots", f"{SIDECAR}.norm_stats", f"no entry for instance_id {sidecar.get('instance_id')}")
         return
-    for kind, mkey in (("state", "observation.state_mask"), ("action", "action_mask")):
+    for kind, mkey in (("state", "mask.state"), ("action", "mask.action")):
         counts = active_counts[mkey]
         got = stats.get(kind, {}).get("count")
         if got is None or [int(c) for c in counts] != list(got):

@@ -41,6 +41,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from rhinovla_data.contract.columns import VECTORS
 from rhinovla_data.contract.files import read_vector_columns
 from rhinovla_data.contract.norm_stats import KINDS, StatsError
 from rhinovla_data.contract.schema import slot_space, view_registry
@@ -50,7 +51,7 @@ from rhinovla_data.train.mixture import MixDataset, Mixture
 from rhinovla_data.train.normalize import Normalizer
 
 TOLERANCE_S = 1e-4  # lerobot's default timestamp tolerance
-VECTOR_COLUMNS = ["observation.state", "observation.state_mask", "action", "action_mask"]
+VECTOR_COLUMNS = list(VECTORS)
 SCALAR_COLUMNS = ["episode_index", "frame_index", "timestamp", "task_index", "index", "instance_id"]
 
 
@@ -125,9 +126,9 @@ def _load_table(d: MixDataset, mode: str) -> _Table:
     return _Table(
         mix=d,
         state=cols["observation.state"].astype(np.float32),
-        state_mask=cols["observation.state_mask"].astype(bool),
+        state_mask=cols["mask.state"].astype(bool),
         action=cols["action"].astype(np.float32),
-        action_mask=cols["action_mask"].astype(bool),
+        action_mask=cols["mask.action"].astype(bool),
         episode=s["episode_index"].astype(np.int64),
         timestamp=s["timestamp"].astype(np.float32),
         task_index=s["task_index"].astype(np.int64),
@@ -353,7 +354,7 @@ def lerobot_datasets(mix: Mixture) -> list:
         out.append(
             LeRobotDataset(
                 f"rhinovla/{d.name}", root=d.root, video_backend=video_backend(),
-                delta_timestamps={"action": deltas, "action_mask": deltas},
+                delta_timestamps={"action": deltas, "mask.action": deltas},
             )
         )
     return out
@@ -371,9 +372,9 @@ def raw_from_lerobot_item(item: dict[str, Any], views: tuple[str, ...], depth_ke
             frames[k] = (x * 255).round().to(torch.uint8).numpy().transpose(1, 2, 0)
     return RawSample(
         state=item["observation.state"].numpy().astype(np.float32),
-        state_mask=item["observation.state_mask"].numpy().astype(bool),
+        state_mask=item["mask.state"].numpy().astype(bool),
         actions=item["action"].numpy().astype(np.float32),
-        action_mask=item["action_mask"].numpy().astype(bool),
+        action_mask=item["mask.action"].numpy().astype(bool),
         pad=item["action_is_pad"].numpy().astype(bool),
         frames=frames,
         task=item["task"],

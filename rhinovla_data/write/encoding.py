@@ -6,6 +6,12 @@ stream-copies views whose source is already an mp4 lerobot can decode, so the co
 (AgiBot's AV1 camera files) is written without decoding or re-encoding a single frame; lerobot
 still concatenates the per-episode files into its v3.0 shared mp4s and records the
 from/to timestamps, exactly as for files it encoded itself.
+
+Every copied stream is still DECODED once, on a thread per view while the episode's other views
+encode: that proves every frame decodes (a corrupt frame quarantines the episode before anything
+is written) and gives the view the same image statistics lerobot's streaming encoder computes
+for the frames it encodes (per channel, over every frame downsampled as lerobot does), so
+meta/stats.json has an entry for every camera, copied or encoded.
 """
 
 from __future__ import annotations
@@ -13,12 +19,14 @@ from __future__ import annotations
 import json
 import queue
 import tempfile
+import threading
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 
 import av
 import numpy as np
+from lerobot.datasets.compute_stats import RunningQuantileStats, auto_downsample_height_width
 from lerobot.datasets.video_utils import StreamingVideoEncoder
 
 # Codecs lerobot's decoders (PyAV / torchcodec) read; a stream in one of these can be copied.
@@ -90,18 +98,59 @@ def remux(src: str | Path, dst: Path) -> None:
             out.mux(packet)
 
 
+class CopiedStreamCheck(threading.Thread):
+    """Decode every frame of a copied mp4: count them, and accumulate lerobot's image statistics."""
+
+    def __init__(self, path: str, n_frames: int):
+        super().__init__(daemon=True, name=f"verify {Path(path).name}")
+        self.path, self.n_frames = path, n_frames
+        self.stats: dict[str, np.ndarray] | None = None
+        self.error: str | None = None
+
+    def run(self) -> None:
+        tracker, n = RunningQuantileStats(), 0
+        try:
+            with av.open(self.path) as c:
+                stream = c.streams.video[0]
+                stream.thread_type = "AUTO"
+                for frame in c.decode(stream):
+                    img = frame.to_ndarray(format="rgb24").transpose(2, 0, 1)  # (3, H, W) uint8, as lerobot decodes
+                    small = auto_downsample_height_width(img)  # lerobot's streaming-stats downsampling
+                    tracker.update(small.transpose(1, 2, 0).reshape(-1, small.shape[0]))
+                    n += 1
+        except (av.error.FFmpegError, OSError, ValueError) as err:
+            self.error = f"{self.path}: corrupt video, decoding frame {n} failed ({err})"
+            return
+        if n != self.n_frames:
+            self.error = f"{self.path}: {n} frames decode, the episode has {self.n_frames}"
+        elif n >= 2:
+            self.stats = tracker.get_statistics()
+
+
 class ConversionEncoder(StreamingVideoEncoder):
     """StreamingVideoEncoder that never drops frames and stream-copies the views set by `remux_next`."""
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self._remux: dict[str, str] = {}
-        self._remux_dirs: list[Path] = []
+        self._checks: dict[str, CopiedStreamCheck] = {}
         self._temp_dir: Path | None = None
 
-    def remux_next(self, sources: dict[str, str]) -> None:
-        """Views of the next episode to copy from these mp4 files instead of encoding frames."""
+    def remux_next(self, sources: dict[str, str], n_frames: int) -> None:
+        """Views of the next episode to copy from these mp4 files instead of encoding frames.
+
+        Their decoding check starts now, in parallel with the frames fed for the other views.
+        """
         self._remux = dict(sources)
+        self._checks = {k: CopiedStreamCheck(src, n_frames) for k, src in self._remux.items()}
+        for t in self._checks.values():
+            t.start()
+
+    def verify_copies(self) -> list[str]:
+        """Wait for the decoding checks of this episode's copied views; returns their problems."""
+        for t in self._checks.values():
+            t.join()
+        return [t.error for t in self._checks.values() if t.error]
 
     def start_episode(self, video_keys: list[str], temp_dir: Path, depth_video_keys: list[str] | None = None) -> None:
         self._temp_dir = Path(temp_dir)
@@ -121,17 +170,22 @@ class ConversionEncoder(StreamingVideoEncoder):
 
     def finish_episode(self) -> dict[str, tuple[Path, dict | None]]:
         results = super().finish_episode()
+        problems = self.verify_copies()
+        if problems:  # the writer verifies before saving; this guards any other caller
+            raise RemuxError("; ".join(problems))
         for key, src in self._remux.items():
             d = Path(tempfile.mkdtemp(dir=self._temp_dir))
             dst = d / f"{key}_remux.mp4"
             remux(src, dst)
-            results[key] = (dst, None)  # no pixel statistics: the frames were never decoded
-        self._remux = {}
+            results[key] = (dst, self._checks[key].stats)
+        self._remux, self._checks = {}, {}
         return results
 
     def cancel_episode(self) -> None:
         super().cancel_episode()
-        self._remux = {}
+        for t in self._checks.values():
+            t.join()
+        self._remux, self._checks = {}, {}
 
 
 def mark_stream_copied(info_path: Path, keys: list[str]) -> None:

@@ -49,6 +49,7 @@ from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.contract.mapping import RobotMapping
 from rhinovla_data.contract.sidecar import SIDECAR, Quarantined, read_quarantine, write_quarantine
 from rhinovla_data.write.episode import SlotEpisode
+from rhinovla_data.write.language import write_language_columns
 from rhinovla_data.write.summary import WriteSummary
 from rhinovla_data.write.writer import SlotDatasetWriter, write_sidecar
 
@@ -352,6 +353,7 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
         )
         if copied:
             mark_stream_copied(tmp / "meta" / "info.json", copied)
+        write_language_columns(tmp, episodes, mapping.fps)  # sub-tasks where lerobot's language tooling sees them
         side = write_sidecar(tmp, mapping, episodes, len(total.quarantined))
         total.episodes = len(episodes)
         total.frames = sum(e["length"] for e in episodes)

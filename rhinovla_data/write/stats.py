@@ -25,6 +25,7 @@ Two implementations with the same result format:
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from rhinovla_data.contract.atomic import write_json_atomic
 from rhinovla_data.contract.files import iter_vector_batches
 from rhinovla_data.contract.norm_stats import KINDS, QUANTILES, STAT_KEYS, StatsError
 
@@ -93,12 +95,21 @@ def _locate(t: _Target, hist: np.ndarray, rank: int, lo: float, scale: float) ->
     t.members = int(hist[b])
 
 
-def stream_norm_stats(root: Path, *, bins: int = 2048, cap: int = 1 << 20, batch_rows: int = 65536) -> dict[str, Any]:
+def quantile_key(q: float) -> str:
+    """0.01 -> "q01", 0.5 -> "q50" (lerobot's and our stats key of a quantile)."""
+    return f"q{round(q * 100):02d}"
+
+
+def stream_norm_stats(
+    root: Path, *, bins: int = 2048, cap: int = 1 << 20, batch_rows: int = 65536, quantiles: tuple[float, ...] = QUANTILES
+) -> dict[str, Any]:
     """Exact masked stats of `observation.state` and `action`, streamed (see the module docstring).
 
-    Returns {"state": {stat: [72], "count": [72]}, "action": {...}} like `masked_stats`.
+    Returns {"state": {stat: [72], "count": [72]}, "action": {...}} like `masked_stats`, with one
+    key per quantile (`quantile_key`; the default gives q01 and q99, the sidecar's set).
     Raises StatsError naming the file, row and slot of a non-finite active value.
     """
+    stat_keys = ("mean", "std", "min", "max", *map(quantile_key, quantiles))
     root = Path(root)
     columns = [c for pair in KINDS.values() for c in pair]
     count: dict[str, np.ndarray] = {}
@@ -154,7 +165,7 @@ def stream_norm_stats(root: Path, *, bins: int = 2048, cap: int = 1 << 20, batch
             n = int(count[kind][d])
             if n == 0:
                 continue
-            for r in sorted({r for q in QUANTILES for r in linear_quantile_ranks(n, q)[:2]}):
+            for r in sorted({r for q in quantiles for r in linear_quantile_ranks(n, q)[:2]}):
                 t = _Target(kind, d, r)
                 if vmin[kind][d] == vmax[kind][d]:
                     t.value = float(vmin[kind][d])
@@ -201,25 +212,56 @@ def stream_norm_stats(root: Path, *, bins: int = 2048, cap: int = 1 << 20, batch
     value = {(t.kind, t.slot, t.rank): t.value for t in targets}
     out: dict[str, Any] = {}
     for kind in count:
-        res: dict[str, list[Any]] = {k: [] for k in (*STAT_KEYS, "count")}
+        res: dict[str, list[Any]] = {k: [] for k in (*stat_keys, "count")}
         for d in range(len(count[kind])):
             n = int(count[kind][d])
             res["count"].append(n)
             if n == 0:
-                for k in STAT_KEYS:
+                for k in stat_keys:
                     res[k].append(None)
                 continue
             qs = []
-            for q in QUANTILES:
+            for q in quantiles:
                 a, b, g = linear_quantile_ranks(n, q)
                 qs.append(lerp(value[kind, d, a], value[kind, d, b], g))
             std = math.sqrt(sq[kind][d] / n)
-            for k, x in zip(STAT_KEYS, (mean[kind][d], std, vmin[kind][d], vmax[kind][d], *qs), strict=True):
+            for k, x in zip(stat_keys, (mean[kind][d], std, vmin[kind][d], vmax[kind][d], *qs), strict=True):
                 res[k].append(float(x))
         out[kind] = res
     return out
 
 
+LEROBOT_QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)  # the quantiles lerobot 0.6 keeps in meta/stats.json
+# What a slot masked in every frame gets in meta/stats.json: MEAN_STD, MIN_MAX, QUANTILES and
+# QUANTILE10 normalization all map its 0 to exactly 0 (SPEC section 3).
+IDENTITY = {"mean": 0.0, "std": 1.0, "min": -1.0, "max": 1.0, "q01": -1.0, "q10": -1.0, "q50": 0.0, "q90": 1.0, "q99": 1.0}
+
+
 def dataset_norm_stats(root: Path) -> dict[str, Any]:
-    """Masked stats of `observation.state` and `action` of a dataset written by our writer (streamed, exact)."""
-    return stream_norm_stats(root)
+    """Masked stats of a written dataset with lerobot's quantile set (a superset of the sidecar's keys)."""
+    return stream_norm_stats(root, quantiles=LEROBOT_QUANTILES)
+
+
+def sidecar_stats(stats: dict[str, Any]) -> dict[str, Any]:
+    """The sidecar's norm-stats block (mean, std, min, max, q01, q99, count) of a `dataset_norm_stats` result."""
+    return {kind: {k: block[k] for k in (*STAT_KEYS, "count")} for kind, block in stats.items()}
+
+
+def lerobot_entry(block: dict[str, Any], frames: int) -> dict[str, list]:
+    """One meta/stats.json entry of a vector feature from masked stats: per slot over its active
+    frames, the identity for a slot never active; `count` is the number of frames, as lerobot keeps it."""
+    out: dict[str, list] = {k: [] for k in IDENTITY}
+    for d, n in enumerate(block["count"]):
+        for k, ident in IDENTITY.items():
+            out[k].append(float(block[k][d]) if n else ident)
+    return {**out, "count": [int(frames)]}
+
+
+def write_masked_lerobot_stats(root: Path, stats: dict[str, Any]) -> None:
+    """Rewrite the state and action entries of lerobot's meta/stats.json as masked statistics."""
+    path = Path(root) / "meta" / "stats.json"
+    doc = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
+    info = json.loads((Path(root) / "meta" / "info.json").read_text(encoding="utf-8"))
+    for kind, (values, _mask) in KINDS.items():
+        doc[values] = lerobot_entry(stats[kind], info["total_frames"])
+    write_json_atomic(path, doc)

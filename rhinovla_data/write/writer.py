@@ -9,7 +9,7 @@
     summary = w.summary
 
 Per-frame features (the contract): `observation.state` (72,) float32, `action` (72,) float32,
-`observation.state_mask` / `action_mask` (72,) bool, `instance_id` int64,
+`mask.state` / `mask.action` (72,) bool, `instance_id` int64,
 `observation.images.{role}_{modality}` videos (rgb: (H, W, 3) uint8; depth: (H, W, 1) uint16 mm).
 Sidecar `meta/rhinovla.json` and `meta/quarantine.json` are written at the end.
 
@@ -32,19 +32,22 @@ import datasets
 import numpy as np
 
 from rhinovla_data.contract.atomic import staging_dir, swap_into_place
+from rhinovla_data.contract.columns import ACTION, ACTION_MASK, INSTANCE_ID, STATE, STATE_MASK
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
-from rhinovla_data.contract.mapping import RobotMapping
+from rhinovla_data.contract.mapping import RobotMapping, get_robot_mapping
 from rhinovla_data.contract.schema import SLOT_DIM, slot_space, view_registry
-from rhinovla_data.contract.sidecar import SIDECAR_FORMAT, Quarantined, write_quarantine, write_sidecar_doc
+from rhinovla_data.contract.sidecar import SIDECAR, SIDECAR_FORMAT, Quarantined, write_quarantine, write_sidecar_doc
 from rhinovla_data.sources.frames import FrameSourceError, Probe, VideoFile
 from rhinovla_data.sources.media import depth_encoder, quiet_media_logs, video_backend
 from rhinovla_data.write.encoding import ConversionEncoder, RemuxError, StreamSignature, check_remuxable, mark_stream_copied
 from rhinovla_data.write.episode import SlotEpisode
-from rhinovla_data.write.stats import dataset_norm_stats
+from rhinovla_data.write.language import read_subtasks
+from rhinovla_data.write.stats import dataset_norm_stats, sidecar_stats, write_masked_lerobot_stats
 from rhinovla_data.write.summary import WriteSummary
 
 log = logging.getLogger(__name__)
 
+DEPTH_UNIT = "mm"  # lerobot's `depth_unit` of our uint16 depth views
 EXPECTED_DTYPE = {"rgb": ("uint8", 3), "depth": ("uint16", 1), "rgbd": ("uint16", 4)}
 
 
@@ -78,21 +81,34 @@ def _no_noop_image_embedding():
         dw.embed_images = original
 
 
+def provenance(mapping: RobotMapping) -> dict[str, Any]:
+    """The `info` of the instance_id feature: which robot mapping and slot schema wrote the dataset."""
+    return {
+        "rhinovla.robot": mapping.robot,
+        "rhinovla.instance_id": mapping.instance_id,
+        "rhinovla.mapping_file": Path(mapping.path).name,
+        "rhinovla.mapping_sha256": mapping.sha256,
+        "rhinovla.slot_schema_version": slot_space().version,
+    }
+
+
 def contract_features(mapping: RobotMapping, probes: dict[str, Probe]) -> dict[str, dict]:
     """LeRobot feature spec of a dataset for this robot; `probes` gives each view's frame size."""
     names = [s.name for s in slot_space().slots]
     feats: dict[str, dict] = {
-        "observation.state": {"dtype": "float32", "shape": (SLOT_DIM,), "names": names},
-        "observation.state_mask": {"dtype": "bool", "shape": (SLOT_DIM,), "names": names},
-        "action": {"dtype": "float32", "shape": (SLOT_DIM,), "names": names},
-        "action_mask": {"dtype": "bool", "shape": (SLOT_DIM,), "names": names},
-        "instance_id": {"dtype": "int64", "shape": (1,), "names": None},
+        STATE: {"dtype": "float32", "shape": (SLOT_DIM,), "names": names},
+        STATE_MASK: {"dtype": "bool", "shape": (SLOT_DIM,), "names": names},
+        ACTION: {"dtype": "float32", "shape": (SLOT_DIM,), "names": names},
+        ACTION_MASK: {"dtype": "bool", "shape": (SLOT_DIM,), "names": names},
+        # what must survive lerobot's edit tools (they keep features, fps and robot_type, drop our
+        # sidecar): enough to rebuild meta/rhinovla.json with `rhinovla-stats DIR --rebuild`
+        INSTANCE_ID: {"dtype": "int64", "shape": (1,), "names": None, "info": provenance(mapping)},
     }
     for view in mapping.views:
         p = probes[view.key]
         ft: dict[str, Any] = {"dtype": "video", "shape": (p.height, p.width, p.channels), "names": ["height", "width", "channels"]}
         if view.modality == "depth":
-            ft["info"] = {"is_depth_map": True}
+            ft["info"] = {"is_depth_map": True, "depth_unit": DEPTH_UNIT}  # uint16 frames in millimetres
         feats[view.key] = ft
     return feats
 
@@ -101,11 +117,14 @@ def write_sidecar(root: Path, mapping: RobotMapping, episodes: list[dict[str, An
     """Write `meta/rhinovla.json` for a finalized dataset at `root`; returns the document.
 
     Active slots and the masked statistics are computed from the written data, so the sidecar
-    always describes exactly what is on disk.
+    always describes exactly what is on disk; the same pass makes lerobot's own meta/stats.json
+    mask-aware for state and action (SPEC section 3).
     """
     space, registry = slot_space(), view_registry()
     info = json.loads((Path(root) / "meta" / "info.json").read_text())
-    stats = dataset_norm_stats(Path(root))
+    full = dataset_norm_stats(Path(root))
+    write_masked_lerobot_stats(Path(root), full)
+    stats = sidecar_stats(full)
     doc = {
         "format": SIDECAR_FORMAT,
         "slot_schema_version": space.version,
@@ -130,6 +149,53 @@ def write_sidecar(root: Path, mapping: RobotMapping, episodes: list[dict[str, An
     }
     write_sidecar_doc(root, doc)
     return doc
+
+
+def rebuild_sidecar(root: str | Path, robot: str | None = None) -> dict[str, Any]:
+    """Rebuild meta/rhinovla.json from the data and the provenance recorded in meta/info.json.
+
+    For datasets that lerobot's edit tools (delete episodes, split, merge) rewrote: they keep
+    info.json's features but drop our sidecar. The robot mapping is the one recorded in
+    `features.instance_id.info` (or `robot`, a name or YAML path, which must match its sha256).
+    Per-episode entries of an existing sidecar with the same episode count are kept; otherwise
+    source ids are gone with the edit and are recorded as unknown.
+    """
+    import pyarrow.parquet as pq
+
+    root = Path(root)
+    info_path = root / "meta" / "info.json"
+    info = json.loads(info_path.read_text(encoding="utf-8"))
+    prov = (info["features"].get(INSTANCE_ID) or {}).get("info") or {}
+    name = robot or prov.get("rhinovla.robot")
+    if not name:
+        raise RhinoVLAError(
+            f"{info_path}: features.{INSTANCE_ID}.info records no robot mapping (datasets converted before it was recorded); "
+            "pass --robot NAME|FILE.yaml"
+        )
+    mapping = get_robot_mapping(name)
+    want = prov.get("rhinovla.mapping_sha256")
+    if want and mapping.sha256 != want:
+        raise RhinoVLAError(
+            f"{info_path}: written with {prov.get('rhinovla.mapping_file')} sha256 {want[:12]}..., but {mapping.path} has "
+            f"{mapping.sha256[:12]}... (rule: statistics and view map come from the mapping that wrote the data; pass --robot with that file)"
+        )
+    rows = []
+    for f in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
+        rows += pq.read_table(f, columns=["episode_index", "length", "tasks"]).to_pylist()
+    rows.sort(key=lambda r: r["episode_index"])
+    old = (root / SIDECAR).is_file() and json.loads((root / SIDECAR).read_text(encoding="utf-8"))
+    if old and len(old.get("episodes", [])) == len(rows):
+        episodes = old["episodes"]
+    else:
+        subtasks = read_subtasks(root, int(info["fps"]), {r["episode_index"]: int(r["length"]) for r in rows})
+        episodes = [
+            {"episode_index": r["episode_index"], "source": None, "length": int(r["length"]), "task": (r["tasks"] or [""])[0],
+             "subtasks": subtasks.get(r["episode_index"], []),
+             "warnings": ["source id unknown: the sidecar was rebuilt after a lerobot edit"], "fields": {}}
+            for r in rows
+        ]
+    quarantined = old.get("quarantined", 0) if old else 0
+    return write_sidecar(root, mapping, episodes, quarantined)
 
 
 class SlotDatasetWriter:
@@ -271,15 +337,15 @@ class SlotDatasetWriter:
                 "task": [ep.task] * n,
                 "frame_index": list(range(n)),
                 "timestamp": [i / ds.meta.fps for i in range(n)],
-                "observation.state": a.state,
-                "observation.state_mask": a.state_mask,
-                "action": a.action,
-                "action_mask": a.action_mask,
-                "instance_id": np.full((n, 1), self.mapping.instance_id, dtype=np.int64),
+                STATE: a.state,
+                STATE_MASK: a.state_mask,
+                ACTION: a.action,
+                ACTION_MASK: a.action_mask,
+                INSTANCE_ID: np.full((n, 1), self.mapping.instance_id, dtype=np.int64),
                 **{k: [None] * n for k in video_keys},
             }
         )
-        self._encoder.remux_next(copies)
+        self._encoder.remux_next(copies, n)
         self._encoder.start_episode(video_keys=video_keys, temp_dir=self._tmp, depth_video_keys=list(ds.meta.depth_keys))
         try:
             # frames of all encoded views in lockstep, so every view's encoder thread stays busy
@@ -293,6 +359,9 @@ class SlotDatasetWriter:
             for key, it in iters.items():
                 if next(it, None) is not None:
                     raise FrameSourceError(f"view {key}: source has more than {n} frames")
+            problems = self._encoder.verify_copies()  # every copied frame decodes, before anything is saved
+            if problems:
+                raise FrameSourceError("; ".join(problems))
             with _no_noop_image_embedding():
                 ds.save_episode(episode_data=buf)
         except FrameSourceError as err:

@@ -59,7 +59,7 @@ def test_feature_names_are_the_contract(converted):
     f = ds.meta.features
     assert f["observation.state"]["dtype"] == "float32" and tuple(f["observation.state"]["shape"]) == (72,)
     assert f["action"]["dtype"] == "float32" and tuple(f["action"]["shape"]) == (72,)
-    assert f["observation.state_mask"]["dtype"] == "bool" and f["action_mask"]["dtype"] == "bool"
+    assert f["mask.state"]["dtype"] == "bool" and f["mask.action"]["dtype"] == "bool"
     assert f["instance_id"]["dtype"] == "int64"
     videos = sorted(k for k, v in f.items() if v["dtype"] == "video")
     assert videos == [
@@ -75,7 +75,7 @@ def test_slots_are_placed_semantically_with_units(converted):
     _, ds, sidecar, by_source, _ = converted
     a = episode_arrays(ds, by_source["task_327/episode_1001"])
     tr = truth(CLEAN)
-    st, sm, ac, am = a["observation.state"], a["observation.state_mask"], a["action"], a["action_mask"]
+    st, sm, ac, am = a["observation.state"], a["mask.state"], a["action"], a["mask.action"]
     np.testing.assert_allclose(st[:, ARM0], tr["joints"][:, :7], atol=1e-6)
     np.testing.assert_allclose(st[:, ARM1], tr["joints"][:, 7:], atol=1e-6)
     # mm -> closed ratio with the declared 0 mm = open, 120 mm = closed
@@ -104,7 +104,7 @@ def test_split_effector_layout_fills_the_same_gripper_slots(converted):
     tr = truth(SPLIT)
     np.testing.assert_allclose(a["observation.state"][:, [G0, G1]], tr["gripper_closed"], atol=1e-6)
     np.testing.assert_allclose(a["action"][:, [G0, G1]], tr["action_gripper"], atol=1e-6)
-    assert a["observation.state_mask"][:, [G0, G1]].all()
+    assert a["mask.state"][:, [G0, G1]].all()
 
 
 def test_sparse_actions_hold_the_last_command_and_mask_frames_before_the_first(converted):
@@ -114,26 +114,26 @@ def test_sparse_actions_hold_the_last_command_and_mask_frames_before_the_first(c
     tr = truth(SPARSE)
     held = np.searchsorted(idx, np.arange(SPARSE.n_frames), side="right") - 1
     valid = held >= 0
-    assert a["action_mask"][:, ARM0].all(axis=1).tolist() == valid.tolist()
+    assert a["mask.action"][:, ARM0].all(axis=1).tolist() == valid.tolist()
     np.testing.assert_allclose(a["action"][valid][:, ARM0], tr["action_joints"][idx[held[valid]], :7], atol=1e-6)
     assert (a["action"][~valid] == 0).all()
-    assert a["observation.state_mask"][:, ARM0].all()  # state is dense
+    assert a["mask.state"][:, ARM0].all()  # state is dense
 
 
 def test_an_empty_action_dataset_leaves_its_slots_masked(converted):
     _, ds, _, by_source, _ = converted
     a = episode_arrays(ds, by_source["task_327/episode_1004"])
-    assert not a["action_mask"][:, [HEAD_PITCH, HEAD_YAW]].any()
-    assert a["observation.state_mask"][:, [HEAD_PITCH, HEAD_YAW]].all()  # state head is present
+    assert not a["mask.action"][:, [HEAD_PITCH, HEAD_YAW]].any()
+    assert a["mask.state"][:, [HEAD_PITCH, HEAD_YAW]].all()  # state head is present
 
 
 def test_gripper_polarity_disagreement_masks_the_state_slot_with_a_warning(converted):
     _, ds, sidecar, by_source, _ = converted
     i = by_source["task_327/episode_1005"]
     a = episode_arrays(ds, i)
-    assert not a["observation.state_mask"][:, [G0, G1]].any()
+    assert not a["mask.state"][:, [G0, G1]].any()
     assert (a["observation.state"][:, [G0, G1]] == 0).all()
-    assert a["action_mask"][:, [G0, G1]].all()  # the command stream is kept
+    assert a["mask.action"][:, [G0, G1]].all()  # the command stream is kept
     warnings = sidecar["episodes"][i]["warnings"]
     assert any("gripper_0" in w and "disagrees in polarity" in w and "masked" in w for w in warnings), warnings
     assert any("gripper_1" in w for w in warnings)
@@ -199,7 +199,7 @@ def test_dexterous_hands_fill_the_declared_hand_slots(tmp_path):
     for h in (0, 1):
         cols = [S.index(f"hand{h}_{n}") for n in order]
         np.testing.assert_allclose(a["observation.state"][:, cols], tr[:, 6 * h : 6 * h + 6], atol=1e-6)
-    active = set(np.flatnonzero(a["observation.state_mask"].all(axis=0)))
+    active = set(np.flatnonzero(a["mask.state"].all(axis=0)))
     assert not active & {G0, G1}  # no grippers on this robot
     assert not active & {S.index("hand0_index_pip"), S.index("hand0_thumb_abd")}  # coupled / absent joints
     assert (a["instance_id"] == 1).all()

@@ -77,7 +77,7 @@ def converted(tmp_path_factory):
 def arrays(ds, index: int) -> dict[str, np.ndarray]:
     ep = ds.meta.episodes[index]
     rows = ds.hf_dataset.select(range(ep["dataset_from_index"], ep["dataset_to_index"]))
-    return {k: np.asarray(rows[k]) for k in ("observation.state", "observation.state_mask", "action", "action_mask", "instance_id")}
+    return {k: np.asarray(rows[k]) for k in ("observation.state", "mask.state", "action", "mask.action", "instance_id")}
 
 
 def of(converted, source: str) -> dict[str, np.ndarray]:
@@ -109,7 +109,7 @@ def test_different_sub_field_orders_give_identical_slot_values(converted):
 def test_slots_are_placed_by_sub_field_and_joint_name(converted):
     a = of(converted, "g2_a/episode_000000")
     tr = g2_truth(G2Episode(0, seed=SEED))
-    st, sm, ac, am = a["observation.state"], a["observation.state_mask"], a["action"], a["action_mask"]
+    st, sm, ac, am = a["observation.state"], a["mask.state"], a["action"], a["mask.action"]
     np.testing.assert_allclose(st[:, ARM0], tr["left_arm"], atol=1e-6)
     np.testing.assert_allclose(st[:, ARM1], tr["right_arm"], atol=1e-6)
     # raw head is (yaw, pitch, roll): placed by name into roll D48, pitch D49, yaw D50
@@ -130,14 +130,14 @@ def test_gripper_state_in_minus_091_to_0_becomes_a_closed_ratio(converted):
     # state raw = -0.91 * closed (0 = open): closed_ratio with open 0.0, closed -0.91
     np.testing.assert_allclose(a["observation.state"][:, [G0, G1]], tr["gripper_closed"], atol=1e-6)
     np.testing.assert_allclose(a["action"][:, [G0, G1]], tr["action_gripper_closed"], atol=1e-6)
-    assert a["observation.state_mask"][:, [G0, G1]].all() and a["action_mask"][:, [G0, G1]].all()
+    assert a["mask.state"][:, [G0, G1]].all() and a["mask.action"][:, [G0, G1]].all()
 
 
 def test_inverted_state_gripper_is_masked_never_inverted(converted):
     _, _, _, by_source, _, _, _ = converted
     a = of(converted, "g2_a/episode_000001")
     tr = g2_truth(G2Episode(1, seed=101))
-    assert not a["observation.state_mask"][:, [G0, G1]].any() and (a["observation.state"][:, [G0, G1]] == 0).all()
+    assert not a["mask.state"][:, [G0, G1]].any() and (a["observation.state"][:, [G0, G1]] == 0).all()
     np.testing.assert_allclose(a["action"][:, [G0, G1]], tr["action_gripper_closed"], atol=1e-6)
     warnings = " ".join(by_source["g2_a/episode_000001"]["warnings"])
     assert "gripper_0" in warnings and "gripper_1" in warnings and "disagrees in polarity" in warnings
@@ -164,8 +164,8 @@ def test_unnamed_head_and_waist_joints_stay_masked(converted):
     _, _, _, by_source, _, _, _ = converted
     a, ref = of(converted, "g2_nonames/episode_000000"), of(converted, "g2_a/episode_000000")
     mapped = ARM0 + ARM1 + [G0, G1]
-    assert np.flatnonzero(a["observation.state_mask"].any(axis=0)).tolist() == sorted(mapped)
-    assert np.flatnonzero(a["action_mask"].any(axis=0)).tolist() == sorted(mapped)
+    assert np.flatnonzero(a["mask.state"].any(axis=0)).tolist() == sorted(mapped)
+    assert np.flatnonzero(a["mask.action"].any(axis=0)).tolist() == sorted(mapped)
     np.testing.assert_array_equal(a["observation.state"][:, mapped], ref["observation.state"][:, mapped])
     warnings = " ".join(by_source["g2_nonames/episode_000000"]["warnings"])
     assert "observation.state[head] has no column names (needed: head_roll)" in warnings

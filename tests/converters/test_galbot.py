@@ -20,7 +20,7 @@ def arrays(root, i):
     ds = LeRobotDataset("rhinovla/galbot", root=root, video_backend="pyav")
     ep = ds.meta.episodes[i]
     rows = ds.hf_dataset.select(range(ep["dataset_from_index"], ep["dataset_to_index"]))
-    return ds, ep, {k: np.asarray(rows[k]) for k in ("observation.state", "observation.state_mask", "action", "action_mask")}
+    return ds, ep, {k: np.asarray(rows[k]) for k in ("observation.state", "mask.state", "action", "mask.action")}
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +51,7 @@ def test_robocoin_layout_maps_arms_and_grippers_semantically(robocoin):
     np.testing.assert_allclose(a["observation.state"][:, 14], 1 - tr["left_grip"] / STROKE_M, atol=1e-6)  # width -> closed ratio
     np.testing.assert_allclose(a["action"][:, 7:14], tr["right"], atol=1e-6)  # action order differs: [7:14] is the right arm
     np.testing.assert_allclose(a["action"][:, 15], 1 - tr["right_grip"] / STROKE_M, atol=1e-6)
-    active = np.flatnonzero(a["observation.state_mask"].all(axis=0)).tolist()
+    active = np.flatnonzero(a["mask.state"].all(axis=0)).tolist()
     assert active == list(range(16))  # torso, head (roles not established) and legs stay masked
     for cam, view in enumerate(("head_rgb", "left_wrist_rgb", "right_wrist_rgb")):
         img = ds[ep["dataset_from_index"] + 3][f"observation.images.{view}"]
@@ -69,5 +69,5 @@ def test_mcap_logs_give_the_same_slots_through_the_ros_sources(mcap, robocoin):
     n = min(len(a["observation.state"]), len(b["observation.state"]))
     # 50 Hz joints aligned to the 30 fps grid (nearest within tolerance): equal up to 10 ms of motion
     np.testing.assert_allclose(a["observation.state"][:n, :16], b["observation.state"][:n, :16], atol=0.03)
-    assert (a["observation.state_mask"][:n] == b["observation.state_mask"][:n]).all()
-    assert (a["action_mask"][:n] == b["action_mask"][:n]).all()
+    assert (a["mask.state"][:n] == b["mask.state"][:n]).all()
+    assert (a["mask.action"][:n] == b["mask.action"][:n]).all()

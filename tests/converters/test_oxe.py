@@ -124,7 +124,7 @@ def test_fixture_shards_convert_with_the_declared_slots(fixture_conversion):
     for i, ep in enumerate(eps):
         a = episode_arrays(ds, i)
         tr = fx.truth(name, ep)
-        for kind, vk, mk in (("state", "observation.state", "observation.state_mask"), ("action", "action", "action_mask")):
+        for kind, vk, mk in (("state", "observation.state", "mask.state"), ("action", "action", "mask.action")):
             want, want_mask = expected_slots(m, kind, tr["values"], ep.n_steps)
             np.testing.assert_array_equal(a[mk], want_mask, err_msg=f"{name} {kind} mask")
             np.testing.assert_allclose(a[vk], want, atol=1e-6, err_msg=f"{name} {kind}")
@@ -144,7 +144,7 @@ def test_fixture_shards_convert_with_the_declared_slots(fixture_conversion):
         np.testing.assert_allclose(a["action"][:, ARM0], tr["values"]["action_dict/joint_position"], atol=1e-6)
         np.testing.assert_allclose(a["observation.state"][:, G0], tr["gripper"][("observation/gripper_position", 0)], atol=1e-6)
         # the polarities agree, so the state gripper stays active and nothing is warned about
-        assert a["observation.state_mask"][:, G0].all() and not sidecar["episodes"][0]["warnings"]
+        assert a["mask.state"][:, G0].all() and not sidecar["episodes"][0]["warnings"]
 
 
 # -- the real BridgeData V2 shard --------------------------------------------------------------
@@ -166,8 +166,8 @@ def test_the_real_bridge_shard_converts(tmp_path):
         st, ac = raw[i]["steps"]["observation/state"], raw[i]["steps"]["action"]
         np.testing.assert_allclose(a["observation.state"][:, G0], np.clip(1 - st[:, 6], 0, 1), atol=1e-6)
         np.testing.assert_allclose(a["action"][:, G0], 1 - ac[:, 6], atol=1e-6)
-        assert a["observation.state_mask"][:, G0].all() and a["action_mask"][:, G0].all()
-        assert not a["observation.state_mask"][:, ARM0].any() and not a["action_mask"][:, ARM0].any()
+        assert a["mask.state"][:, G0].all() and a["mask.action"][:, G0].all()
+        assert not a["mask.state"][:, ARM0].any() and not a["mask.action"][:, ARM0].any()
     # image_0 (-> overhead) decodes to the JPEG's pixels (BGR -> RGB), up to video compression
     item = ds[0]
     img = item["observation.images.overhead_rgb"].permute(1, 2, 0).numpy() * 255
@@ -231,7 +231,7 @@ def convert_toto_port(src, out, eps):
     for i, ep in enumerate(eps):
         a = episode_arrays(ds, i)
         np.testing.assert_allclose(a["observation.state"][:, ARM0], fx.step_values("toto", ep)["observation/state"], atol=1e-6)
-        assert a["observation.state_mask"][:, ARM0].all() and not a["action_mask"].any()
+        assert a["mask.state"][:, ARM0].all() and not a["mask.action"].any()
         assert sidecar["episodes"][i]["task"] == ep.task and sidecar["episodes"][i]["length"] == ep.n_steps
     return ds, sidecar
 

@@ -124,7 +124,7 @@ def test_joints_by_name_commands_and_gripper_at_the_aligned_stamps(converted, ba
     exp = expected_alignment(bag)
     st, pick, ok = exp["stamps"], exp["pick"], exp["ok"]
     a = episode_arrays(ds, by_source[bag.name]["episode_index"])
-    state, smask, action, amask = a["observation.state"], a["observation.state_mask"], a["action"], a["action_mask"]
+    state, smask, action, amask = a["observation.state"], a["mask.state"], a["action"], a["mask.action"]
     # the name order differs between messages: only a by-name mapping gets these values right
     assert len(set(joint_orders(bag, len(st["/joint_states"])))) > 1
     np.testing.assert_allclose(state[:, ARM], joint_truth(seconds(st["/joint_states"][pick["/joint_states"]])), atol=1e-6)

@@ -41,10 +41,10 @@ def datasets(tmp_path_factory):
 
 
 def episode_masks(root: Path, episode: int) -> dict[str, np.ndarray]:
-    cols = read_vector_columns(root, ["observation.state_mask", "action_mask"])
+    cols = read_vector_columns(root, ["mask.state", "mask.action"])
     ep = np.concatenate([pq.read_table(f, columns=["episode_index"]).column(0).to_numpy() for f in sorted((root / "data").glob("chunk-*/file-*.parquet"))])
     rows = ep == episode
-    return {"state": cols["observation.state_mask"][rows].astype(bool), "action": cols["action_mask"][rows].astype(bool)}
+    return {"state": cols["mask.state"][rows].astype(bool), "action": cols["mask.action"][rows].astype(bool)}
 
 
 class Rrd:
@@ -55,6 +55,7 @@ class Rrd:
         self.recordings = reader.recordings()
         self.blueprints = reader.blueprints()
         self.rows: dict[str, int] = defaultdict(int)  # temporal rows per entity
+        self.temporal: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))  # temporal components
         self.static: dict[str, dict[str, list]] = defaultdict(dict)  # static components per entity
         self.columns: dict[str, set[str]] = defaultdict(set)
         for chunk in reader.stream(store=self.recordings[recording]).to_chunks():
@@ -67,6 +68,8 @@ class Rrd:
             else:
                 assert {"frame", "time"} <= set(chunk.timeline_names), chunk.entity_path
                 self.rows[path_] += chunk.num_rows
+                for n in comps:
+                    self.temporal[path_][n] += batch.column(n).to_pylist()
         self.entities = set(self.columns)
         names = []
         if self.blueprints:
@@ -106,17 +109,47 @@ def test_rrd_has_the_views_masks_and_text_entities(saved):
     assert len(rrd.recordings) == 1 and rrd.recordings[0].application_id == "rhinovla-inspect"
     for e in [*VIEWS, "masks/state", "masks/action", "task", "subtasks", "summary"]:
         assert e in rrd.entities, f"{e} missing; got {sorted(rrd.entities)}"
-    assert "Image:buffer" in rrd.columns["views/head_rgb"]
+    # rgb: the dataset's own mp4 once (static AssetVideo) + a frame reference per frame; no pixels re-logged
+    assert {"AssetVideo:blob", "VideoFrameReference:timestamp"} <= rrd.columns["views/head_rgb"]
+    assert "Image:buffer" not in rrd.columns["views/head_rgb"]
     assert "DepthImage:buffer" in rrd.columns["views/head_depth"] and rrd.static["views/head_depth"] == {}
     assert rrd.static["views/left_wrist_rgb/label"]["TextDocument:text"] == [["[left_wrist | rgb]"]]
     assert rrd.static["views/head_depth/label"]["TextDocument:text"] == [["[head | depth]"]]
     assert rrd.rows["task"] == 1 and rrd.rows["subtasks"] == 2  # the fixture's two sub-task segments
 
 
-def test_one_image_per_frame_in_every_view(saved):
+def test_one_frame_reference_per_frame_and_depth_at_its_stride(saved):
+    n = small_episode(1001).n_frames
     for rrd in saved.values():
-        for e in VIEWS:
-            assert rrd.rows[e] == small_episode(1001).n_frames, e
+        for e in VIEWS[:3]:
+            assert rrd.rows[e] == n, e
+        assert rrd.rows["views/head_depth"] == -(-n // 10)  # --depth-every 10 (the default)
+
+
+def test_frame_references_point_into_the_episodes_span_of_the_shared_mp4(datasets, saved):
+    _, g1, _ = datasets
+    rrd = saved[INVERTED]  # the second episode of the file: its frames start at its from_timestamp
+    (blob,) = rrd.static["views/head_rgb"]["AssetVideo:blob"]
+    mp4 = g1 / "videos" / "observation.images.head_rgb" / "chunk-000" / "file-000.mp4"
+    assert bytes(blob[0] if isinstance(blob[0], list) else blob) == mp4.read_bytes()
+    ep = pq.read_table(next((g1 / "meta" / "episodes").rglob("*.parquet"))).to_pylist()[INVERTED]
+    ts = np.asarray(rrd.temporal["views/head_rgb"]["VideoFrameReference:timestamp"], dtype=np.int64).reshape(-1)
+    assert ts.min() == pytest.approx(ep["videos/observation.images.head_rgb/from_timestamp"] * 1e9, abs=1e6)
+    assert ts.max() < ep["videos/observation.images.head_rgb/to_timestamp"] * 1e9
+
+
+def test_rrd_size_is_the_mp4_plus_a_constant_on_a_real_dataset(real_data, tmp_path, capsys):
+    """A real SO-101 episode (386 frames of a 480x640 camera): raw images would be ~350 MB."""
+    root = real_data / "lerobot_v30_so101"
+    out = tmp_path / "so101.rrd"
+    assert main([str(root), "--episode", "1", "--save", str(out)]) == 0
+    mp4 = sum(f.stat().st_size for f in (root / "videos").rglob("*.mp4"))
+    assert out.stat().st_size <= mp4 + 512 * 1024, (out.stat().st_size, mp4)
+    rrd = Rrd(out)
+    assert rrd.rows["views/wrist_rgb"] == 386
+    names = json.loads((root / "meta" / "info.json").read_text())["features"]["observation.state"]["names"]["motors"]  # nested names
+    assert {f"state/{n}" for n in names} <= rrd.entities and rrd.series_names()[f"state/{names[0]}"] == names[0]
+    assert "masks/state" not in rrd.entities  # a plain LeRobot dataset has no slot masks
 
 
 def test_only_active_slots_have_series_named_by_slot_label(datasets, saved):
@@ -179,7 +212,7 @@ def test_compare_hamming_matrix_and_png(datasets, capsys):
     png, rrd_path = tmp / "cmp.png", tmp / "cmp.rrd"
     assert main(["--compare", str(g1), str(dex), "--png", str(png), "--save", str(rrd_path)]) == 0
     assert "agibot_g1_dexhand" in capsys.readouterr().out
-    union = [read_vector_columns(r, ["action_mask"])["action_mask"].astype(bool).any(axis=0) for r in (g1, dex)]
+    union = [read_vector_columns(r, ["mask.action"])["mask.action"].astype(bool).any(axis=0) for r in (g1, dex)]
     differing = int((union[0] != union[1]).sum())
     assert differing > 0
     rrd = Rrd(rrd_path)
@@ -194,14 +227,15 @@ def test_compare_hamming_matrix_and_png(datasets, capsys):
     assert hamming_matrix(np.array([[1, 0, 1], [0, 0, 1], [1, 1, 0]], bool)).tolist() == [[0, 1, 2], [1, 0, 3], [2, 3, 0]]
 
 
-def test_error_dataset_without_sidecar(datasets, capsys):
+def test_error_folder_that_is_no_dataset(datasets, capsys):
     tmp, _, _ = datasets
     bare = tmp / "bare"
     (bare / "meta").mkdir(parents=True)
-    with pytest.raises(RhinoVLAError, match=re.escape(f"{bare}/meta/rhinovla.json: sidecar missing (rule: rhinovla-inspect opens datasets written by rhinovla-convert)")):
+    msg = f"{bare}: neither meta/rhinovla.json nor meta/info.json; not a LeRobot dataset"
+    with pytest.raises(RhinoVLAError, match=re.escape(msg)):
         open_dataset(bare)
     assert main([str(bare), "--save", str(tmp / "x.rrd")]) == 2
-    assert capsys.readouterr().err == f"error: {bare}/meta/rhinovla.json: sidecar missing (rule: rhinovla-inspect opens datasets written by rhinovla-convert)\n"
+    assert capsys.readouterr().err == f"error: {msg}\n"
     assert not (tmp / "x.rrd").exists()
 
 

@@ -78,7 +78,7 @@ def test_reserved_active_gripper_out_of_range_nan_and_limits(copy):
         a[4, 50] = 7.0  # head yaw beyond pi
         return a
 
-    rewrite_column(copy, "observation.state_mask", mask)
+    rewrite_column(copy, "mask.state", mask)
     rewrite_column(copy, "observation.state", values)
     report = validate_dataset(copy, decode_frames=False)
     assert {"reserved slots masked", "grippers in [0, 1]", "active slots finite", "values inside slot limits"} <= rules(report)

@@ -156,7 +156,7 @@ def test_stale_sidecar_is_refused_naming_file_and_rule(demo_dir, tmp_path):
         f"{side}: norm_stats.0.action.count disagrees with the data at slots [2] "
         "(rule: stats must match the data; stale sidecar, recompute with rhinovla-stats)"
     )
-    counts = read_vector_columns(ds, ["action_mask"])["action_mask"].sum(axis=0)
+    counts = read_vector_columns(ds, ["mask.action"])["mask.action"].sum(axis=0)
     assert counts[2] == doc["norm_stats"]["0"]["action"]["count"][2] + 1
 
 

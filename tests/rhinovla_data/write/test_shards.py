@@ -22,7 +22,7 @@ from rhinovla_data.tools.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions
 
 EPISODES = [small_episode(7000 + i, n_frames=10 + i) for i in range(6)]
-COLS = ["observation.state", "observation.state_mask", "action", "action_mask"]
+COLS = ["observation.state", "mask.state", "action", "mask.action"]
 
 
 @pytest.fixture(scope="module")

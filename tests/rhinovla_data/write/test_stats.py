@@ -70,17 +70,17 @@ def write_vectors(path, state, state_mask, action, action_mask, row_group_size=N
 
     table = pa.table({
         "observation.state": col(state.astype(np.float32), pa.float32()),
-        "observation.state_mask": col(state_mask, pa.bool_()),
+        "mask.state": col(state_mask, pa.bool_()),
         "action": col(action.astype(np.float32), pa.float32()),
-        "action_mask": col(action_mask, pa.bool_()),
+        "mask.action": col(action_mask, pa.bool_()),
     })
     pq.write_table(table, path, row_group_size=row_group_size)
 
 
 def test_streamed_stats_equal_brute_force_numpy_on_active_slots(dataset):
-    cols = read_vector_columns(dataset, ["observation.state", "observation.state_mask", "action", "action_mask"])
+    cols = read_vector_columns(dataset, ["observation.state", "mask.state", "action", "mask.action"])
     got = stream_norm_stats(dataset)
-    for kind, (v, m) in {"state": ("observation.state", "observation.state_mask"), "action": ("action", "action_mask")}.items():
+    for kind, (v, m) in {"state": ("observation.state", "mask.state"), "action": ("action", "mask.action")}.items():
         want = brute_force(cols[v], cols[m].astype(bool))
         assert_same(got[kind], want)
         assert_same(got[kind], masked_stats(cols[v], cols[m].astype(bool)))
@@ -156,8 +156,8 @@ def stats(dataset):
 
 
 def test_quantile_normalization_maps_q01_q99_to_minus_one_one_and_masked_slots_stay_zero(dataset, stats):
-    cols = read_vector_columns(dataset, ["action", "action_mask"])
-    x, m = cols["action"].astype(np.float32), cols["action_mask"].astype(bool)
+    cols = read_vector_columns(dataset, ["action", "mask.action"])
+    x, m = cols["action"].astype(np.float32), cols["mask.action"].astype(bool)
     norm = Normalizer.from_stats(stats, "quantile")
     z = norm.normalize("action", x, m)
     assert (z[~m] == 0).all() and not np.signbit(z[~m]).any()  # exactly +0.0

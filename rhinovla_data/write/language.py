@@ -1,0 +1,97 @@
+"""Sub-task annotations in lerobot 0.6's own language columns (SPEC section 3).
+
+lerobot 0.6 keeps language annotations in two data-parquet columns declared in info.json with
+dtype "language" (lerobot.datasets.language): `language_persistent` holds, on EVERY frame of an
+episode, the episode's whole list of persistent rows (style `subtask` among them), each row
+`{role, content, style, timestamp, camera, tool_calls}` with `timestamp` the episode-relative
+second at which it becomes active; `language_events` holds rows firing at that frame. Sub-task
+i of an episode becomes the row `{role: assistant, content: text, style: subtask, timestamp:
+start_frame / fps}` (as lerobot's own annotation pipeline writes them, snapped to a frame).
+
+The columns are added to the finished dataset (as `lerobot-annotate` does), one row group per
+episode, each file rewritten to a temp file and renamed. They survive lerobot's edit tools,
+so `read_subtasks` recovers the annotations when the sidecar is rebuilt.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from rhinovla_data.contract.atomic import staging_dir, write_json_atomic
+
+PERSISTENT, EVENTS = "language_persistent", "language_events"  # lerobot.datasets.language.LANGUAGE_COLUMNS
+FEATURES = {name: {"dtype": "language", "shape": [1], "names": None} for name in (PERSISTENT, EVENTS)}
+
+
+def subtask_rows(subtasks: list[dict[str, Any]], fps: int) -> list[dict[str, Any]]:
+    """The persistent language rows of one episode's sub-tasks, sorted as lerobot sorts them."""
+    rows = [
+        {"role": "assistant", "content": str(s["text"]), "style": "subtask", "timestamp": float(s["start_frame"]) / fps,
+         "camera": None, "tool_calls": None}
+        for s in subtasks
+    ]
+    return sorted(rows, key=lambda r: (r["timestamp"], r["style"], r["role"]))
+
+
+def write_language_columns(root: str | Path, episodes: list[dict[str, Any]], fps: int) -> None:
+    """Add (or replace) both language columns in every data file; `episodes` are sidecar entries."""
+    root = Path(root)
+    per_episode = {int(e["episode_index"]): subtask_rows(e.get("subtasks") or [], fps) for e in episodes}
+    for f in sorted((root / "data").glob("chunk-*/file-*.parquet")):
+        table = pq.read_table(f)
+        keep = [n for n in table.column_names if n not in (PERSISTENT, EVENTS)]
+        ep = table.column("episode_index").to_pylist()
+        persistent = pa.array([per_episode.get(e, []) for e in ep], type=pa.list_(_row_type(with_timestamp=True)))
+        events = pa.array([[] for _ in ep], type=pa.list_(_row_type(with_timestamp=False)))
+        out = pa.Table.from_arrays([table.column(n) for n in keep] + [persistent, events], names=keep + [PERSISTENT, EVENTS])
+        _write_by_episode(out, f)
+    info_path = root / "meta" / "info.json"
+    info = json.loads(info_path.read_text(encoding="utf-8"))
+    info["features"].update(FEATURES)
+    write_json_atomic(info_path, info)
+
+
+def read_subtasks(root: str | Path, fps: int, lengths: dict[int, int]) -> dict[int, list[dict[str, Any]]]:
+    """Sub-tasks per episode index from the `language_persistent` column (empty if absent)."""
+    out: dict[int, list[dict[str, Any]]] = defaultdict(list)
+    for f in sorted((Path(root) / "data").glob("chunk-*/file-*.parquet")):
+        if PERSISTENT not in pq.ParquetFile(f).schema_arrow.names:
+            continue
+        pf = pq.ParquetFile(f)
+        for g in range(pf.metadata.num_row_groups):
+            t = pf.read_row_group(g, columns=["episode_index", PERSISTENT]).slice(0, 1)  # the slice is on every frame
+            if not t.num_rows:
+                continue
+            e = int(t.column("episode_index")[0].as_py())
+            rows = [r for r in (t.column(PERSISTENT)[0].as_py() or []) if r.get("style") == "subtask"]
+            starts = [round(r["timestamp"] * fps) for r in rows]
+            ends = starts[1:] + [lengths.get(e, starts[-1] + 1 if starts else 0)]
+            out[e] = [{"start_frame": s, "end_frame": end, "text": r["content"], "skill": None} for s, end, r in zip(starts, ends, rows, strict=True)]
+    return dict(out)
+
+
+def _row_type(*, with_timestamp: bool) -> pa.StructType:
+    """The row struct exactly as lerobot's annotation writer produces it for rows without camera or
+    tool calls (pyarrow's inference: float64 seconds, null-typed camera/tool_calls); one fixed type
+    for every file, so the data files of a dataset never differ in schema."""
+    fields = [pa.field("role", pa.string()), pa.field("content", pa.string()), pa.field("style", pa.string())]
+    if with_timestamp:
+        fields.append(pa.field("timestamp", pa.float64()))
+    return pa.struct(fields + [pa.field("camera", pa.null()), pa.field("tool_calls", pa.null())])
+
+
+def _write_by_episode(table: pa.Table, path: Path) -> None:
+    """One row group per episode (as lerobot writes them), via a temp file renamed over `path`."""
+    ep = table.column("episode_index").to_pylist()
+    starts = [i for i in range(len(ep)) if i == 0 or ep[i] != ep[i - 1]] + [len(ep)]
+    tmp = staging_dir(path, "language")
+    with pq.ParquetWriter(tmp, table.schema, compression="snappy", use_dictionary=True) as w:
+        for a, b in zip(starts[:-1], starts[1:], strict=True):
+            w.write_table(table.slice(a, b - a))
+    tmp.replace(path)
