@@ -185,7 +185,7 @@ def load_episode(raw_root: str | Path, ref: EpisodeRef, mapping: RobotMapping) -
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("raw_root", nargs="?", metavar="RAW_ROOT", help="AgiBot World Beta raw tree (task_info/, observations/, proprio_stats/)")
     p.add_argument("--tasks", nargs="+", metavar="ID", help="only these task ids (e.g. 327 351)")
-    p.add_argument("--episodes", nargs="+", metavar="ID", help="only these episode ids")
+    p.add_argument("--episodes", nargs="+", metavar="ID", help="only these SOURCE episode ids (episode_id of the raw tree, e.g. 648642)")
     p.add_argument(
         "--robot",
         default="agibot_g1",

@@ -67,7 +67,7 @@ def convert(
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("src", nargs="?", metavar="SRC", help="an AgiBot World 2026 archive (.tar.gz or unpacked LeRobot v2.1 tree), or a directory of them")
-    p.add_argument("--episodes", nargs="+", type=int, metavar="N", help="only these episode indices (of every archive)")
+    p.add_argument("--episodes", nargs="+", type=int, metavar="N", help="only these SOURCE episode indices, in every archive (episode_index of its meta/episodes)")
     p.add_argument(
         "--robot",
         default="agibot_g2",

@@ -552,7 +552,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", metavar="NAME", help=f"OXE dataset (mapping schemas/robots/oxe_NAME.yaml): {', '.join(DATASETS)}")
     p.add_argument("--robot", metavar="FILE.yaml", help="use this mapping YAML instead of the dataset's shipped one")
     p.add_argument("--split", metavar="NAME", help="only the shards of this TFDS split (e.g. train); default: all shards")
-    p.add_argument("--episodes", nargs="+", type=int, metavar="N", help="only these episode positions (source order, 0-based)")
+    p.add_argument("--episodes", nargs="+", type=int, metavar="N", help="only these SOURCE episode positions (0-based, in source order: shards by name, records in file order)")
     p.add_argument("--max-episodes", type=int, metavar="N", help="only the first N episodes")
     p.add_argument("--blank-views", choices=BLANK_VIEWS, default="quarantine", help="episodes whose mapped camera holds only flat placeholder frames: quarantine (default) or keep")
     p.add_argument("--demo", action="store_true", help="generate fixture RLDS shards for --dataset (default bridge) and convert them")

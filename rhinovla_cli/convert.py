@@ -15,6 +15,7 @@ from rhinovla_cli.table import format_table
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.mapping import robot_mappings
 from rhinovla_data.contract.schema import slot_space
+from rhinovla_data.tools.hub import check_repo_id, default_root, push_to_hub
 from rhinovla_data.tools.validate import validate_dataset
 from rhinovla_data.write.shards import EXECUTORS, RunOptions
 from rhinovla_data.write.summary import WriteSummary
@@ -70,11 +71,28 @@ def run(conv: Converter, args: argparse.Namespace) -> int:
             print(f"demo: generated {inv.label}")
         elif not inv.src:
             raise RhinoVLAError(f"give {conv.src_help} or --demo")
-        summary = conv.convert(inv.src, args.out, inv.robot, run_options(args), **inv.params)
+        summary = conv.convert(inv.src, out_dir(args), inv.robot, run_options(args), **inv.params)
     table = conv.report(summary, inv) if conv.report else None
     if table:
         print(format_table(*table))
-    return finish_conversion(summary, args)
+    code = finish_conversion(summary, args)
+    if code == 0 and args.push_to_hub:
+        push_to_hub(summary.out_dir, args.repo_id)
+        print(f"pushed {summary.out_dir} to the Hugging Face Hub as {args.repo_id}")
+    return code
+
+
+def out_dir(args: argparse.Namespace) -> Path:
+    """--out, else lerobot's default root of --repo-id ($HF_LEROBOT_HOME/REPO_ID)."""
+    if args.repo_id:
+        check_repo_id(args.repo_id)
+    if args.push_to_hub and not args.repo_id:
+        raise RhinoVLAError("--push-to-hub needs --repo-id USER/NAME (the Hub dataset to create or update)")
+    if args.out:
+        return Path(args.out)
+    if not args.repo_id:
+        raise RhinoVLAError("give --out OUT_DIR, or --repo-id USER/NAME to write to $HF_LEROBOT_HOME/USER/NAME")
+    return default_root(args.repo_id)
 
 
 def finish_conversion(summary: WriteSummary, args: argparse.Namespace) -> int:
@@ -139,7 +157,9 @@ def build_parser() -> argparse.ArgumentParser:
     for conv in CONVERTERS.values():
         sp = sub.add_parser(conv.name, help=conv.help, description=conv.help, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
         conv.add_arguments(sp)
-        sp.add_argument("--out", required=True, metavar="OUT_DIR", help="output dataset directory (must not exist unless --overwrite)")
+        sp.add_argument("--out", metavar="OUT_DIR", help="output dataset directory (must not exist unless --overwrite); default $HF_LEROBOT_HOME/REPO_ID")
+        sp.add_argument("--repo-id", metavar="USER/NAME", help="the dataset's name, as lerobot names datasets (sets the default --out)")
+        sp.add_argument("--push-to-hub", action="store_true", help="after a successful conversion, upload with lerobot's own push_to_hub (needs network and a token)")
         sp.add_argument("--overwrite", action="store_true", help="replace an existing OUT_DIR (only once the new output is complete)")
         sp.add_argument("--strict", action="store_true", help="exit non-zero if any episode was quarantined")
         sp.add_argument("--no-validate", action="store_true", help="skip validating the output at the end")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from rhinovla_cli.common import add_log_level, setup_logging
 from rhinovla_cli.table import format_table
@@ -13,7 +14,8 @@ EPILOG = """examples:
   rhinovla-validate out/agibot_demo
   rhinovla-validate out/a out/b --no-decode
 
-Exit status 0 only when every dataset satisfies every rule."""
+Exit status 0 only when every dataset satisfies every rule; 1 on any violation; 2 when a
+DATASET_DIR does not exist (usage)."""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -25,6 +27,11 @@ def main(argv: list[str] | None = None) -> int:
     add_log_level(p)
     args = p.parse_args(argv)
     setup_logging(args.log_level)
+    missing = [d for d in args.datasets if not Path(d).is_dir()]
+    if missing:  # a usage error, like the other commands: nothing to validate
+        for d in missing:
+            print(f"error: {d}: no such directory", file=sys.stderr)
+        return 2
     rows, ok = [], True
     for d in args.datasets:
         report = validate_dataset(d, decode_frames=not args.no_decode, progress=sys.stderr.isatty())

@@ -41,7 +41,7 @@ def _rename_parquet(path: Path, rename) -> bool:
     tmp = staging_dir(path, "migrate")
     with pq.ParquetWriter(tmp, out_schema, compression=compression) as w:
         for g in range(pf.metadata.num_row_groups):
-            w.write_table(pf.read_row_group(g).rename_columns(new).cast(out_schema))
+            w.write_table(pa.Table.from_arrays(pf.read_row_group(g).columns, schema=out_schema))  # same types, new names
     tmp.replace(path)
     return True
 

@@ -16,7 +16,6 @@ so `read_subtasks` recovers the annotations when the sidecar is rebuilt.
 from __future__ import annotations
 
 import json
-from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
@@ -59,20 +58,21 @@ def write_language_columns(root: str | Path, episodes: list[dict[str, Any]], fps
 
 def read_subtasks(root: str | Path, fps: int, lengths: dict[int, int]) -> dict[int, list[dict[str, Any]]]:
     """Sub-tasks per episode index from the `language_persistent` column (empty if absent)."""
-    out: dict[int, list[dict[str, Any]]] = defaultdict(list)
+    out: dict[int, list[dict[str, Any]]] = {}
     for f in sorted((Path(root) / "data").glob("chunk-*/file-*.parquet")):
         if PERSISTENT not in pq.ParquetFile(f).schema_arrow.names:
             continue
         pf = pq.ParquetFile(f)
-        for g in range(pf.metadata.num_row_groups):
-            t = pf.read_row_group(g, columns=["episode_index", PERSISTENT]).slice(0, 1)  # the slice is on every frame
-            if not t.num_rows:
-                continue
-            e = int(t.column("episode_index")[0].as_py())
-            rows = [r for r in (t.column(PERSISTENT)[0].as_py() or []) if r.get("style") == "subtask"]
-            starts = [round(r["timestamp"] * fps) for r in rows]
-            ends = starts[1:] + [lengths.get(e, starts[-1] + 1 if starts else 0)]
-            out[e] = [{"start_frame": s, "end_frame": end, "text": r["content"], "skill": None} for s, end, r in zip(starts, ends, rows, strict=True)]
+        for batch in pf.iter_batches(columns=["episode_index", PERSISTENT], batch_size=65536):
+            eps = batch.column("episode_index").to_pylist()
+            for i, e in enumerate(eps):
+                if e in out or (i and eps[i - 1] == e):
+                    continue  # the persistent slice is the same on every frame: the first one is enough
+                rows = [r for r in (batch.column(PERSISTENT)[i].as_py() or []) if r.get("style") == "subtask"]
+                starts = [round(r["timestamp"] * fps) for r in rows]
+                ends = starts[1:] + [lengths.get(e, starts[-1] + 1 if starts else 0)]
+                out[e] = [{"start_frame": s, "end_frame": end, "text": r["content"], "skill": None}
+                          for s, end, r in zip(starts, ends, rows, strict=True)]
     return dict(out)
 
 

@@ -145,3 +145,58 @@ def test_a_dataset_with_the_old_mask_names_is_read_flagged_and_migrated(demo_dir
     ds = _dataset(old)
     assert ACTION_MASK in ds[0] and "action_mask" not in ds[0]
     assert json.loads((old / "meta" / "stats.json").read_text()).keys() == json.loads((src / "meta" / "stats.json").read_text()).keys()
+
+
+LEROBOT_EDIT = Path(sys.executable).with_name("lerobot-edit-dataset")
+
+
+def _edit(*args: str) -> subprocess.CompletedProcess:
+    r = subprocess.run([str(LEROBOT_EDIT), *args], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, (r.stdout + r.stderr)[-3000:]
+    return r
+
+
+def test_subtasks_are_in_lerobots_language_columns(demo_dir):
+    from lerobot.datasets.language_render import active_at
+
+    root = demo_dir / "demo" / "agibot_g1"
+    side = json.loads((root / "meta" / "rhinovla.json").read_text())
+    ep = next(e for e in side["episodes"] if len(e["subtasks"]) >= 2)
+    ds = _dataset(root)
+    assert ds.meta.has_language_columns
+    lo = int(ds.meta.episodes[ep["episode_index"]]["dataset_from_index"])
+    for s in ep["subtasks"]:
+        item = ds[lo + s["start_frame"]]
+        row = active_at(float(item["timestamp"]), persistent=item["language_persistent"], style="subtask")
+        assert row["content"] == s["text"] and row["role"] == "assistant"
+
+
+def test_lerobots_edit_tools_then_rebuild_gives_a_valid_dataset(demo_dir, tmp_path):
+    src = demo_dir / "demo" / "agibot_g1"
+    side = json.loads((src / "meta" / "rhinovla.json").read_text())
+    cut = tmp_path / "cut"
+    _edit("--repo_id", "rhinovla/g1", "--root", str(src), "--new_root", str(cut), "--operation.type", "delete_episodes",
+          "--operation.episode_indices", "[0]")
+    assert not (cut / "meta" / "rhinovla.json").exists()  # lerobot's tools drop our sidecar ...
+    assert not validate_dataset(cut, decode_frames=False).ok
+    assert stats_main([str(cut), "--rebuild"]) == 0  # ... the data and info.json's provenance rebuild it
+    assert validate_dataset(cut).ok
+    rebuilt = json.loads((cut / "meta" / "rhinovla.json").read_text())
+    assert rebuilt["robot"] == side["robot"] and rebuilt["view_map"] == side["view_map"]
+    assert [e["task"] for e in rebuilt["episodes"]] == [e["task"] for e in side["episodes"][1:]]
+    # sub-tasks come back from lerobot's language columns (which its tools keep)
+    assert [[s["text"] for s in e["subtasks"]] for e in rebuilt["episodes"]] == [[s["text"] for s in e["subtasks"]] for e in side["episodes"][1:]]
+    stats = json.loads((cut / "meta" / "stats.json").read_text())  # mask-aware again after lerobot's re-aggregation
+    never = [d for d, n in enumerate(rebuilt["norm_stats"][str(rebuilt["instance_id"])]["action"]["count"]) if not n]
+    assert all(stats[ACTION]["q01"][d] == -1.0 and stats[ACTION]["mean"][d] == 0.0 for d in never)
+
+
+def test_merging_two_robots_is_refused_by_lerobot(demo_dir, tmp_path):
+    """A mixture (configs/mix.yaml) combines robots; a merged dataset cannot (different features)."""
+    r = subprocess.run(
+        [str(LEROBOT_EDIT), "--new_repo_id", "rhinovla/both", "--new_root", str(tmp_path / "both"), "--operation.type", "merge",
+         "--operation.repo_ids", "['rhinovla/a', 'rhinovla/b']",
+         "--operation.roots", f"['{demo_dir / 'demo' / 'agibot_g1'}', '{demo_dir / 'demo' / 'galbot_g1'}']"],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert r.returncode != 0 and not (tmp_path / "both" / "meta" / "rhinovla.json").exists()
