@@ -15,24 +15,20 @@ import sys
 import time
 from pathlib import Path
 
-import yaml
-
 from rhinovla_cli.common import add_log_level, setup_logging
 from rhinovla_cli.table import format_table
 from rhinovla_data.contract.atomic import write_text_atomic
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.sidecar import SIDECAR, read_sidecar
 from rhinovla_data.tools.migrate import migrate_mask_names
-from rhinovla_data.tools.reference import reference_mapping, reference_norm
+from rhinovla_data.tools.reference import export_dataset, export_mixture
 from rhinovla_data.write.stats import dataset_norm_stats, sidecar_stats, write_masked_lerobot_stats
 from rhinovla_data.write.writer import rebuild_sidecar
-
-NORM_JSON = "meta/norm.json"
-MAPPING_YAML = "meta/native72.yaml"
 
 EPILOG = """examples:
   rhinovla-stats out/g1
   rhinovla-stats out/g1 out/g1_dex --export-reference
+  rhinovla-stats --export-reference --mix configs/mix.yaml --out out/reference   # one shared norm.json + trainer config
   rhinovla-stats out/old_dataset --migrate       # mask names of datasets written before the rename
   lerobot-edit-dataset --repo_id rhinovla/g1 --root out/g1 --new_root out/g1_cut --operation.type delete_episodes --operation.episode_indices "[0]"
   rhinovla-stats out/g1_cut --rebuild            # lerobot's edit tools drop meta/rhinovla.json: rebuild it
@@ -65,11 +61,7 @@ def recompute(root: Path, *, export_reference: bool = False, horizon: int = 30, 
     write_text_atomic(path, json.dumps(sidecar, indent=1))
     written = [SIDECAR, "meta/stats.json"] + ([f"{len(migrated)} files with renamed masks"] if migrated else [])
     if export_reference:
-        norm = reference_norm(stats, robot=str(sidecar.get("robot")), instance_id=iid, dataset=root.name)
-        write_text_atomic(root / NORM_JSON, json.dumps(norm, indent=1))
-        mapping = reference_mapping(sidecar, root, horizon=horizon, image_size=image_size)
-        write_text_atomic(root / MAPPING_YAML, yaml.safe_dump(mapping, sort_keys=False))
-        written += [NORM_JSON, MAPPING_YAML]
+        written += export_dataset(root, sidecar, stats, horizon=horizon, image_size=image_size)
     return {
         "dataset": str(root),
         "frames": max(stats["state"]["count"] + stats["action"]["count"] + [0]),
@@ -81,22 +73,48 @@ def recompute(root: Path, *, export_reference: bool = False, horizon: int = 30, 
     }
 
 
+def _export_mix(args: argparse.Namespace) -> int:
+    from rhinovla_cli.demos import build_demo
+    from rhinovla_data.train.mixture import load_mixture
+
+    if not args.export_reference or args.datasets:
+        print("error: --mix goes with --export-reference and no DATASET_DIR", file=sys.stderr)
+        return 2
+    try:
+        mix = load_mixture(args.mix, builder=build_demo, data_dir=args.data_dir)
+        written = export_mixture(mix, Path(args.out), image_size=args.image_size)
+    except RhinoVLAError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(format_table(["what", "file"], [[k, str(v)] for k, v in written.items()]))
+    print(f"reference trainer: point its config at {written['config']} (datasets.vla_data); every dataset shares {written['norm']}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="rhinovla-stats", description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("datasets", nargs="+", metavar="DATASET_DIR")
+    p.add_argument("datasets", nargs="*", metavar="DATASET_DIR")
+    p.add_argument("--mix", metavar="MIX.yaml", help="with --export-reference: export a whole mixture for the reference trainer "
+                   "(ONE shared norm.json, a native72 mapping per dataset, the trainer's mixture config block)")
+    p.add_argument("--out", metavar="DIR", default="out/reference", help="with --mix: where the export goes (default out/reference)")
+    p.add_argument("--data-dir", default=None, help="with --mix: root of the mixture's relative dataset paths")
     p.add_argument("--migrate", action="store_true", help="rename the masks of a dataset written before SPEC 3's rename "
                    "(observation.state_mask / action_mask -> mask.state / mask.action) in every file, then recompute")
     p.add_argument("--rebuild", action="store_true", help="rebuild meta/rhinovla.json of a dataset edited by lerobot's tools "
                    "(delete episodes, split, merge drop it) from the data and the mapping recorded in meta/info.json")
     p.add_argument("--robot", metavar="NAME|FILE.yaml", help="with --rebuild: the mapping, when info.json records none")
-    p.add_argument("--export-reference", action="store_true", help=f"also write {NORM_JSON} and {MAPPING_YAML} for the reference trainer")
+    p.add_argument("--export-reference", action="store_true", help="also write meta/norm.json and meta/native72.yaml for the reference trainer")
     p.add_argument("--horizon", type=int, default=30, help="action_horizon written into the reference mapping (default 30)")
     p.add_argument("--image-size", type=int, default=256, help="image_size written into the reference mapping (default 256)")
     add_log_level(p, default="info")
     args = p.parse_args(argv)
     setup_logging(args.log_level, fmt="%(message)s")
+    if args.mix:
+        return _export_mix(args)
+    if not args.datasets:
+        p.error("give DATASET_DIR..., or --export-reference --mix MIX.yaml")
     rows, ok = [], True
     for d in args.datasets:
         try:

@@ -1,7 +1,7 @@
 """The house rules of the package layout, checked on the source (ast) and in fresh interpreters.
 
     rhinovla_cli  ->  converters, rhinovla_model, rhinovla_deploy  ->  rhinovla_data
-    inside rhinovla_data:  tools, train, write  ->  sources  ->  contract   (train never -> write)
+    inside rhinovla_data:  tools -> {train, write} -> sources -> contract   (train never -> write)
 
 Every import statement counts, also those inside functions: a lazy import is still an arrow.
 """
@@ -30,7 +30,7 @@ ALLOWED = {
     "rhinovla_data.sources": {"rhinovla_data.contract", "schemas"},
     "rhinovla_data.write": {"rhinovla_data.contract", "rhinovla_data.sources", "schemas"},
     "rhinovla_data.train": {"rhinovla_data.contract", "rhinovla_data.sources", "schemas"},
-    "rhinovla_data.tools": {"rhinovla_data.contract", "rhinovla_data.sources", "rhinovla_data.train", "schemas"},
+    "rhinovla_data.tools": {"rhinovla_data.contract", "rhinovla_data.sources", "rhinovla_data.train", "rhinovla_data.write", "schemas"},
 }
 
 

@@ -1,71 +1,219 @@
-"""Export to the public RhinoVLA reference trainer: its meta/norm.json and native72 mapping."""
+"""Export to the public RhinoVLA reference trainer (HUIXI-AI/RhinoVLA, its frozen 72-D V2 loader).
+
+What the files must satisfy is taken from that loader, read at
+HUIXI-AI/RhinoVLA@83fb32a8080e2d193a26c102628f9e07fe401da3 (`rhinovla/dataloader/lerobot_native72.py`,
+"L72" below) and `rhinovla/model/modules/qwen.py` @ f9c9c975fa2375a3c19056aff940e41d2a067c0a:
+
+- Validity is ONE fixed mask per dataset: `mask_from_spec` sets 1 at `active_{state,action}_slots`
+  (L72 `_native_slot_spec`); no per-frame slot mask is read. The one per-frame key it honours is
+  `sampling.valid_chunk_start_key` with `valid_chunk_filter: valid_chunk_start` (a chunk start is
+  used when the column is 1). So the export writes that column (`valid_chunk_start`, int64) into
+  the dataset: 1 where every exported action slot is active over the whole chunk [t, t+H) inside
+  the episode and every exported state slot is active at t. A slot is exported active when it
+  is active in at least `min_share` of the frames; rarer slots are left out (listed under
+  `rhinovla_left_out_*_slots`, a key the loader ignores, and in norm.json `_meta`), so masked
+  frames are never trained as zero targets either way.
+- `native_joint_groups`: `len(action_source_indices) == len(target_slots)` always; state indices
+  may be empty only with the group's `state_source: none` (L72 `_native_slot_spec`; no
+  `action_source: none` exists). State-only slots therefore carry real action indices (our action
+  column holds 0 there, finite) and stay out of `active_action_slots`.
+- Views: roles from qwen.py `_DEFAULT_VIEW_ROLE_VOCAB`, modalities `rgb`/`fisheye` only
+  (`_DEFAULT_VIEW_MODALITY_VOCAB`); depth views are left out (listed as `rhinovla_views_left_out`).
+- norm.json (L72 `_select_action_norm_stats`, `expand_stats_to_rhino72`): 72-D `state_mean/std`,
+  `action_mean/std`, `action_abs_mean/std`, and for `delta_from_current_state` training
+  `action_delta_mean/std` with `_meta.delta_from_state_slots` / `_meta.absolute_action_slots`
+  equal to the loader's (delta = action[t+k] - state[t] on active action slots that are active
+  state slots, k < horizon, `_action_to_model_space`); p01/p99 affine stats, half-range < 0.01
+  floored to 1.0 (`datasets/compute_norm_json.py:_quantile_affine_stats`).
+- A mixture shares ONE norm file (L72 `validate_native72_mixture_config`); `root:` is passed to
+  LeRobotDataset as given, so it is written absolute.
+"""
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from rhinovla_data.contract.columns import ACTION, ACTION_MASK, STATE, STATE_MASK
 from rhinovla_data.contract.norm_stats import KINDS
 from rhinovla_data.contract.schema import slot_space
+from rhinovla_data.write.stats import Batches, EmptyStatsError, stream_masked_stats
+
+log = logging.getLogger(__name__)
 
 REFERENCE_MIN_HALF_RANGE = 0.01  # the reference trainer floors half-ranges below this to 1.0
+# our View Registry role -> the reference vocabulary (qwen.py _DEFAULT_VIEW_ROLE_VOCAB); the head
+# camera is `top_head` as in the reference's own AgiBot configs (it also gets their top_head crop)
+ROLE_MAP = {
+    "head": "top_head", "left_wrist": "hand_left", "right_wrist": "hand_right", "wrist": "hand",
+    "front": "side", "third_person": "side", "overhead": "cam_high", "back_left": "back_left", "back_right": "back_right",
+}
+MODALITY_MAP = {"rgb": "rgb"}  # depth / rgbd: the reference has no depth modality
+REFERENCE_ROLE_VOCAB = ("image", "side", "hand", "top_head", "hand_left", "hand_right", "head", "head_center", "head_left",
+                        "head_right", "head_back", "back_left", "back_right", "cam_left_high", "cam_right_high",
+                        "cam_left_wrist", "cam_right_wrist", "cam_high")
+REFERENCE_MODALITY_VOCAB = ("rgb", "fisheye")
+ACTION_TYPES = ("absolute_joint_position", "delta_from_current_state")
 
 
-def reference_norm(stats: dict[str, Any], *, robot: str, instance_id: int, dataset: str) -> dict[str, Any]:
-    """meta/norm.json of the public RhinoVLA reference trainer (docs/DATA_PREPARATION.md).
+def reference_view(role: str, modality: str) -> tuple[str, str] | None:
+    """(role, modality) in the reference vocabulary, or None when it has no equivalent (depth)."""
+    if modality not in MODALITY_MAP or role not in ROLE_MAP:
+        return None
+    return ROLE_MAP[role], MODALITY_MAP[modality]
 
-    Quantile p01/p99 affine stats, no clipping: mean = (q99 + q01) / 2, std = (q99 - q01) / 2, a
-    std under 0.01 becomes 1.0; inactive slots get mean 0, std 1. `_meta` lists the active dims
-    and per-dim diagnostics (min/max, non-finite count, range after normalization).
+
+MIN_SHARE = 0.5  # a slot active in at least this share of a dataset's frames is exported active
+
+
+def activity(stats: dict[str, Any], frames: int, min_share: float = MIN_SHARE) -> dict[str, dict[str, list[int]]]:
+    """{kind: {"every": slots exported active (active in >= min_share of the frames), "partial": the rarer ones}}."""
+    out = {}
+    for kind in KINDS:
+        counts = stats[kind]["count"]
+        out[kind] = {"every": [d for d, n in enumerate(counts) if n and n >= min_share * frames],
+                     "partial": [d for d, n in enumerate(counts) if n and n < min_share * frames]}
+    return out
+
+
+VALID_CHUNK_START = "valid_chunk_start"  # the loader's default `sampling.valid_chunk_start_key`
+
+
+def write_valid_chunk_starts(root: Path, act: dict[str, dict[str, list[int]]], horizon: int) -> tuple[int, int]:
+    """Write the per-frame `valid_chunk_start` column (see the module doc); returns (valid, frames)."""
+    import pyarrow as pa
+
+    from rhinovla_data.contract.files import read_vector_columns
+    from rhinovla_data.write.language import set_frame_columns
+
+    cols = read_vector_columns(root, [STATE_MASK, ACTION_MASK])
+    s_ok = cols[STATE_MASK][:, act["state"]["every"]].astype(bool).all(axis=1)
+    a_ok = cols[ACTION_MASK][:, act["action"]["every"]].astype(bool).all(axis=1)
+    counts = {"valid": 0, "frames": 0}
+    offset = [0]
+
+    def column(table):
+        ep = table.column("episode_index").to_numpy()
+        n = len(ep)
+        rows = np.arange(offset[0], offset[0] + n)  # this file's rows in dataset order
+        offset[0] += n
+        valid = np.zeros(n, np.int64)
+        bounds = np.flatnonzero(np.diff(ep)) + 1
+        for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, n], strict=True):
+            for t in range(lo, hi - horizon + 1):
+                r = rows[t]
+                valid[t] = int(s_ok[r] and a_ok[r:r + horizon].all())
+        counts["valid"] += int(valid.sum())
+        counts["frames"] += n
+        return {VALID_CHUNK_START: pa.array(valid)}
+
+    set_frame_columns(root, column, {VALID_CHUNK_START: {"dtype": "int64", "shape": [1], "names": None}})
+    return counts["valid"], counts["frames"]
+
+
+def delta_slots(act: dict[str, dict[str, list[int]]]) -> tuple[list[int], list[int]]:
+    """(delta_from_state_slots, absolute_action_slots) as the loader derives them."""
+    state, action = set(act["state"]["every"]), set(act["action"]["every"])
+    return sorted(action & state), sorted(action - state)
+
+
+def delta_batches(roots: list[Path], horizon: int) -> Batches:
+    """Per episode: action[t+k] - state[t] for every chunk start t (chunk inside the episode), k < horizon."""
+    import pyarrow.parquet as pq
+
+    from rhinovla_data.contract.files import data_files, read_vector_columns
+
+    def batches():
+        for root in roots:
+            cols = read_vector_columns(root, [STATE, STATE_MASK, ACTION, ACTION_MASK])
+            ep = np.concatenate([pq.read_table(f, columns=["episode_index"]).column(0).to_numpy() for f in data_files(root)])
+            bounds = np.flatnonzero(np.diff(ep)) + 1
+            for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, len(ep)], strict=True):
+                starts = hi - lo - horizon + 1
+                if starts <= 0:
+                    continue
+                s, sm = cols[STATE][lo:lo + starts].astype(np.float64), cols[STATE_MASK][lo:lo + starts].astype(bool)
+                d = np.concatenate([cols[ACTION][lo + k:lo + k + starts] - s for k in range(horizon)])
+                m = np.concatenate([cols[ACTION_MASK][lo + k:lo + k + starts].astype(bool) & sm for k in range(horizon)])
+                yield f"{root} episode rows {lo}-{hi}", 0, {"action": (d, m)}
+
+    return batches
+
+
+def _affine(block: dict[str, Any], d: int) -> tuple[float, float, bool]:
+    lo, hi = block["q01"][d], block["q99"][d]
+    m, s = (hi + lo) / 2, (hi - lo) / 2
+    floored = s < REFERENCE_MIN_HALF_RANGE
+    return m, 1.0 if floored else s, floored
+
+
+def reference_norm(stats: dict[str, Any], delta: dict[str, Any] | None, act: dict[str, dict[str, list[int]]], *,
+                   robot: str, instance_id: int | str, dataset: str) -> dict[str, Any]:
+    """meta/norm.json of the reference trainer: quantile p01/p99 affine stats, no clipping.
+
+    mean = (q99 + q01) / 2, std = (q99 - q01) / 2 (under 0.01 -> 1.0); slots not exported active
+    (see `activity`) get mean 0, std 1. `action_delta_*` holds the delta statistics on delta_from_state_slots
+    and the absolute ones on absolute_action_slots.
     """
+    dim = len(stats["state"]["count"])
+    delta_from, absolute = delta_slots(act)
     out: dict[str, Any] = {}
     meta: dict[str, Any] = {
         "format": "rhinovla-native72-norm/1",
         "method": "quantile_p01_p99_no_clip",
         "std_floor": {"below": REFERENCE_MIN_HALF_RANGE, "replaced_by": 1.0},
-        "target_dim": len(stats["state"]["count"]),
+        "target_dim": dim,
         "robot": robot,
         "robot_instance_id": instance_id,
         "dataset": dataset,
+        "delta_from_state_slots": delta_from,
+        "absolute_action_slots": absolute,
         "norm_diagnostics": {},
     }
     for kind in KINDS:
-        block = stats[kind]
-        mean, std, diag, active = [], [], [], []
-        for d, n in enumerate(block["count"]):
-            if not n:
-                mean.append(0.0)
-                std.append(1.0)
-                continue
-            active.append(d)
-            lo, hi = block["q01"][d], block["q99"][d]
-            m, s = (hi + lo) / 2, (hi - lo) / 2
-            floored = s < REFERENCE_MIN_HALF_RANGE
-            s = 1.0 if floored else s
-            mean.append(m)
-            std.append(s)
-            diag.append({
-                "dim": d, "count": n, "min": block["min"][d], "max": block["max"][d], "q01": lo, "q99": hi,
-                "non_finite": 0, "std_floored": floored,
-                "normalized_min": (block["min"][d] - m) / s, "normalized_max": (block["max"][d] - m) / s,
-            })
+        block, every = stats[kind], set(act[kind]["every"])
+        mean, std, diag = [0.0] * dim, [1.0] * dim, []
+        for d in sorted(every):
+            m, s, floored = _affine(block, d)
+            mean[d], std[d] = m, s
+            diag.append({"dim": d, "count": block["count"][d], "min": block["min"][d], "max": block["max"][d], "q01": block["q01"][d],
+                         "q99": block["q99"][d], "non_finite": 0, "std_floored": floored,
+                         "normalized_min": (block["min"][d] - m) / s, "normalized_max": (block["max"][d] - m) / s})
         out[f"{kind}_mean"], out[f"{kind}_std"] = mean, std
-        meta[f"active_{kind}_dims"] = active
+        meta[f"active_{kind}_dims"] = sorted(every)
+        meta[f"left_out_{kind}_dims"] = act[kind]["partial"]
         meta["norm_diagnostics"][kind] = diag
     out["action_abs_mean"], out["action_abs_std"] = list(out["action_mean"]), list(out["action_std"])
+    if delta is not None:
+        dm, ds = list(out["action_mean"]), list(out["action_std"])  # absolute slots keep their absolute stats
+        for d in delta_from:
+            if delta["action"]["count"][d]:
+                dm[d], ds[d], _ = _affine(delta["action"], d)
+        out["action_delta_mean"], out["action_delta_std"] = dm, ds
     out["_meta"] = meta
     return out
 
 
-def reference_mapping(sidecar: dict[str, Any], root: Path, *, horizon: int = 30, image_size: int = 256) -> dict[str, Any]:
+def delta_stats(roots: list[Path], horizon: int) -> dict[str, Any] | None:
+    """Delta statistics pooled over the datasets (None when no episode is as long as the horizon)."""
+    try:
+        return stream_masked_stats(delta_batches(roots, horizon), where=", ".join(map(str, roots)))
+    except EmptyStatsError:
+        return None
+
+
+def reference_mapping(sidecar: dict[str, Any], root: Path, act: dict[str, dict[str, list[int]]], *, dataset_id: str | None = None,
+                      horizon: int = 30, image_size: int = 256) -> dict[str, Any]:
     """The reference trainer's native72 mapping for a dataset already in the 72-D slot space.
 
-    The mapping is the identity: source index = target slot, one group per slot group (split
-    where state and action activity differ, action-only groups get `state_source: none`).
+    The mapping is the identity (source index = target slot), one group per slot group, split
+    where state and action activity differ (see the module docstring).
     """
     space = slot_space()
-    act_s = set(sidecar.get("active_state_slots") or [])
-    act_a = set(sidecar.get("active_action_slots") or [])
+    act_s, act_a = set(act["state"]["every"]), set(act["action"]["every"])
     groups = []
     for g in space.groups:
         if g == space.reserved_group:
@@ -79,10 +227,18 @@ def reference_mapping(sidecar: dict[str, Any], root: Path, *, horizon: int = 30,
         if action_only:
             groups.append({"slot_group": f"{g}_action_only", "state_source": "none", "state_source_indices": [],
                            "action_source_indices": action_only, "target_slots": action_only})
-        if state_only:
-            groups.append({"slot_group": f"{g}_state_only", "action_source": "none", "state_source_indices": state_only,
-                           "action_source_indices": [], "target_slots": state_only})
-    robot = sidecar.get("robot")
+        if state_only:  # loaded (finite zeros) but outside active_action_slots: never supervised
+            groups.append({"slot_group": f"{g}_state_only", "state_source_indices": state_only,
+                           "action_source_indices": state_only, "target_slots": state_only})
+    views, left_out = [], []
+    for key, v in (sidecar.get("view_map") or {}).items():
+        ref = reference_view(v["role"], v["modality"])
+        if ref is None:
+            left_out.append(f"{key} ({v['modality']}: no equivalent in the reference's modalities {list(REFERENCE_MODALITY_VOCAB)})")
+        else:
+            views.append({"key": key, "role": ref[0], "modality": ref[1], "required": True})
+    _, absolute = delta_slots(act)
+    dataset_id = dataset_id or Path(root).name
     return {
         "format": "lerobot",
         "target_dim": space.dim,
@@ -91,19 +247,121 @@ def reference_mapping(sidecar: dict[str, Any], root: Path, *, horizon: int = 30,
         "image_size": [image_size, image_size],
         "instruction": {"source_key": "task", "fallback_keys": ["task"]},
         "datasets": [{
-            "dataset_id": Path(root).name,
-            "root": str(root),
-            "repo_id": f"local/{Path(root).name}",
-            "robot_instance_id": robot,
-            "views": [
-                {"key": k, "role": v["role"], "modality": v["modality"], "required": True}
-                for k, v in (sidecar.get("view_map") or {}).items()
-            ],
-            "state_source": "observation.state",
-            "action_source": "action",
+            "dataset_id": dataset_id,
+            "root": str(Path(root).absolute()),
+            "repo_id": f"local/{dataset_id}",
+            "robot_instance_id": sidecar.get("robot"),
+            "views": views,
+            "state_source": STATE,
+            "action_source": ACTION,
             "active_state_slots": sorted(act_s),
             "active_action_slots": sorted(act_a),
-            "sampling": {"dataset_weight": 1.0, "valid_chunk_filter": "episode_only"},
+            "absolute_action_slots": absolute,
+            "sampling": {"dataset_weight": 1.0, "valid_chunk_filter": "valid_chunk_start", "valid_chunk_start_key": VALID_CHUNK_START},
             "native_joint_groups": groups,
+            "rhinovla_left_out_state_slots": act["state"]["partial"],
+            "rhinovla_left_out_action_slots": act["action"]["partial"],
+            "rhinovla_views_left_out": left_out,
         }],
     }
+
+
+def mixture_config(entries: list[dict[str, Any]], *, norm_path: Path, views: list[tuple[str, str]], seed: int, batch_size: int = 32) -> dict[str, Any]:
+    """The trainer config block of a mixture: one shared norm file, one entry per dataset.
+
+    `entries`: {id, weight, mapping_path, samples}; epoch_samples is the total, rounded down to a
+    multiple of `batch_size` (L72 `validate_native72_mixture_config` wants it divisible by the
+    global batch size).
+    """
+    total = sum(int(e["samples"]) for e in entries)
+    return {"datasets": {"vla_data": {
+        "norm_stats_path": str(Path(norm_path).absolute()),
+        "view_roles": [r for r, _ in views],
+        "view_modalities": [m for _, m in views],
+        "view_role_vocab": list(REFERENCE_ROLE_VOCAB),
+        "view_modality_vocab": list(REFERENCE_MODALITY_VOCAB),
+        "mixture": {
+            "epoch_samples": max(batch_size, total - total % batch_size),
+            "seed": seed,
+            "datasets": [
+                {"id": e["id"], "weight": float(e["weight"]), "mapping_path": str(Path(e["mapping_path"]).absolute()),
+                 "mapping_dataset_id": e["id"], "action_type": ACTION_TYPES[0], "norm_stats_path": str(Path(norm_path).absolute())}
+                for e in entries
+            ],
+        },
+    }}}
+
+
+NORM_JSON = "meta/norm.json"
+MAPPING_YAML = "meta/native72.yaml"
+
+
+def _frames(root: Path) -> int:
+    import json
+
+    return int(json.loads((Path(root) / "meta" / "info.json").read_text(encoding="utf-8"))["total_frames"])
+
+
+def _write(path: Path, doc: Any, as_yaml: bool = False) -> None:
+    import json
+
+    import yaml
+
+    from rhinovla_data.contract.atomic import write_text_atomic
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(path, yaml.safe_dump(doc, sort_keys=False) if as_yaml else json.dumps(doc, indent=1))
+
+
+def export_dataset(root: Path, sidecar: dict[str, Any], stats: dict[str, Any], *, horizon: int = 30, image_size: int = 256) -> list[str]:
+    """meta/norm.json + meta/native72.yaml of one dataset (its own norm: train it alone). Returns the files."""
+    root = Path(root)
+    act = activity(stats, _frames(root))
+    norm = reference_norm(stats, delta_stats([root], horizon), act, robot=str(sidecar.get("robot")),
+                          instance_id=sidecar.get("instance_id"), dataset=root.name)
+    _write(root / NORM_JSON, norm)
+    _write(root / MAPPING_YAML, reference_mapping(sidecar, root, act, horizon=horizon, image_size=image_size), as_yaml=True)
+    valid, frames = write_valid_chunk_starts(root, act, horizon)
+    return [NORM_JSON, MAPPING_YAML, f"data: {VALID_CHUNK_START} ({valid} of {frames} chunk starts valid)"]
+
+
+def export_mixture(mix: Any, out: Path, *, image_size: int | None = None) -> dict[str, Path]:
+    """One shared norm.json over every dataset of a mixture, a mapping per dataset and the config block.
+
+    `mix` is a loaded `rhinovla_data.train.mixture.Mixture`. Activity is per dataset (its own
+    every-frame slots); the statistics pool all datasets' frames, as one norm file must serve all.
+    Returns {"norm": ..., "config": ..., <dataset name>: mapping path}.
+    """
+    from rhinovla_data.contract.schema import view_registry
+    from rhinovla_data.write.stats import stream_norm_stats
+
+    out = Path(out)
+    roots = [d.root for d in mix.datasets]
+    pooled = stream_norm_stats(roots)
+    frames = sum(_frames(r) for r in roots)
+    union = activity(pooled, frames)
+    per = {d.name: activity(d.norm_stats, _frames(d.root)) for d in mix.datasets}
+    # a slot is active for the shared norm where some dataset exports it active
+    shared = {k: {"every": sorted({s for a in per.values() for s in a[k]["every"]}), "partial": union[k]["partial"]} for k in KINDS}
+    norm = reference_norm(pooled, delta_stats(roots, mix.horizon), shared, robot="mixture", instance_id="per dataset", dataset=Path(mix.path).stem)
+    written = {"norm": out / "norm.json"}
+    _write(written["norm"], norm)
+    probs = mix.probabilities()
+    entries, views = [], []
+    for d, p in zip(mix.datasets, probs, strict=True):
+        path = out / f"{d.name}.native72.yaml"
+        mapping = reference_mapping(d.sidecar, d.root, per[d.name], dataset_id=d.name, horizon=mix.horizon, image_size=image_size or mix.image_size)
+        _write(path, mapping, as_yaml=True)
+        valid, n = write_valid_chunk_starts(d.root, per[d.name], mix.horizon)
+        if not valid:
+            log.warning("%s: no valid chunk start (no episode holds %d frames with its exported slots active); "
+                        "the reference trainer will draw nothing from it", d.name, mix.horizon)
+        written[d.name] = path
+        entries.append({"id": d.name, "weight": float(p), "mapping_path": path, "samples": d.samples})
+    for key in mix.views:  # the mixture's view order is the prompt's camera order
+        ref = reference_view(*view_registry().parse_feature_key(key))
+        if ref is not None:
+            views.append(ref)
+    written["config"] = out / "rhinovla_mixture.yaml"
+    _write(written["config"], mixture_config(entries, norm_path=written["norm"], views=views, seed=mix.seed), as_yaml=True)
+    return written

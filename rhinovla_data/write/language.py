@@ -40,19 +40,35 @@ def subtask_rows(subtasks: list[dict[str, Any]], fps: int) -> list[dict[str, Any
 
 def write_language_columns(root: str | Path, episodes: list[dict[str, Any]], fps: int) -> None:
     """Add (or replace) both language columns in every data file; `episodes` are sidecar entries."""
-    root = Path(root)
     per_episode = {int(e["episode_index"]): subtask_rows(e.get("subtasks") or [], fps) for e in episodes}
+    persistent_type = pa.list_(_row_type(with_timestamp=True))
+    events_type = pa.list_(_row_type(with_timestamp=False))
+
+    def columns(table: pa.Table) -> dict[str, pa.Array]:
+        ep = table.column("episode_index").to_pylist()
+        return {PERSISTENT: pa.array([per_episode.get(e, []) for e in ep], type=persistent_type),
+                EVENTS: pa.array([[] for _ in ep], type=events_type)}
+
+    set_frame_columns(root, columns, FEATURES)
+
+
+def set_frame_columns(root: str | Path, columns, features: dict[str, dict]) -> None:
+    """Add or replace per-frame columns in every data file and declare them in info.json.
+
+    `columns(table) -> {name: array of table.num_rows}` is called per data file. Files are
+    rewritten one row group per episode (as lerobot writes them) via a temp file renamed over
+    the old one; info.json is written last.
+    """
+    root = Path(root)
     for f in sorted((root / "data").glob("chunk-*/file-*.parquet")):
         table = pq.read_table(f)
-        keep = [n for n in table.column_names if n not in (PERSISTENT, EVENTS)]
-        ep = table.column("episode_index").to_pylist()
-        persistent = pa.array([per_episode.get(e, []) for e in ep], type=pa.list_(_row_type(with_timestamp=True)))
-        events = pa.array([[] for _ in ep], type=pa.list_(_row_type(with_timestamp=False)))
-        out = pa.Table.from_arrays([table.column(n) for n in keep] + [persistent, events], names=keep + [PERSISTENT, EVENTS])
+        new = columns(table)
+        keep = [n for n in table.column_names if n not in new]
+        out = pa.Table.from_arrays([table.column(n) for n in keep] + list(new.values()), names=keep + list(new))
         _write_by_episode(out, f)
     info_path = root / "meta" / "info.json"
     info = json.loads(info_path.read_text(encoding="utf-8"))
-    info["features"].update(FEATURES)
+    info["features"].update(features)
     write_json_atomic(info_path, info)
 
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -100,26 +101,48 @@ def quantile_key(q: float) -> str:
     return f"q{round(q * 100):02d}"
 
 
+class EmptyStatsError(StatsError):
+    """The source holds no row at all."""
+
+
+Batches = Callable[[], Iterator[tuple[Any, int, dict[str, tuple[np.ndarray, np.ndarray]]]]]
+
+
+def dataset_batches(roots: Path | list[Path], batch_rows: int = 65536) -> Batches:
+    """Re-iterable (file, first row, {kind: (values (n, 72) float64, mask (n, 72) bool)}) over datasets."""
+    roots = [Path(r) for r in (roots if isinstance(roots, list) else [roots])]
+    columns = [c for pair in KINDS.values() for c in pair]
+
+    def batches():
+        for root in roots:
+            for f, row0, cols in iter_vector_batches(root, columns, batch_rows):
+                yield f, row0, {kind: (cols[v].astype(np.float64), cols[m].astype(bool)) for kind, (v, m) in KINDS.items()}
+
+    return batches
+
+
 def stream_norm_stats(
-    root: Path, *, bins: int = 2048, cap: int = 1 << 20, batch_rows: int = 65536, quantiles: tuple[float, ...] = QUANTILES
+    root: Path | list[Path], *, bins: int = 2048, cap: int = 1 << 20, batch_rows: int = 65536, quantiles: tuple[float, ...] = QUANTILES
 ) -> dict[str, Any]:
     """Exact masked stats of `observation.state` and `action`, streamed (see the module docstring).
 
     Returns {"state": {stat: [72], "count": [72]}, "action": {...}} like `masked_stats`, with one
-    key per quantile (`quantile_key`; the default gives q01 and q99, the sidecar's set).
+    key per quantile (`quantile_key`; the default gives q01 and q99, the sidecar's set). Several
+    roots pool their frames (one statistic over all of them).
     Raises StatsError naming the file, row and slot of a non-finite active value.
     """
+    return stream_masked_stats(dataset_batches(root, batch_rows), where=str(root), bins=bins, cap=cap, quantiles=quantiles)
+
+
+def stream_masked_stats(
+    batches: Batches, *, where: str, bins: int = 2048, cap: int = 1 << 20, quantiles: tuple[float, ...] = QUANTILES
+) -> dict[str, Any]:
+    """The exact streamed statistics of any re-iterable source of masked (n, D) batches (per kind)."""
     stat_keys = ("mean", "std", "min", "max", *map(quantile_key, quantiles))
-    root = Path(root)
-    columns = [c for pair in KINDS.values() for c in pair]
     count: dict[str, np.ndarray] = {}
     total: dict[str, np.ndarray] = {}
     vmin: dict[str, np.ndarray] = {}
     vmax: dict[str, np.ndarray] = {}
-
-    def batches():
-        for f, row0, cols in iter_vector_batches(root, columns, batch_rows):
-            yield f, row0, {kind: (cols[v].astype(np.float64), cols[m].astype(bool)) for kind, (v, m) in KINDS.items()}
 
     # pass 1: count, sum, min, max
     for f, row0, data in batches():
@@ -128,7 +151,7 @@ def stream_norm_stats(
             if bad.any():
                 r, d = (int(i) for i in np.argwhere(bad)[0])
                 raise StatsError(
-                    f"{f}: row {row0 + r}: {KINDS[kind][0]}[{d}] = {v[r, d]!r} in an active slot "
+                    f"{f}: row {row0 + r}: {KINDS.get(kind, (kind,))[0]}[{d}] = {v[r, d]!r} in an active slot "
                     "(rule: active values must be finite; mask the slot or fix the source)"
                 )
             if kind not in count:
@@ -140,7 +163,7 @@ def stream_norm_stats(
             vmin[kind] = np.minimum(vmin[kind], np.where(m, v, np.inf).min(axis=0, initial=np.inf))
             vmax[kind] = np.maximum(vmax[kind], np.where(m, v, -np.inf).max(axis=0, initial=-np.inf))
     if not count:
-        raise StatsError(f"{root}/data: no rows (rule: statistics need a non-empty dataset)")
+        raise EmptyStatsError(f"{where}: no rows (rule: statistics need a non-empty dataset)")
     mean = {k: np.where(count[k] > 0, total[k] / np.maximum(count[k], 1), 0.0) for k in count}
 
     # pass 2: squared deviations and the level-1 histograms

@@ -219,10 +219,11 @@ def test_rhinovla_stats_recomputes_a_stale_sidecar_atomically_and_exports_refere
 
     norm = json.loads((ds / "meta" / "norm.json").read_text())
     st = fixed["norm_stats"]["0"]
+    frames = json.loads((ds / "meta" / "info.json").read_text())["total_frames"]
     for kind in ("state", "action"):
         assert len(norm[f"{kind}_mean"]) == len(norm[f"{kind}_std"]) == 72
         for d in range(72):
-            if not st[kind]["count"][d]:
+            if st[kind]["count"][d] < frames / 2:  # the reference has one fixed mask: slots active in >= half the frames
                 assert (norm[f"{kind}_mean"][d], norm[f"{kind}_std"][d]) == (0.0, 1.0)
                 continue
             lo, hi = st[kind]["q01"][d], st[kind]["q99"][d]
@@ -230,16 +231,18 @@ def test_rhinovla_stats_recomputes_a_stale_sidecar_atomically_and_exports_refere
             assert norm[f"{kind}_mean"][d] == (hi + lo) / 2
             assert norm[f"{kind}_std"][d] == (half if half >= 0.01 else 1.0)
     meta = norm["_meta"]
-    assert meta["active_state_dims"] == fixed["active_state_slots"]
-    assert meta["active_action_dims"] == fixed["active_action_slots"]
+    every = {k: [d for d, n in enumerate(st[k]["count"]) if n >= frames / 2] for k in ("state", "action")}
+    assert meta["active_state_dims"] == every["state"] and meta["active_action_dims"] == every["action"]
+    assert sorted(meta["active_state_dims"] + meta["left_out_state_dims"]) == fixed["active_state_slots"]
     # torso lift barely moves (0.25 +- 0.02 m): its half-range is floored to 1.0
     lift = next(x for x in meta["norm_diagnostics"]["state"] if x["dim"] == 52)
     assert lift["std_floored"] and norm["state_std"][52] == 1.0
 
     mapping = yaml.safe_load((ds / "meta" / "native72.yaml").read_text())
     entry = mapping["datasets"][0]
-    assert mapping["target_dim"] == 72 and entry["active_action_slots"] == fixed["active_action_slots"]
-    assert {v["key"]: v["role"] for v in entry["views"]}["observation.images.left_wrist_rgb"] == "left_wrist"
+    assert mapping["target_dim"] == 72 and entry["active_action_slots"] == every["action"]
+    assert entry["rhinovla_left_out_action_slots"] == meta["left_out_action_dims"]
+    assert {v["key"]: v["role"] for v in entry["views"]}["observation.images.left_wrist_rgb"] == "hand_left"
     groups = {g["slot_group"]: g for g in entry["native_joint_groups"]}
     assert groups["arm_0"]["target_slots"] == groups["arm_0"]["state_source_indices"] == list(range(7))
     base = groups["base_action_only"]
