@@ -65,7 +65,7 @@ def set_frame_columns(root: str | Path, columns, features: dict[str, dict]) -> N
         new = columns(table)
         keep = [n for n in table.column_names if n not in new]
         out = pa.Table.from_arrays([table.column(n) for n in keep] + list(new.values()), names=keep + list(new))
-        _write_by_episode(out, f)
+        _write_by_episode(out.replace_schema_metadata(_hf_metadata(table.schema.metadata, out.schema, list(new))), f)
     info_path = root / "meta" / "info.json"
     info = json.loads(info_path.read_text(encoding="utf-8"))
     info["features"].update(features)
@@ -100,6 +100,18 @@ def _row_type(*, with_timestamp: bool) -> pa.StructType:
     if with_timestamp:
         fields.append(pa.field("timestamp", pa.float64()))
     return pa.struct(fields + [pa.field("camera", pa.null()), pa.field("tool_calls", pa.null())])
+
+
+def _hf_metadata(meta: dict | None, schema: pa.Schema, new: list[str]) -> dict | None:
+    """The file's `huggingface` schema metadata (written by datasets) with the new columns' features added."""
+    import datasets
+
+    if not meta or b"huggingface" not in meta:
+        return meta
+    doc = json.loads(meta[b"huggingface"])
+    feats = doc.setdefault("info", {}).setdefault("features", {})
+    feats.update(datasets.Features.from_arrow_schema(pa.schema([schema.field(n) for n in new])).to_dict())
+    return {**meta, b"huggingface": json.dumps(doc).encode()}
 
 
 def _write_by_episode(table: pa.Table, path: Path) -> None:

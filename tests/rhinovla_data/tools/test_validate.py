@@ -107,7 +107,7 @@ def test_a_real_lerobot_dataset_that_is_not_in_the_slot_contract(real_data):
     report = validate_dataset(real_data / "lerobot_v30_so101")
     text = report.format()
     assert "loadable by LeRobotDataset" not in rules(report)  # lerobot reads it fine
-    assert "meta/info.json features.observation.state_mask: missing" in text
+    assert "meta/info.json features.mask.state: missing" in text
     assert "features.observation.state: dtype float32 shape [6], expected float32 [72]" in text
     assert "features.observation.images.wrist: 'observation.images.wrist' is not observation.images.{role}_{modality}" in text
     assert "sidecar present and matching" in rules(report)

@@ -200,3 +200,14 @@ def test_merging_two_robots_is_refused_by_lerobot(demo_dir, tmp_path):
         capture_output=True, text=True, timeout=600,
     )
     assert r.returncode != 0 and not (tmp_path / "both" / "meta" / "rhinovla.json").exists()
+
+
+def test_a_split_by_lerobot_rebuilds_into_two_valid_datasets(demo_dir, tmp_path):
+    src = demo_dir / "demo" / "agibot_g1_dexhand"
+    n = json.loads((src / "meta" / "info.json").read_text())["total_episodes"]
+    _edit("--repo_id", "rhinovla/dex", "--root", str(src), "--new_root", str(tmp_path / "split"), "--operation.type", "split",
+          "--operation.splits", json.dumps({"train": list(range(n - 1)), "val": [n - 1]}))
+    for name, count in (("train", n - 1), ("val", 1)):
+        part = tmp_path / "split" / name
+        assert stats_main([str(part), "--rebuild"]) == 0
+        assert validate_dataset(part).ok and len(json.loads((part / "meta" / "rhinovla.json").read_text())["episodes"]) == count
