@@ -76,7 +76,8 @@ def _lerobot_loop(raw: Path, out: Path, mapping_path: Path, copy_videos: bool) -
         a = ep.arrays
         iters = {} if copy_videos else {v.spec.key: iter(v.source.frames()) for v in ep.views}
         if copy_videos:
-            enc.remux_next({v.spec.key: v.source.path for v in ep.views if isinstance(v.source, VideoFile)})
+            # any4lerobot copies the files unchecked: no decode (ours decodes every copied frame to verify it)
+            enc.remux_next({v.spec.key: v.source.path for v in ep.views if isinstance(v.source, VideoFile)}, None)
         for i in range(ep.n_frames):
             frame = {
                 "observation.state": a.state[i], "mask.state": a.state_mask[i],

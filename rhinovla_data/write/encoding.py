@@ -136,13 +136,14 @@ class ConversionEncoder(StreamingVideoEncoder):
         self._checks: dict[str, CopiedStreamCheck] = {}
         self._temp_dir: Path | None = None
 
-    def remux_next(self, sources: dict[str, str], n_frames: int) -> None:
+    def remux_next(self, sources: dict[str, str], n_frames: int | None) -> None:
         """Views of the next episode to copy from these mp4 files instead of encoding frames.
 
-        Their decoding check starts now, in parallel with the frames fed for the other views.
+        Their decoding check starts now, in parallel with the frames fed for the other views;
+        `n_frames=None` copies unchecked and without image statistics (benchmarks of plain copying).
         """
         self._remux = dict(sources)
-        self._checks = {k: CopiedStreamCheck(src, n_frames) for k, src in self._remux.items()}
+        self._checks = {k: CopiedStreamCheck(src, n_frames) for k, src in self._remux.items()} if n_frames is not None else {}
         for t in self._checks.values():
             t.start()
 
@@ -177,7 +178,7 @@ class ConversionEncoder(StreamingVideoEncoder):
             d = Path(tempfile.mkdtemp(dir=self._temp_dir))
             dst = d / f"{key}_remux.mp4"
             remux(src, dst)
-            results[key] = (dst, self._checks[key].stats)
+            results[key] = (dst, self._checks[key].stats if key in self._checks else None)
         self._remux, self._checks = {}, {}
         return results
 
