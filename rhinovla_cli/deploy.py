@@ -63,7 +63,20 @@ def _quantize(a) -> int:
     for g, e in ae["per_group"].items():
         print(f"| {g} | {e['mae']:.2e} | {e['max']:.2e} |")
     print(f"sample_actions on this CPU: float {t['float_merged']:.1f} ms, w8a16 {t['w8a16']:.1f} ms (median of {t['repeats']})")
+    print(_policy_note(a.out, rep["instance_id"]))
     return 0
+
+
+def _policy_note(out: str, instance_id: int) -> str:
+    """Whether DEPLOY_DIR loads as a RhinoVLAPolicy (it needs the run's normalization statistics)."""
+    from rhinovla_model.artifact import read_norm_stats
+    from rhinovla_model.errors import ArtifactError
+
+    try:
+        read_norm_stats(out, instance_id)
+    except ArtifactError as err:
+        return f"not loadable as a policy: {err}"
+    return f"loads as a policy: RhinoVLAPolicy.from_checkpoint({str(out)!r})"
 
 
 def build_parser() -> argparse.ArgumentParser:

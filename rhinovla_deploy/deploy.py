@@ -9,8 +9,10 @@ merged float model as the reference; (3) `quantize_` every nn.Linear of the visi
 backbone's text layers and the expert with W8A16Config; (4) sample actions from both on fixed
 inputs (the same noise, `steps` Euler steps) and report MAE / max error per slot group, weight bytes
 before/after and timing; (5) write DEPLOY_DIR/model.safetensors (int8 weights + scales),
-DEPLOY_DIR/quant_report.json and config.json; the directory is built under a hidden name and
-renamed into place, never over an existing one unless overwrite=True.
+DEPLOY_DIR/quant_report.json and config.json (model config, instance, vlm_path, W8A16 config) and, when
+quantized from a run, the run's norm_stats.json (what RhinoVLAPolicy needs to put actions in robot
+units); the directory is built under a hidden name and renamed into place, never over an existing
+one unless overwrite=True. rhinovla_model.artifact.load_deploy_model reads it back.
 """
 
 from __future__ import annotations
@@ -28,22 +30,9 @@ from torch import nn
 
 from rhinovla_deploy.errors import DeployError
 from rhinovla_deploy.quant import W8A16Config, W8A16Linear, quantize_, weight_bytes
+from rhinovla_model.artifact import FORMAT, merge_vlm_lora
 
 QUANT_PREFIXES = ("backbone.vlm.visual.", "backbone.vlm.language_model.layers.", "expert.")
-
-
-def merge_vlm_lora(model: nn.Module) -> int:
-    """Fold every peft LoRA layer into its base Linear and put the base back in its place; returns how many."""
-    try:
-        from peft.tuners.lora import LoraLayer
-    except ImportError:  # no peft: no VLM LoRA to merge
-        return 0
-    layers = [(n, m) for n, m in model.named_modules() if isinstance(m, LoraLayer)]
-    for name, mod in layers:
-        mod.merge()
-        parent_name, _, leaf = name.rpartition(".")
-        setattr(model.get_submodule(parent_name) if parent_name else model, leaf, mod.get_base_layer())
-    return len(layers)
 
 
 def merged_model(model, instance_id: int):
@@ -109,8 +98,9 @@ def group_errors(ref: torch.Tensor, got: torch.Tensor, active: torch.Tensor) -> 
 
 def quantize_model(model, instance_id: int, out_dir: str | Path | None = None, *, steps: int = 5, n_views: int = 3,
                    seed: int = 0, repeats: int = 3, overwrite: bool = False, config: W8A16Config | None = None,
-                   source: str = "") -> tuple[nn.Module, dict[str, Any]]:
-    """(quantized merged model, report); writes DEPLOY_DIR when out_dir is given."""
+                   source: str = "", norm_stats: dict[str, Any] | None = None) -> tuple[nn.Module, dict[str, Any]]:
+    """(quantized merged model, report); writes DEPLOY_DIR when out_dir is given (with `norm_stats` as
+    norm_stats.json when given: the run's statistics, so the artifact loads as a policy)."""
     config = config or W8A16Config()
     if instance_id not in model.instance_ids:
         raise DeployError(f"--instance {instance_id}: no adapter for it in this model (instances: {list(model.instance_ids)})")
@@ -129,7 +119,7 @@ def quantize_model(model, instance_id: int, out_dir: str | Path | None = None, *
     active = batch["action_mask"][0]
     err = (a_q - a_ref).abs()[:, active]
     report = {
-        "format": "rhinovla-deploy/1",
+        "format": FORMAT,
         "source": source,
         "instance_id": instance_id,
         "preset": ref.cfg.preset,
@@ -146,11 +136,17 @@ def quantize_model(model, instance_id: int, out_dir: str | Path | None = None, *
                       "repeats": repeats, "note": "median wall time of one sample_actions call on this CPU"},
     }
     if out is not None:
-        _write(q, report, out, overwrite)
+        _write(q, report, out, overwrite, _deploy_config(q, report["instance_id"], config), norm_stats)
     return q, report
 
 
-def _write(q: nn.Module, report: dict, out: Path, overwrite: bool) -> None:
+def _deploy_config(q: nn.Module, instance_id: int, config: W8A16Config) -> dict[str, Any]:
+    """config.json of DEPLOY_DIR: what rhinovla_model.artifact needs to rebuild the graph."""
+    return {"format": FORMAT, "model": q.cfg.to_dict(), "instance_id": instance_id, "vlm_path": q.backbone.vlm_path,
+            "w8a16": {"act_dtype": str(config.act_dtype).removeprefix("torch."), "reference": config.reference}}
+
+
+def _write(q: nn.Module, report: dict, out: Path, overwrite: bool, config_doc: dict, norm_stats: dict | None) -> None:
     from safetensors.torch import save_file
 
     tmp = out.parent / f".{out.name}.tmp"
@@ -166,17 +162,19 @@ def _write(q: nn.Module, report: dict, out: Path, overwrite: bool) -> None:
             continue
         seen.add(key)
         tensors[k] = v.detach().contiguous().clone()
-    save_file(tensors, str(tmp / "model.safetensors"), metadata={"format": "rhinovla-deploy/1", "scheme": "W8A16"})
+    save_file(tensors, str(tmp / "model.safetensors"), metadata={"format": FORMAT, "scheme": "W8A16"})
     (tmp / "quant_report.json").write_text(json.dumps(report, indent=2), encoding="utf-8")
-    (tmp / "config.json").write_text(json.dumps({"format": "rhinovla-deploy/1", "model": q.cfg.to_dict(),
-                                                 "instance_id": report["instance_id"]}, indent=2), encoding="utf-8")
+    (tmp / "config.json").write_text(json.dumps(config_doc, indent=2), encoding="utf-8")
+    if norm_stats is not None:
+        (tmp / "norm_stats.json").write_text(json.dumps(norm_stats, indent=1), encoding="utf-8")
     if out.exists() and overwrite:
         shutil.rmtree(out)
     tmp.replace(out)
 
 
 def quantize_run(run_dir: str | Path, instance_id: int, out_dir: str | Path, **kw) -> dict[str, Any]:
-    """Load a rhinovla_model run dir / checkpoint (its LATEST checkpoint) and quantize it for `instance_id`."""
+    """Load a rhinovla_model run dir / checkpoint (its LATEST checkpoint) and quantize it for `instance_id`;
+    the checkpoint's norm_stats.json is carried into DEPLOY_DIR."""
     from rhinovla_model import checkpoint as ck
     from rhinovla_model.errors import ModelError
     from rhinovla_model.model import RhinoVLA
@@ -187,7 +185,8 @@ def quantize_run(run_dir: str | Path, instance_id: int, out_dir: str | Path, **k
         vlm = doc.get("vlm_path")
         model = RhinoVLA(cfg, tuple(doc["instance_ids"]), vlm)
         ck.load_model_weights(model, ckpt, vlm_from_path=vlm is not None)
+        norm_stats = ck.read_json(ckpt, "norm_stats.json")
     except ModelError as err:
         raise DeployError(f"{run_dir}: cannot load the run: {err}") from err
-    _, report = quantize_model(model, instance_id, out_dir, source=str(ckpt), **kw)
+    _, report = quantize_model(model, instance_id, out_dir, source=str(ckpt), norm_stats=norm_stats, **kw)
     return report

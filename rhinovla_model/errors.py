@@ -11,3 +11,7 @@ class ModelError(RhinoVLAError):
 
 class CheckpointError(ModelError):
     """A checkpoint cannot be read, or belongs to another preset / mixture."""
+
+
+class ArtifactError(CheckpointError):
+    """A quantized deploy artifact cannot be loaded: a file or key is missing, or it serves another robot / preset."""

@@ -7,9 +7,15 @@
         "state": state,                    # (72,) float32 in slot units (rad, m, closed ratio, ...)
         "images": {"observation.images.head_rgb": rgb},   # (H, W, 3) uint8 or (3, H, W); any size
         # optional: "state_mask": (72,) bool (default: the robot's slots seen in training)
+        # optional: "action_mask": (72,) bool, the slots the caller wants (default: all the robot's)
     })
     actions       (H, 72) float32 in slot units; masked slots exactly 0
-    action_mask   (72,) bool: the robot's action slots (from its training statistics), reserved off
+    action_mask   (72,) bool: the slots used = the caller's action_mask AND the robot's action slots
+                  (from its training statistics), reserved slots always off
+
+`path` may also be a quantized deploy artifact (`rhinovla-deploy quantize RUN_DIR --out DIR`): the
+merged W8A16 graph is loaded by rhinovla_model.artifact.load_deploy_model and predicts with its
+W8A16Linear layers (fused int8 GEMM on CPU) for the one robot it was quantized for.
 
 The prompt is the View Registry prompt over the present views in the checkpoint's view order;
 actions are sampled with `num_steps` Euler steps (default: the config's, 10) and unnormalized
@@ -34,6 +40,36 @@ from rhinovla_model.masks import reserved_mask
 from rhinovla_model.model import RhinoVLA
 
 
+def _is_deploy_artifact(ckpt: Path) -> bool:
+    from rhinovla_model.artifact import FORMAT
+
+    doc = ck.read_json(ckpt, "config.json")
+    return isinstance(doc, dict) and doc.get("format") == FORMAT
+
+
+def _mask(obs: dict[str, Any], key: str, default: Any) -> np.ndarray:
+    """obs[key] (or `default`) as a (72,) bool array; refuses any other shape or a non-boolean dtype."""
+    given = obs.get(key)
+    m = np.asarray(default if given is None else given)
+    flags = m.dtype == bool or (np.issubdtype(m.dtype, np.integer) and bool(np.isin(m, (0, 1)).all()))
+    if m.shape != (72,) or not flags:
+        raise ModelError(f"observation {key} has shape {m.shape} dtype {m.dtype}, expected (72,) bool (one flag per slot, or 0/1)")
+    return m.astype(bool)
+
+
+def observation_masks(obs: dict[str, Any], inst: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """(state_mask, action_mask), each (72,) bool with reserved slots off.
+
+    state_mask: the caller's, else the robot's training mask. action_mask: the caller's (default all)
+    AND the robot's training action slots: a slot the robot was never trained to act on stays off.
+    """
+    res = reserved_mask().numpy()  # (72,)
+    trained = np.asarray(inst["action_mask"], dtype=bool)  # (72,)
+    sm = _mask(obs, "state_mask", inst["state_mask"]) & ~res
+    am = _mask(obs, "action_mask", trained) & trained & ~res
+    return sm, am
+
+
 class RhinoVLAPolicy:
     def __init__(self, model: RhinoVLA, norm_stats: dict[str, Any], num_steps: int | None = None, seed: int = 0):
         self.model = model.eval()
@@ -45,8 +81,14 @@ class RhinoVLAPolicy:
     @classmethod
     def from_checkpoint(cls, path: str | Path, *, preset: str | None = None, vlm_path: str | None = None,
                         num_steps: int | None = None, seed: int = 0) -> RhinoVLAPolicy:
-        """`preset`, when given, must match the checkpoint's (CheckpointError otherwise)."""
+        """A training checkpoint (run dir or checkpoint dir) or a quantized deploy artifact (DEPLOY_DIR).
+        `preset`, when given, must match the checkpoint's (CheckpointError otherwise)."""
         ckpt = ck.resolve_checkpoint(path)
+        if _is_deploy_artifact(ckpt):
+            from rhinovla_model.artifact import load_deploy_model, read_norm_stats
+
+            model, _ = load_deploy_model(ckpt, preset=preset, vlm_path=vlm_path)
+            return cls(model, read_norm_stats(ckpt, model.expert.merged_instance), num_steps, seed)
         cfg, doc = ck.read_config(ckpt, expect_preset=preset)
         vlm = vlm_path or doc.get("vlm_path")
         model = RhinoVLA(cfg, tuple(doc["instance_ids"]), vlm)
@@ -54,6 +96,10 @@ class RhinoVLAPolicy:
         return cls(model, ck.read_json(ckpt, "norm_stats.json"), num_steps, seed)
 
     def _instance(self, iid: int) -> tuple[dict[str, Any], Normalizer]:
+        serves = self.model.expert.merged_instance
+        if serves is not None and iid != serves:
+            raise ModelError(f"instance_id {iid}: this model has instance {serves}'s adapter merged in and serves only it "
+                             "(rule: a deploy artifact is quantized for one robot; quantize one per robot)")
         inst = self.norm["instances"].get(str(iid))
         if inst is None:
             raise ModelError(f"instance_id {iid}: no statistics in this checkpoint (trained instances: {sorted(self.norm['instances'])})")
@@ -64,9 +110,7 @@ class RhinoVLAPolicy:
     def observation_batch(self, obs: dict[str, Any]) -> tuple[dict[str, Any], Normalizer, torch.Tensor]:
         iid = int(obs["instance_id"])
         inst, normalizer = self._instance(iid)
-        res = reserved_mask().numpy()
-        sm = np.asarray(obs.get("state_mask", inst["state_mask"]), dtype=bool) & ~res
-        am = np.asarray(inst["action_mask"], dtype=bool) & ~res
+        sm, am = observation_masks(obs, inst)
         state = np.asarray(obs["state"], dtype=np.float32)
         if state.shape != (72,):
             raise ModelError(f"observation state has shape {state.shape}, expected (72,) in slot units")

@@ -36,7 +36,9 @@ def test_emulate_bad_input_exit_2(tmp_path, capsys):
 def test_quantize_demo(tmp_path, capsys):
     out = tmp_path / "deploy"
     assert main(["quantize", "--demo", "--instance", "0", "--out", str(out)]) == 0
-    assert "weight bytes" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "weight bytes" in printed
+    assert "not loadable as a policy: " in printed and "norm_stats.json: missing" in printed  # --demo has no run statistics
     rep = json.loads((out / "quant_report.json").read_text())
     assert rep["instance_id"] == 0 and rep["action_error"]["per_group"]
     assert main(["quantize", "--demo", "--instance", "0", "--out", str(out)]) == 2  # refuses to overwrite

@@ -122,6 +122,31 @@ def test_quantize_run_dir(tmp_path):
     assert rep["source"].endswith("step_000001")
     assert (tmp_path / "deploy" / "model.safetensors").is_file()
     assert rep["action_error"]["mae"] < 0.02
+    assert json.loads((tmp_path / "deploy" / "norm_stats.json").read_text()) == {}  # the run's, carried as is
+    assert json.loads((tmp_path / "deploy" / "config.json").read_text())["vlm_path"] is None
+
+
+def test_deploy_artifact_reloads_to_the_same_quantized_graph(tmp_path):
+    from rhinovla_deploy.deploy import _sample, fixed_batch, quantize_model
+    from rhinovla_model.artifact import load_deploy_model
+    from rhinovla_model.config import get_preset
+    from rhinovla_model.model import RhinoVLA
+
+    torch.manual_seed(0)
+    model = RhinoVLA(get_preset("tiny"), (0, 1))
+    with torch.no_grad():
+        for n, p in model.named_parameters():
+            if "lora_B" in n:
+                p.normal_(0, 0.02)
+    q, _ = quantize_model(model, 1, tmp_path / "deploy", repeats=1)
+    loaded, doc = load_deploy_model(tmp_path / "deploy")
+    assert doc["instance_id"] == 1 and loaded.expert.merged_instance == 1
+    assert sum(isinstance(m, W8A16Linear) for m in loaded.modules()) == sum(isinstance(m, W8A16Linear) for m in q.modules())
+    want, got = q.state_dict(), loaded.state_dict()
+    assert set(want) == set(got) and all(torch.equal(want[k], got[k]) for k in want)
+    batch = fixed_batch(q, 1)
+    noise = torch.randn(1, 30, 72, generator=torch.Generator().manual_seed(1))
+    assert torch.equal(_sample(q, batch, 3, noise), _sample(loaded, batch, 3, noise))
 
 
 def test_emulate_a_run_dir(tmp_path):

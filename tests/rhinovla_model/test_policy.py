@@ -50,3 +50,28 @@ def test_predict_refuses_unknown_robot_and_views(policy_run):
     bad["images"]["observation.images.overhead_rgb"] = bad["images"]["observation.images.head_rgb"]
     with pytest.raises(ModelError, match="observation views .*overhead_rgb.* are not views of this checkpoint"):
         p.predict(bad)
+
+
+def test_predict_uses_the_callers_action_mask_within_the_robots_slots(policy_run):
+    p = RhinoVLAPolicy.from_checkpoint(policy_run, seed=0)
+    trained = np.array(p.norm["instances"]["0"]["action_mask"], dtype=bool)
+    on = np.flatnonzero(trained)
+    off, untrained = on[:3], np.flatnonzero(~trained[:61])[:2]
+    want = np.ones(72, dtype=bool)
+    want[off] = False  # the caller drops three trained slots and asks for everything else
+    obs = {**_obs(0), "action_mask": want}
+    actions, mask = p.predict(obs)
+    assert not mask[off].any() and (actions[:, off] == 0).all()
+    assert mask.tolist() == (trained & want).tolist()  # untrained and reserved slots stay off
+    assert not mask[untrained].any() and not mask[61:].any()
+    assert (actions[:, ~mask] == 0).all() and (actions[:, mask] != 0).any()
+    default, dmask = RhinoVLAPolicy.from_checkpoint(policy_run, seed=0).predict(_obs(0))
+    assert dmask.tolist() == trained.tolist() and (default[:, off] != 0).any()  # default: every trained slot
+
+
+def test_predict_refuses_a_mask_of_the_wrong_shape(policy_run):
+    p = RhinoVLAPolicy.from_checkpoint(policy_run)
+    with pytest.raises(ModelError, match=r"observation action_mask has shape \(61,\) dtype bool, expected \(72,\) bool"):
+        p.predict({**_obs(0), "action_mask": np.ones(61, dtype=bool)})
+    with pytest.raises(ModelError, match=r"observation state_mask has shape \(72,\) dtype float32"):
+        p.predict({**_obs(0), "state_mask": np.full(72, 0.5, dtype=np.float32)})
