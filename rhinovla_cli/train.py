@@ -2,7 +2,9 @@
 
 Examples:
     uv run rhinovla-train --mix configs/mix.yaml --preset tiny --max-steps 50            # CPU demo
-    uv run rhinovla-train --mix configs/mix.yaml --preset tiny --max-steps 100 --out out/runs/t --resume
+    uv run rhinovla-train --mix configs/mix.yaml --preset tiny --max-steps 100 --stop-at 50 --out out/runs/t
+    uv run rhinovla-train --mix configs/mix.yaml --preset tiny --max-steps 100 --out out/runs/t --resume   # steps 51-100
+    uv run torchrun --nproc_per_node 2 -m rhinovla_cli.train --mix configs/mix.yaml --preset tiny --max-steps 4 --out out/runs/d
     uv run rhinovla-train --mix configs/mix.yaml --preset full --vlm-path /models/Qwen3-VL-2B-Instruct --out out/runs/f
     uv run rhinovla-train --mix g1_only.yaml --preset tiny --post-train --instance 0 --from out/runs/t --out out/runs/t_g1
 
@@ -14,6 +16,11 @@ Determinism: the batch of step s is a pure function of (mixture seed, s) (the mi
 global draw sequence), and the flow noise / time of step s come from a generator seeded with
 (seed, s, rank); with the weights and AdamW state saved in safetensors, `--resume` continues
 exactly where the run stopped: k steps + resume + (N - k) steps == N straight steps.
+The LR schedule (warmup, then cosine over --max-steps) is stored in the checkpoint; --resume with
+another --max-steps / --warmup-steps / --lr is refused (exit 2) unless --replan-schedule. --stop-at
+ends a run early inside its schedule. Multi-process (torchrun): DDP, loss normalized over the
+global batch, ranks' weights compared at every checkpoint. --precision bf16: bf16 autocast, frozen
+VLM weights stored in bf16. --grad-checkpointing: recompute VLM and expert layers in backward.
 Outputs: RUN_DIR/metrics.jsonl (one line per step: step, loss, fm, fm_base, residual, lr,
 per_instance), RUN_DIR/val.jsonl (validation: masked FM loss with fixed noise, and MAE per slot
 group of the sampled chunk over the active slots, in normalized units), RUN_DIR/checkpoints/.
@@ -61,6 +68,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--save-every", type=int, default=None)
     p.add_argument("--val-every", type=int, default=None)
+    p.add_argument("--warmup-steps", type=int, default=None, help="LR warmup steps (default: the preset's)")
+    p.add_argument("--stop-at", type=int, default=None, help="stop after this step; the schedule still plans --max-steps")
+    p.add_argument("--replan-schedule", action="store_true", help="--resume: accept a changed --max-steps / --warmup-steps / --lr")
+    p.add_argument("--precision", default="fp32", choices=["fp32", "bf16"], help="bf16: autocast, frozen VLM weights in bf16")
+    p.add_argument("--grad-checkpointing", action="store_true", help="recompute VLM and expert layers in backward (less memory)")
     p.add_argument("--no-progress", action="store_true")
     add_log_level(p, default="info")
     a = p.parse_args(argv)
@@ -74,8 +86,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     val = s["val"] or {}
+    if s["rank"] != 0:  # data parallel: rank 0 reports
+        return 0
     if s["first_loss"] is None:
-        print(f"run {s['run_dir']}: already at step {s['start']} >= --max-steps {s['steps']}; nothing to do")
+        print(f"run {s['run_dir']}: already at step {s['start']} >= the stop step {s['steps']}; nothing to do")
         return 0
     print(f"run {s['run_dir']}: steps {s['start']} -> {s['steps']}, loss {s['first_loss']:.4f} -> {s['last_loss']:.4f}, "
           f"{s['s_per_step']:.3f} s/step, checkpoint {s['checkpoint']}")

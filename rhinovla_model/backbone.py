@@ -15,10 +15,19 @@ Prefix (what the expert reads): the K/V of the last `n_expert` text layers, post
 post M-RoPE, exactly as stored in the backbone's KV cache, (B, kv_heads, L, head_dim) each; the
 prefix padding mask (B, L); and the next text position per sample (max prefix position + 1), so
 the expert's tokens continue the backbone's positions.
+
+VLM LoRA: only on projections whose output reaches those K/V (`lora_pattern`): every target of the
+layers before the last read layer (they feed its input), and only k_proj / v_proj of the last read
+layer (its q/o/MLP outputs reach nothing the expert reads, so a LoRA there would never get a
+gradient and DDP would refuse the step).
+Gradient checkpointing (`set_grad_checkpointing`): transformers' own per-layer checkpointing, with
+the prefix K/V written to a `PrefixCache`, which keeps the first write of each layer and hands a
+replayed (recomputed) layer its fresh K/V without storing them again.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,6 +39,44 @@ from rhinovla_model.config import ModelConfig
 from rhinovla_model.errors import ModelError
 
 IMAGE_MEAN, IMAGE_STD = 0.5, 0.5  # Qwen3-VL image processor normalisation
+KV_PROJ = ("k_proj", "v_proj")  # the projections whose outputs are the cached K/V
+
+
+def lora_pattern(cfg: ModelConfig) -> str:
+    """peft target regex: the text projections whose outputs reach the K/V the expert reads.
+
+    Layers 0 .. last - 1 feed the input of the last read layer (all `target_modules`); in the last
+    read layer only k_proj / v_proj do; layers after it (none with first_kv_layer = L - n_expert) none.
+    """
+    lc = cfg.vlm_lora
+    last = cfg.first_kv_layer + cfg.expert.num_layers - 1
+    parts = []
+    if last > 0:
+        layers = "|".join(str(i) for i in range(last))
+        parts.append(rf".*language_model\.layers\.({layers})\.(self_attn|mlp)\.({'|'.join(lc.target_modules)})")
+    kv = [m for m in lc.target_modules if m in KV_PROJ]
+    if kv:
+        parts.append(rf".*language_model\.layers\.{last}\.self_attn\.({'|'.join(kv)})")
+    if not parts:
+        raise ModelError(f"vlm_lora.target_modules {list(lc.target_modules)}: none reaches the K/V the expert reads "
+                         "(rule: the expert reads only layer 0, so the LoRA must include k_proj or v_proj)")
+    return "|".join(parts)
+
+
+@functools.cache
+def _prefix_cache_class():
+    from transformers import DynamicCache
+
+    class PrefixCache(DynamicCache):
+        """One forward over the prefix: the first write of a layer is kept; a checkpointed layer's
+        backward replay writes the same K/V again, which is returned as is and not stored twice."""
+
+        def update(self, key_states, value_states, layer_idx, *args, **kwargs):
+            if layer_idx < len(self.layers) and self.layers[layer_idx].get_seq_length() > 0:
+                return key_states, value_states  # replay: (B, kv, L, hd) each, cache unchanged
+            return super().update(key_states, value_states, layer_idx, *args, **kwargs)
+
+    return PrefixCache
 
 
 class ByteTokenizer:
@@ -150,10 +197,25 @@ class Backbone(nn.Module):
         from peft import LoraConfig, inject_adapter_in_model
 
         lc = self.cfg.vlm_lora
-        pattern = r".*language_model\.layers\.\d+\.(self_attn|mlp)\.(" + "|".join(lc.target_modules) + ")"
-        inject_adapter_in_model(LoraConfig(r=lc.rank, lora_alpha=lc.alpha, target_modules=pattern, lora_dropout=0.0), self.vlm)
+        cfg = LoraConfig(r=lc.rank, lora_alpha=lc.alpha, target_modules=lora_pattern(self.cfg), lora_dropout=0.0)
+        inject_adapter_in_model(cfg, self.vlm)
         for name, p in self.vlm.named_parameters():
             p.requires_grad_("lora_" in name)
+
+    def set_grad_checkpointing(self, on: bool = True) -> None:
+        """Recompute each VLM layer in backward (non-reentrant); the prefix K/V survive (PrefixCache)."""
+        if on:
+            self.vlm.activation_checkpointing_enable(activation_checkpointing_kwargs={"use_reentrant": False})
+        else:
+            self.vlm.activation_checkpointing_disable()
+        for layer in self.vlm.language_model.layers:
+            layer._can_checkpoint_with_cache = on  # safe: PrefixCache does not store a replay's write
+
+    def frozen_to_(self, dtype: torch.dtype) -> None:
+        """Store the frozen VLM parameters (requires_grad False) in `dtype`; trainable ones stay fp32."""
+        for p in self.vlm.parameters():
+            if not p.requires_grad:
+                p.data = p.data.to(dtype)
 
     # -- inputs ----------------------------------------------------------------------------
     def tokenize(self, prompts: list[str], n_views: list[int]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -209,8 +271,10 @@ class Backbone(nn.Module):
             kw = dict(pixel_values=pv, image_grid_thw=grid.to(dev))
         pos, _ = self.vlm.get_rope_index(input_ids, mm, image_grid_thw=None if grid is None else grid.to(dev), attention_mask=attn)
         pos = pos.to(dev)  # (3, B, L)
-        out = self.vlm(input_ids=input_ids, attention_mask=attn, position_ids=pos, mm_token_type_ids=mm, use_cache=True, **kw)
-        cache = out.cache if hasattr(out, "cache") else out.past_key_values
+        cache = _prefix_cache_class()(config=self.hf_config)
+        # the layers write a cache passed in, whatever use_cache says; False only keeps transformers from
+        # "disabling" it (with a warning) under gradient checkpointing
+        self.vlm(input_ids=input_ids, attention_mask=attn, position_ids=pos, mm_token_type_ids=mm, use_cache=False, cache=cache, **kw)
         first = self.cfg.first_kv_layer
         layers = range(first, first + self.cfg.expert.num_layers)
         keys = [cache.layers[i].keys for i in layers]  # (B, kv, L, hd) each

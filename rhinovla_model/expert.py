@@ -18,6 +18,7 @@ The instance LoRA sits in gate/up/down of every layer's MLP, hard-routed per sam
 instance_id (adapters stacked (n_slots, ...) and gathered per sample, so different robots share
 one batch); attention, norms and the output projection are shared. `merged(instance_id)`
 folds one adapter into the MLP weights and returns an adapter-free expert: the deploy graph.
+`grad_checkpointing = True` recomputes each layer in backward (training only, non-reentrant).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import math
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+from torch.utils.checkpoint import checkpoint
 
 from rhinovla_model.config import ExpertConfig
 from rhinovla_model.errors import ModelError
@@ -178,6 +180,7 @@ class ActionExpert(nn.Module):
         self.cfg, self.rope_theta = cfg, rope_theta
         self.instance_ids = tuple(int(i) for i in instance_ids)
         self.merged_instance: int | None = None
+        self.grad_checkpointing = False
         d, k = cfg.hidden_size, cfg.slot_dim
         self.state_in = nn.Linear(k, d)
         self.state_mask_in = nn.Linear(k, d)
@@ -245,8 +248,12 @@ class ActionExpert(nn.Module):
         cos, sin = cos.to(x.dtype), sin.to(x.dtype)
         own = torch.ones(b, 1 + h, dtype=torch.bool, device=x.device)
         mask = torch.cat([prefix_mask.bool(), own], dim=1)[:, None, None, :]  # (B, 1, 1, Lp + 1 + H)
+        recompute = self.grad_checkpointing and self.training and torch.is_grad_enabled()
         for layer, pk, pv in zip(self.layers, prefix_k, prefix_v, strict=True):
-            x = layer(x, c, cos, sin, pk, pv, mask, slot)  # (B, 1 + H, D)
+            if recompute:
+                x = checkpoint(layer, x, c, cos, sin, pk, pv, mask, slot, use_reentrant=False)  # (B, 1 + H, D)
+            else:
+                x = layer(x, c, cos, sin, pk, pv, mask, slot)  # (B, 1 + H, D)
         y, _ = self.final_norm(x, c)
         v = self.out(y[:, 1:])  # (B, H, 72)
         return torch.where(action_mask.bool()[:, None, :], v, torch.zeros((), dtype=v.dtype, device=v.device))

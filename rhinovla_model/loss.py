@@ -9,15 +9,23 @@ dx/dt = v from t = 0 to 1.
 Total = FM(v) + base_weight * FM(v_base) + residual_weight * R, where v_base is the expert with
 the instance LoRA off (the shared base must predict well on its own) and
 R = sum m w (v - v_base)^2 / (sum m w + eps) keeps the adapter a small correction.
-Flow time: t = 0.999 * u^(1 / 1.5), u ~ U(0, 1), which is exactly Beta(1.5, 1) * 0.999 (the Beta(a, 1)
-CDF is t^a) and can be drawn from a torch.Generator; under this convention its density
-(proportional to sqrt(t)) leans toward the clean end. The 0.999 keeps t < 1 so x_t is never noise-free.
+Flow time (SPEC section 6): t = 1 - 0.999 * s, s ~ Beta(1.5, 1), drawn as s = u^(1 / 1.5), u ~ U(0, 1)
+(the Beta(a, 1) CDF is s^a), so it comes from a torch.Generator. The reference release draws
+s = 0.999 * Beta(1.5, 1) in its own convention, where s = 1 is pure noise; in ours t = 1 - s, so the
+density of t (proportional to sqrt(1 - t)) leans toward the NOISY end t = 0, mean 1 - 0.999 * 0.6 = 0.40.
+The 0.999 keeps t >= 0.001, so x_t is never pure noise.
+Slots with loss weight 0 in the whole chunk (masked, reserved, or a group weighted 0) carry neither a
+target nor noise: x_t and u are exactly 0 there, as for a masked slot. Padded steps of a supervised
+slot keep their noise (the expert sees a full noisy chunk, as at inference) and get no loss.
+Data parallel: with `reduce` (a GlobalSum over the ranks) every masked mean is sum_ranks numerator /
+(sum_ranks denominator + eps), the mean over the global batch (see `global_normalize`).
 The `model` argument is a `rhinovla_model.model.RhinoVLA`, typed as nn.Module: the model imports
 this module, so this module never imports the model (masks come from rhinovla_model.masks).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,9 +37,9 @@ from rhinovla_model.masks import batch_masks
 
 
 def sample_time(n: int, cfg: LossConfig, generator: torch.Generator | None = None) -> torch.Tensor:
-    """(n,) float32 flow times ~ Beta(time_beta_alpha, 1) * time_scale."""
+    """(n,) float32 flow times t = 1 - time_scale * Beta(time_beta_alpha, 1): t = 0 noise, 1 data."""
     u = torch.rand(n, generator=generator)
-    return cfg.time_scale * u.pow(1.0 / cfg.time_beta_alpha)
+    return 1.0 - cfg.time_scale * u.pow(1.0 / cfg.time_beta_alpha)
 
 
 def masked_fm(v: torch.Tensor, target: torch.Tensor, weight: torch.Tensor, eps: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -40,6 +48,30 @@ def masked_fm(v: torch.Tensor, target: torch.Tensor, weight: torch.Tensor, eps: 
     num = err.sum(dim=(1, 2))  # (B,)
     den = weight.sum(dim=(1, 2))  # (B,)
     return num.sum() / (den.sum() + eps), num, den
+
+
+@dataclass(frozen=True)
+class GlobalSum:
+    """Sum over the data-parallel ranks: all_reduce(x) returns sum_ranks x (same on every rank)."""
+
+    all_reduce: Callable[[torch.Tensor], torch.Tensor]
+    world_size: int
+
+
+def global_normalize(nums: torch.Tensor, den: torch.Tensor, eps: float, reduce: GlobalSum | None = None) -> torch.Tensor:
+    """(K,) masked means sum_ranks nums / (sum_ranks den + eps) of this rank's numerators nums (K,) and denominator den ().
+
+    Without `reduce`: nums / (den + eps). With it, the value is the global mean on every rank, and this
+    rank's gradient is world_size * d nums / (global den + eps), so DDP's MEAN of the ranks' gradients
+    is exactly the gradient of the global loss (a per-rank mean would weight every rank equally,
+    whatever its number of supervised entries).
+    """
+    if reduce is None:
+        return nums / (den + eps)
+    tot = reduce.all_reduce(torch.cat([nums.detach(), den.detach().reshape(1)]))  # (K + 1,) summed over ranks
+    g_num, g_den = tot[:-1], tot[-1]
+    local = nums * reduce.world_size  # (K,)
+    return (local - local.detach() + g_num) / (g_den + eps)  # value: global mean; gradient: local / global den
 
 
 @dataclass
@@ -67,26 +99,33 @@ def flow_matching_loss(
     *,
     noise: torch.Tensor | None = None,
     t: torch.Tensor | None = None,
+    reduce: GlobalSum | None = None,
 ) -> LossOutput:
     z = batch["actions"].float()  # (B, H, 72)
     b = z.shape[0]
     weight = supervision_weight(batch)  # (B, H, 72)
-    z = torch.where(weight > 0, z, torch.zeros(()))  # unsupervised slots carry no target at all
+    z = torch.where(weight > 0, z, torch.zeros(()))  # unsupervised entries carry no target at all
     a = torch.randn(z.shape, generator=generator) if noise is None else noise  # (B, H, 72)
+    slot_on = weight.amax(dim=1, keepdim=True) > 0  # (B, 1, 72): the slot has loss weight somewhere in the chunk
+    a = torch.where(slot_on, a, torch.zeros(()))  # no noise in a weight-0 slot, as in a masked one
     t = sample_time(b, cfg, generator) if t is None else t  # (B,)
     x_t = (1 - t[:, None, None]) * a + t[:, None, None] * z  # (B, H, 72)
     u = z - a  # (B, H, 72)
     dev = next(model.expert.parameters()).device
     x_t, u, weight, t = x_t.to(dev), u.to(dev), weight.to(dev), t.to(dev)
     prefix = model.encode(batch)
-    v = model.velocity(prefix, batch, x_t, t)  # (B, H, 72)
-    fm, num, den = masked_fm(v, u, weight, cfg.eps)
-    total = fm
-    fm_base = residual = torch.zeros((), device=dev)
+    v = model.velocity(prefix, batch, x_t, t).float()  # (B, H, 72); fp32 for the loss (bf16 autocast)
+    _, num, den = masked_fm(v, u, weight, cfg.eps)
+    nums = [num.sum()]
     if cfg.base_weight > 0 or cfg.residual_weight > 0:
-        v_base = model.velocity(prefix, batch, x_t, t, adapters=False)  # (B, H, 72)
-        fm_base, _, _ = masked_fm(v_base, u, weight, cfg.eps)
-        residual, _, _ = masked_fm(v, v_base, weight, cfg.eps)
+        v_base = model.velocity(prefix, batch, x_t, t, adapters=False).float()  # (B, H, 72)
+        nums += [masked_fm(v_base, u, weight, cfg.eps)[1].sum(), masked_fm(v, v_base, weight, cfg.eps)[1].sum()]
+    means = global_normalize(torch.stack(nums), den.sum(), cfg.eps, reduce)  # (1,) or (3,): FM(v)[, FM(v_base), R]
+    fm = means[0]
+    fm_base = residual = torch.zeros((), device=dev)
+    total = fm
+    if len(nums) == 3:
+        fm_base, residual = means[1], means[2]
         total = fm + cfg.base_weight * fm_base + cfg.residual_weight * residual
     return LossOutput(total, fm.detach(), fm_base.detach(), residual.detach(), (num / (den + cfg.eps)).detach(), den.detach())
 

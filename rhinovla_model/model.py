@@ -21,7 +21,7 @@ from rhinovla_model.backbone import Backbone, Prefix
 from rhinovla_model.config import ModelConfig
 from rhinovla_model.errors import ModelError
 from rhinovla_model.expert import ActionExpert
-from rhinovla_model.loss import LossOutput, flow_matching_loss
+from rhinovla_model.loss import GlobalSum, LossOutput, flow_matching_loss
 from rhinovla_model.masks import batch_masks
 
 
@@ -83,6 +83,16 @@ class RhinoVLA(nn.Module):
                 out[n] = p
         return out
 
-    def forward(self, batch: dict[str, Any], noise: torch.Tensor | None = None, t: torch.Tensor | None = None, generator=None) -> LossOutput:
-        """The training loss (rhinovla_model.loss.flow_matching_loss) as forward(), so wrappers (DDP) work."""
-        return flow_matching_loss(self, batch, self.cfg.loss, generator, noise=noise, t=t)
+    def set_grad_checkpointing(self, on: bool = True) -> None:
+        """Recompute VLM and expert layers in backward instead of keeping their activations."""
+        self.backbone.set_grad_checkpointing(on)
+        self.expert.grad_checkpointing = on
+
+    def forward(self, batch: dict[str, Any], noise: torch.Tensor | None = None, t: torch.Tensor | None = None, generator=None,
+                reduce: GlobalSum | None = None) -> LossOutput:
+        """The training loss (rhinovla_model.loss.flow_matching_loss) as forward(), so wrappers (DDP) work.
+
+        `reduce` (data-parallel training): sums the loss numerators / denominator over the ranks, so
+        the loss is normalized globally (see rhinovla_model.loss.global_normalize).
+        """
+        return flow_matching_loss(self, batch, self.cfg.loss, generator, noise=noise, t=t, reduce=reduce)

@@ -11,8 +11,18 @@ Determinism: the batch of step s is a pure function of (mixture seed, s) (the mi
 global draw sequence), and the flow noise / time of step s come from a generator seeded with
 (seed, s, rank); with the weights and AdamW state saved in safetensors, `resume=True` continues
 exactly where the run stopped: k steps + resume + (N - k) steps == N straight steps.
-Outputs: RUN_DIR/metrics.jsonl (one line per step: step, loss, fm, fm_base, residual, lr,
-per_instance), RUN_DIR/val.jsonl (validation: masked FM loss with fixed noise, and MAE per slot
+LR schedule: linear warmup then cosine to 10 % over `max_steps` (`stop_at` ends a run earlier
+without changing the plan). The plan (total steps, warmup, lr) is stored in trainer_state.json; a
+resume that would change it is refused (TrainError) unless `replan_schedule=True`, which re-plans
+from the resumed step on.
+Data parallel (torchrun / accelerate launch): DDP through accelerate, each rank its own shard of
+the mixture draws; the loss is normalized by the GLOBAL masked numerator / denominator (summed
+over ranks every step); at every checkpoint the ranks compare a fingerprint of their trainable
+weights (RankMismatchError if they differ) and trainer_state.json records world_size and them.
+Precision: "fp32", or "bf16" (accelerate's bf16 autocast; the frozen VLM parameters are stored in
+bf16, trainable ones stay fp32). `grad_checkpointing` recomputes VLM and expert layers in backward.
+Outputs: RUN_DIR/metrics.jsonl (one line per step: step, loss, fm, fm_base, residual, lr (global
+batch under DDP), per_instance (rank 0's shard)), RUN_DIR/val.jsonl (validation: masked FM loss with fixed noise, and MAE per slot
 group of the sampled chunk over the active slots, in normalized units), RUN_DIR/checkpoints/.
 An existing RUN_DIR is never overwritten without resume; bad input raises a RhinoVLAError
 subclass before anything is written.
@@ -23,6 +33,7 @@ injected by the caller (`run(..., builder=...)`).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
@@ -44,7 +55,7 @@ from rhinovla_data.train.sampler import MixtureSampler
 from rhinovla_model import checkpoint as ck
 from rhinovla_model.config import PRESETS, ModelConfig, get_preset
 from rhinovla_model.errors import ModelError
-from rhinovla_model.loss import sample_actions, sample_time
+from rhinovla_model.loss import GlobalSum, sample_actions, sample_time
 from rhinovla_model.model import RhinoVLA
 
 log = logging.getLogger(__name__)
@@ -52,6 +63,13 @@ log = logging.getLogger(__name__)
 
 class TrainError(ModelError):
     """Bad training invocation; nothing was written."""
+
+
+class RankMismatchError(ModelError):
+    """The data-parallel ranks hold different weights after a step (a bug, not bad input)."""
+
+
+PRECISIONS = ("fp32", "bf16")
 
 
 @dataclass
@@ -73,6 +91,11 @@ class TrainOptions:
     save_every: int | None = None
     val_every: int | None = None
     progress: bool = True
+    warmup_steps: int | None = None  # None: the preset's train.warmup_steps
+    stop_at: int | None = None  # stop after this step; the schedule still plans max_steps
+    replan_schedule: bool = False  # resume: accept a changed schedule (re-planned from the resumed step)
+    precision: str = "fp32"  # fp32 | bf16
+    grad_checkpointing: bool = False
 
 
 # -- data --------------------------------------------------------------------------------------
@@ -145,6 +168,37 @@ def step_generator(seed: int, step: int, rank: int) -> torch.Generator:
     return torch.Generator().manual_seed((seed * 1_000_003 + step) * 1009 + rank)
 
 
+def plan_schedule(total: int, warmup: int, lr: float) -> dict[str, Any]:
+    """The LR schedule as stored in trainer_state.json (what lr_at is called with)."""
+    return {"kind": "linear-warmup-cosine-to-0.1", "total_steps": int(total), "warmup_steps": int(warmup), "lr": float(lr)}
+
+
+def _show_schedule(d: dict[str, Any] | None) -> str:
+    return "none stored" if d is None else f"total {d['total_steps']} steps, warmup {d['warmup_steps']}, lr {d['lr']:g}"
+
+
+def check_schedule(stored: dict[str, Any] | None, planned: dict[str, Any], where: Path, replan: bool) -> None:
+    """Refuse a resume whose schedule differs from the stored one, unless replan."""
+    if stored == planned:
+        return
+    if replan:
+        log.info("%s: LR schedule re-planned: %s -> %s", where, _show_schedule(stored), _show_schedule(planned))
+        return
+    raise TrainError(f"{where / 'trainer_state.json'}: the run's LR schedule is {_show_schedule(stored)}; this resume would make it "
+                     f"{_show_schedule(planned)} (--max-steps / --warmup-steps / --lr), which changes the LR of every remaining step "
+                     "(rule: --resume continues the stored schedule; end a run early with --stop-at, or pass --replan-schedule "
+                     "to re-plan from the resumed step)")
+
+
+def weights_fingerprint(tensors: dict[str, torch.Tensor]) -> str:
+    """sha256 over (name, fp32 bytes) of the tensors in name order: equal iff the weights are."""
+    h = hashlib.sha256()
+    for n in sorted(tensors):
+        h.update(n.encode())
+        h.update(tensors[n].detach().float().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
 # -- validation --------------------------------------------------------------------------------
 
 
@@ -205,6 +259,13 @@ def _plan(o: TrainOptions) -> tuple[Path, Path | None]:
         raise TrainError(f"--preset {o.preset} needs --vlm-path DIR: a local Qwen3-VL checkpoint (weights + tokenizer); nothing is downloaded")
     if o.max_steps < 1:
         raise TrainError(f"--max-steps must be >= 1, got {o.max_steps}")
+    if o.stop_at is not None and not 1 <= o.stop_at <= o.max_steps:
+        raise TrainError(f"--stop-at {o.stop_at}: must be in [1, --max-steps {o.max_steps}] "
+                         "(rule: it ends a run early inside its schedule)")
+    if o.warmup_steps is not None and o.warmup_steps < 0:
+        raise TrainError(f"--warmup-steps must be >= 0, got {o.warmup_steps}")
+    if o.precision not in PRECISIONS:
+        raise TrainError(f"--precision {o.precision!r}: unknown (known: {', '.join(PRECISIONS)})")
     out = Path(o.out) if o.out else Path("out/runs") / f"{o.preset}-{datetime.now(UTC):%Y%m%d-%H%M%S}"
     if o.resume:
         if not out.exists():
@@ -259,19 +320,26 @@ def run(o: TrainOptions, builder: DemoBuilder | None = None) -> dict[str, Any]:
     tc = cfg.train
     bs = o.batch_size or tc.batch_size
     lr = o.lr or tc.lr
+    schedule = plan_schedule(o.max_steps, tc.warmup_steps if o.warmup_steps is None else o.warmup_steps, lr)
+    if resume_ckpt is not None:
+        check_schedule(state.get("schedule"), schedule, resume_ckpt, o.replan_schedule)
     save_every = o.save_every or tc.save_every
     val_every = o.val_every or tc.val_every
     workers = tc.num_workers if o.num_workers is None else o.num_workers
 
     from accelerate import Accelerator
 
-    accel = Accelerator(cpu=not torch.cuda.is_available())
+    accel = Accelerator(cpu=not torch.cuda.is_available(), mixed_precision="bf16" if o.precision == "bf16" else "no")
     torch.manual_seed(o.seed)
     model = RhinoVLA(cfg, instance_ids, vlm_path)
     if weights_from is not None:
         ck.load_model_weights(model, weights_from, vlm_from_path=vlm_path is not None)
     post = o.instance if o.post_train else None
     params = model.trainable_parameters(post)
+    if o.precision == "bf16":
+        model.backbone.frozen_to_(torch.bfloat16)
+    if o.grad_checkpointing:
+        model.set_grad_checkpointing(True)
     if post is not None:  # only the target slot's rows of the stacked adapters learn
         slot = int(model.expert.slots(torch.tensor([post]))[0])
         for p in params.values():
@@ -290,11 +358,13 @@ def run(o: TrainOptions, builder: DemoBuilder | None = None) -> dict[str, Any]:
     model, opt = accel.prepare(model, opt)
     raw_opt = getattr(opt, "optimizer", opt)
     core: RhinoVLA = accel.unwrap_model(model)
+    world = accel.num_processes
+    reduce = GlobalSum(lambda x: accel.reduce(x, reduction="sum"), world) if world > 1 else None
 
     ds = MixtureDataset(mix)
     sampler = MixtureSampler(mix.sizes, mix.alpha, [d.weight for d in mix.datasets], seed=mix.seed,
                              rank=accel.process_index, world_size=accel.num_processes)
-    stop = max(start, o.max_steps)
+    stop = max(start, o.stop_at or o.max_steps)
     loader = DataLoader(ds, batch_sampler=StepBatches(sampler, bs, start, stop), collate_fn=collate, num_workers=workers)
     out.mkdir(parents=True, exist_ok=True)
     metrics, val_file = out / "metrics.jsonl", out / "val.jsonl"
@@ -306,8 +376,18 @@ def run(o: TrainOptions, builder: DemoBuilder | None = None) -> dict[str, Any]:
         old = ck.read_json(weights_from, "norm_stats.json")
         norms["instances"] = {**old.get("instances", {}), **norms["instances"]}
 
-    def save(step: int) -> Path:
-        tstate = {"format": ck.FORMAT, "step": step, "seed": o.seed, "batch_size": bs, "lr": lr,
+    def save(step: int) -> Path | None:
+        """Every rank: compare weight fingerprints; the main process writes the checkpoint."""
+        from accelerate.utils import gather_object
+
+        prints = gather_object([weights_fingerprint(params)])  # one per rank
+        if len(set(prints)) > 1:
+            raise RankMismatchError(f"step {step}: the {world} ranks hold different trainable weights (fingerprints {prints}); "
+                                    "rule: data-parallel ranks apply the same averaged update")
+        if not accel.is_main_process:
+            return None
+        tstate = {"format": ck.FORMAT, "step": step, "seed": o.seed, "batch_size": bs, "lr": lr, "schedule": schedule,
+                  "world_size": world, "rank_fingerprints": prints, "precision": o.precision,
                   "sampler": sampler.state_dict(consumed=(step * bs) % len(sampler)) | {"epoch": (step * bs) // len(sampler)},
                   "post_train_instance": post, "param_names": names, "mix": str(o.mix),
                   "datasets": [{"name": d.name, "instance_id": d.instance_id, "samples": d.samples} for d in mix.datasets]}
@@ -317,16 +397,16 @@ def run(o: TrainOptions, builder: DemoBuilder | None = None) -> dict[str, Any]:
     from tqdm import tqdm
 
     bar = tqdm(total=stop, initial=start, desc=f"rhinovla-train {cfg.preset}", disable=not o.progress, dynamic_ncols=True)
-    losses, t0, last_ckpt, val = [], time.perf_counter(), None, None
+    losses, t0, last_ckpt, saved, val = [], time.perf_counter(), None, False, None
     model.train()
     for step, batch in zip(range(start, stop), loader, strict=True):
-        cur_lr = lr_at(step, lr, tc.warmup_steps, stop)
+        cur_lr = lr_at(step, lr, schedule["warmup_steps"], schedule["total_steps"])
         for g in raw_opt.param_groups:
             g["lr"] = cur_lr
         gen = step_generator(o.seed, step, accel.process_index)
         noise = torch.randn(batch["actions"].shape, generator=gen)
         t = sample_time(noise.shape[0], cfg.loss, gen)
-        res = model(batch, noise, t)
+        res = model(batch, noise, t, reduce=reduce)
         accel.backward(res.loss)
         if tc.grad_clip > 0:
             accel.clip_grad_norm_(list(params.values()), tc.grad_clip)
@@ -345,15 +425,17 @@ def run(o: TrainOptions, builder: DemoBuilder | None = None) -> dict[str, Any]:
         bar.update(1)
         bar.set_postfix(loss=f"{rec['loss']:.4f}")
         done = step + 1
-        if accel.is_main_process and (done % save_every == 0 or done == stop):
-            last_ckpt = save(done)
+        if done % save_every == 0 or done == stop:  # every rank (save() compares them), the same steps on each
+            last_ckpt, saved = save(done), True
         if accel.is_main_process and (done % val_every == 0 or done == stop):
-            val = {"step": done, **validate(core, ds, mix, cfg, tc.val_batches, bs, o.seed)}
+            with accel.autocast():
+                val = {"step": done, **validate(core, ds, mix, cfg, tc.val_batches, bs, o.seed)}
             _append(val_file, val)
     bar.close()
     elapsed = time.perf_counter() - t0
-    if last_ckpt is None and accel.is_main_process:
+    if not saved:
         last_ckpt = save(stop)
+    accel.wait_for_everyone()
     return {"run_dir": str(out), "steps": stop, "start": start, "first_loss": losses[0] if losses else None,
             "last_loss": losses[-1] if losses else None, "seconds": elapsed, "s_per_step": elapsed / max(1, len(losses)),
-            "checkpoint": str(last_ckpt), "val": val}
+            "checkpoint": str(last_ckpt), "val": val, "world_size": world, "rank": accel.process_index}

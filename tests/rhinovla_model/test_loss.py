@@ -1,10 +1,12 @@
 from __future__ import annotations
 
+import itertools
+
 import torch
 
 from rhinovla_data.contract.schema import slot_space
 from rhinovla_model.fakes import fake_batch
-from rhinovla_model.loss import masked_fm, sample_actions, sample_time
+from rhinovla_model.loss import GlobalSum, global_normalize, masked_fm, sample_actions, sample_time
 
 RES = list(slot_space().reserved_indices)
 
@@ -22,13 +24,132 @@ def test_loss_is_the_spec_formula(tiny_cfg):
     assert torch.allclose(loss, (w * (v - u) ** 2).sum() / (w.sum() + 1e-6))
 
 
-def test_flow_time_is_beta_1_5_1_scaled():
+def test_flow_time_leans_to_the_noisy_end():
+    """SPEC section 6: t = 1 - 0.999 * Beta(1.5, 1) in our convention (t = 0 noise), density ~ sqrt(1 - t)."""
     from rhinovla_model.config import LossConfig
 
-    t = sample_time(200_000, LossConfig(), torch.Generator().manual_seed(0))
-    assert float(t.max()) < 0.999 and float(t.min()) >= 0
-    # Beta(1.5, 1): mean 1.5 / 2.5 = 0.6, then * 0.999
-    assert abs(float(t.mean()) - 0.6 * 0.999) < 3e-3
+    t = sample_time(200_000, LossConfig(), torch.Generator().manual_seed(0)).double()
+    assert float(t.min()) >= 1 - 0.999 and float(t.max()) <= 1.0
+    assert abs(float(t.mean()) - (1 - 0.999 * 0.6)) < 3e-3  # 0.4006: Beta(1.5, 1) has mean 0.6
+
+    def cdf(x):  # P(t < x) = 1 - ((1 - x) / 0.999)^1.5 on [0.001, 1]
+        return 1 - min(1.0, (1 - x) / 0.999) ** 1.5
+
+    edges = torch.linspace(0, 1, 11, dtype=torch.float64)
+    counts = torch.histogram(t, bins=edges).hist / len(t)  # 10 bins
+    want = torch.tensor([cdf(float(b)) - cdf(float(a)) for a, b in itertools.pairwise(edges)], dtype=torch.float64)
+    assert float((counts - want).abs().max()) < 5e-3, (counts, want)
+    noisy, clean = float((t < 0.1).double().mean()), float((t > 0.9).double().mean())
+    assert abs(noisy - 0.1445) < 5e-3 and abs(clean - 0.0317) < 3e-3 and noisy > 4 * clean
+
+
+def test_euler_integrates_from_noise_at_t0_to_clean_at_t1(tiny_model, tiny_cfg, monkeypatch):
+    """With the exact velocity of x_t = (1 - t) a + t z, i.e. (z - x) / (1 - t), 10 Euler steps from the noise land on z."""
+    b = fake_batch(tiny_cfg, 2, [0, 1])
+    z = b["actions"]  # (B, H, 72), masked slots 0
+    noise = torch.randn(z.shape, generator=torch.Generator().manual_seed(3))
+    seen = []
+
+    def exact(prefix, batch, x, t, **kw):
+        seen.append((float(t[0]), x.clone()))
+        return (z - x) / (1 - t[:, None, None])  # (B, H, 72)
+
+    monkeypatch.setattr(tiny_model, "velocity", exact)
+    x = sample_actions(tiny_model, b, num_steps=10, noise=noise)
+    assert [round(ti, 6) for ti, _ in seen] == [round(i / 10, 6) for i in range(10)]  # t = 0, 0.1, ..., 0.9
+    assert torch.equal(seen[0][1][..., :16], noise[..., :16])  # t = 0 is the noise
+    assert torch.allclose(x, z, atol=1e-5)  # t = 1 is the clean chunk
+
+
+def test_weight_zero_slots_get_no_noise_in_x_t(tiny_model, tiny_cfg, monkeypatch):
+    b = fake_batch(tiny_cfg, 2, [0, 1])
+    b["loss_weight"][..., 3] = 0.0  # slot 3: active (loss_mask) but its group is weighted 0
+    b["loss_weight"][0, -4:] = 0.0  # sample 0: last 4 steps padded
+    b["loss_mask"][0, -4:] = False
+    b["action_pad"][0, -4:] = True
+    seen = []
+    orig = tiny_model.velocity
+
+    def record(prefix, batch, x_t, t, **kw):
+        seen.append(x_t)
+        return orig(prefix, batch, x_t, t, **kw)
+
+    monkeypatch.setattr(tiny_model, "velocity", record)
+    noise, t = _fixed(tiny_cfg, b)
+    tiny_model(b, noise, t)
+    x_t = seen[0]  # (B, H, 72)
+    assert (x_t[..., 3] == 0).all()  # no noise where the slot has loss weight 0, like the masked slots
+    assert (x_t[..., 16:] == 0).all()
+    assert (x_t[..., :3] != 0).all() and (x_t[..., 4:16] != 0).all()
+    assert (x_t[0, -4:, :3] != 0).all()  # padded steps of a supervised slot keep their noise (no loss there)
+
+
+def test_global_normalize_is_the_global_batch_mean_under_ddp_averaging():
+    """Two fake ranks with very different supervised counts: the loss is the global masked mean on
+    both, and the MEAN of their gradients (what DDP applies) is the gradient of the one-batch loss."""
+    g = torch.Generator().manual_seed(0)
+    v = torch.randn(4, 30, 72, generator=g, requires_grad=True)
+    u = torch.randn(4, 30, 72, generator=g)
+    w = torch.zeros(4, 30, 72)
+    w[:2, :, :40] = 1.0
+    w[2:, :, :5] = 2.0  # rank 1 holds far fewer supervised entries
+    full, _, _ = masked_fm(v, u, w, 1e-6)
+    (want,) = torch.autograd.grad(full, v)
+    shard = [slice(0, 2), slice(2, 4)]
+
+    def local(r):  # this rank's numerator (1,) and denominator ()
+        _, num, den = masked_fm(v[shard[r]], u[shard[r]], w[shard[r]], 1e-6)
+        return num.sum().reshape(1), den.sum()
+
+    sent = [torch.cat([n.detach(), d.detach().reshape(1)]) for n, d in (local(0), local(1))]
+    losses, grads = [], []
+    for r in range(2):
+        fake = GlobalSum(lambda x, r=r: x + sent[1 - r], world_size=2)  # all-reduce(sum): own + the other rank's
+        loss = global_normalize(*local(r), 1e-6, fake)[0]
+        losses.append(loss)
+        grads.append(torch.autograd.grad(loss, v)[0])
+    assert all(torch.allclose(x, full) for x in losses)
+    assert torch.allclose((grads[0] + grads[1]) / 2, want, atol=1e-9)
+    per_rank = [global_normalize(*local(r), 1e-6)[0] for r in range(2)]  # the old, per-rank normalization
+    assert not torch.allclose((per_rank[0] + per_rank[1]) / 2, full, rtol=1e-2)
+
+
+def test_model_loss_with_a_global_sum_equals_the_one_batch_loss(tiny_cfg):
+    """The model's loss (FM + base + residual) over 2 fake ranks == the loss of their union batch, gradients included."""
+    from rhinovla_data.train.loader import collate
+    from rhinovla_model.fakes import fake_sample
+    from rhinovla_model.model import RhinoVLA
+
+    g = torch.Generator().manual_seed(0)
+    samples = [fake_sample(tiny_cfg, iid, g, n_views=2 if i % 2 == 0 else 1) for i, iid in enumerate([0, 1, 10, 0])]
+    for smp in samples[2:]:  # rank 1: 4 active slots instead of 16 (a different denominator)
+        smp["loss_mask"][:, 4:16] = False
+        smp["loss_weight"][:, 4:16] = 0.0
+    full_b, shards = collate(samples), [collate(samples[:2]), collate(samples[2:])]
+    noise = torch.randn(4, 30, 72, generator=g)
+    t = sample_time(4, tiny_cfg.loss, g)
+    torch.manual_seed(0)
+    model = RhinoVLA(tiny_cfg, (0, 1, 10))
+    params = model.trainable_parameters()
+    model.expert.layers[0].mlp.up_proj.lora_B.data.normal_(0, 0.1, generator=g)  # adapters on: residual != 0
+    full = model(full_b, noise, t)
+    want = torch.autograd.grad(full.loss, list(params.values()))
+    sent = []
+
+    def record(x):  # an all-reduce over one rank, keeping what this rank sends: numerators and denominator
+        sent.append(x)
+        return x
+
+    for r in range(2):
+        model(shards[r], noise[2 * r: 2 * r + 2], t[2 * r: 2 * r + 2], reduce=GlobalSum(record, 1))
+    assert float(sent[0][-1]) > 3 * float(sent[1][-1])
+    grads = []
+    for r in range(2):
+        out = model(shards[r], noise[2 * r: 2 * r + 2], t[2 * r: 2 * r + 2], reduce=GlobalSum(lambda x, r=r: x + sent[1 - r], 2))
+        assert torch.allclose(out.loss, full.loss, rtol=1e-5) and torch.allclose(out.fm, full.fm, rtol=1e-5)
+        grads.append(torch.autograd.grad(out.loss, list(params.values())))
+    for name, a, b, w in zip(params, *grads, want, strict=True):
+        assert torch.allclose((a + b) / 2, w, rtol=1e-3, atol=1e-6), name
 
 
 def test_masked_slots_get_exactly_zero_gradient(tiny_model, tiny_cfg):

@@ -17,7 +17,7 @@ from rhinovla_model.checkpoint import resolve_checkpoint
 from rhinovla_model.errors import CheckpointError
 from rhinovla_model.fakes import fake_batch
 from rhinovla_model.loss import sample_time
-from rhinovla_model.train import TrainError, TrainOptions, run
+from rhinovla_model.train import TrainError, TrainOptions, lr_at, run
 
 REPO = Path(__file__).resolve().parents[2]
 MIX = REPO / "configs" / "mix.yaml"
@@ -52,11 +52,15 @@ def test_overfits_one_fixed_batch_by_10x(tiny_model, tiny_cfg):
     assert float(out.fm) * 10 <= first, (first, float(out.fm))
 
 
-def test_resume_equals_straight_run(tmp_path, demo_data_dir):
-    straight = run(_opts(tmp_path / "a", demo_data_dir, max_steps=6))
-    run(_opts(tmp_path / "b", demo_data_dir, max_steps=3))
-    resumed = run(_opts(tmp_path / "b", demo_data_dir, max_steps=6, resume=True))
-    assert resumed["start"] == 3 and straight["start"] == 0
+def test_resume_equals_straight_run(tmp_path, demo_data_dir, capsys):
+    """Crossing the warmup (2 steps): 4 steps of a 6-step plan + resume to 6 == 6 straight steps.
+
+    Step 4 (index 3) is past the warmup, where a 4-step plan's cosine would differ from the 6-step one.
+    """
+    straight = run(_opts(tmp_path / "a", demo_data_dir, max_steps=6, warmup_steps=2))
+    run(_opts(tmp_path / "b", demo_data_dir, max_steps=6, warmup_steps=2, stop_at=4))
+    resumed = run(_opts(tmp_path / "b", demo_data_dir, max_steps=6, warmup_steps=2, resume=True))
+    assert resumed["start"] == 4 and straight["start"] == 0
     wa = load_file(str(resolve_checkpoint(tmp_path / "a") / "model.safetensors"))
     wb = load_file(str(resolve_checkpoint(tmp_path / "b") / "model.safetensors"))
     assert wa.keys() == wb.keys()
@@ -68,6 +72,33 @@ def test_resume_equals_straight_run(tmp_path, demo_data_dir):
     lb = [json.loads(x) for x in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in lb] == [1, 2, 3, 4, 5, 6]
     assert [r["loss"] for r in la] == [r["loss"] for r in lb]
+    lr = [r["lr"] for r in lb]
+    assert lr == [lr_at(s, 1e-3, 2, 6) for s in range(6)] and lr[0] < lr[1] == lr[2] > lr[3] > lr[5]  # warmup, then cosine
+    assert lr[3] != lr_at(3, 1e-3, 2, 4)  # what a 4-step plan would have used
+    state = json.loads((resolve_checkpoint(tmp_path / "b") / "trainer_state.json").read_text())
+    assert state["schedule"] == {"kind": "linear-warmup-cosine-to-0.1", "total_steps": 6, "warmup_steps": 2, "lr": 1e-3}
+    # a longer --max-steps would silently stretch the cosine: refused, nothing written
+    before = _snapshot(tmp_path / "b")
+    args = ["--mix", str(MIX), "--preset", "tiny", "--out", str(tmp_path / "b"), "--data-dir", str(demo_data_dir), "--batch-size", "2",
+            "--warmup-steps", "2", "--max-steps", "12", "--resume"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "LR schedule is total 6 steps, warmup 2, lr 0.001; this resume would make it total 12 steps" in err
+    assert "--replan-schedule" in err
+    assert _snapshot(tmp_path / "b") == before
+
+
+def test_resume_with_replan_schedule_continues_on_the_new_plan(tiny_run, demo_data_dir, tmp_path):
+    run_dir = tmp_path / "r"
+    shutil.copytree(tiny_run, run_dir)  # 3 steps of a 3-step plan, warmup 5 (the preset's)
+    with pytest.raises(TrainError, match="LR schedule is total 3 steps, warmup 5"):
+        run(_opts(run_dir, demo_data_dir, max_steps=5, resume=True))
+    s = run(_opts(run_dir, demo_data_dir, max_steps=5, resume=True, replan_schedule=True))
+    assert s["start"] == 3 and s["steps"] == 5
+    rec = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rec] == [1, 2, 3, 4, 5] and [r["lr"] for r in rec[3:]] == [lr_at(3, 1e-3, 5, 5), lr_at(4, 1e-3, 5, 5)]
+    state = json.loads((resolve_checkpoint(run_dir) / "trainer_state.json").read_text())
+    assert state["schedule"]["total_steps"] == 5 and state["step"] == 5
 
 
 def test_run_dir_outputs(tiny_run):
@@ -79,6 +110,8 @@ def test_run_dir_outputs(tiny_run):
     assert val["step"] == 3 and val["val_loss"] > 0 and "arm_0" in val["val_mae"] and "reserved" not in val["val_mae"]
     state = json.loads((ck / "trainer_state.json").read_text())
     assert state["step"] == 3 and state["sampler"]["format"] == "rhinovla-mixture-sampler/1"
+    assert state["world_size"] == 1 and len(state["rank_fingerprints"]) == 1 and state["precision"] == "fp32"
+    assert state["schedule"] == {"kind": "linear-warmup-cosine-to-0.1", "total_steps": 3, "warmup_steps": 5, "lr": 1e-3}
 
 
 def _snapshot(d):
@@ -114,7 +147,7 @@ def test_corrupted_safetensors_is_a_clear_error_and_nothing_is_overwritten(tiny_
     with pytest.raises(CheckpointError, match=r"model.safetensors: not a readable safetensors file .*damaged"):
         RhinoVLAPolicy.from_checkpoint(bad)
     with pytest.raises(CheckpointError, match="not a readable safetensors file"):
-        run(_opts(bad, demo_data_dir, max_steps=5, resume=True))
+        run(_opts(bad, demo_data_dir, max_steps=3, resume=True))  # the run's own schedule: the weights are read
     assert _snapshot(bad) == before
 
 
