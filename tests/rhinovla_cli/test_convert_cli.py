@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from rhinovla_cli.convert import main as convert_main
 from rhinovla_cli.validate import main as validate_main
 
@@ -58,9 +60,14 @@ def test_a_command_prints_no_media_or_torchcodec_chatter(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     for noise in ("moov atom", "Starting second pass", "libtorchcodec", "Traceback", "FFmpeg version"):
         assert noise not in r.stderr, f"{noise!r} on stderr:\n{r.stderr[-2000:]}"
+
+
+@pytest.mark.slow
+def test_log_level_debug_lets_libav_talk(tmp_path):
+    exe = Path(sys.executable).with_name("rhinovla-convert")
     r = subprocess.run([str(exe), "agibot", "--demo", "--out", str(tmp_path / "v"), "--quiet", "--log-level", "debug"],
                        capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0 and "moov atom" in r.stderr  # --log-level debug lets libav talk
+    assert r.returncode == 0 and "moov atom" in r.stderr
 
 
 def test_repo_id_names_the_dataset_under_lerobots_home_and_push_uses_lerobot(tmp_path, monkeypatch, capsys):
