@@ -13,13 +13,13 @@ fused int8 GEMM on CPU, never a dequantized float copy); then every stored tenso
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
 
+from rhinovla_model import checkpoint as ck
 from rhinovla_model.errors import ArtifactError
 from rhinovla_model.w8a16 import K_ALIGN, W8A16Config, W8A16Linear
 
@@ -28,19 +28,16 @@ NORM_KEYS = ("normalization", "views", "image_size", "instances")
 QUANTIZE_HINT = "rhinovla-deploy quantize RUN_DIR --instance I --out DIR"
 
 
+ARTIFACT = ("a deploy artifact", "the deploy artifact is damaged, quantize again")
+ARTIFACT_FILES = ("model.safetensors", "config.json", "quant_report.json")
+
+
 def read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError as err:
-        raise ArtifactError(f"{path}: missing (rule: a deploy artifact holds model.safetensors, config.json, quant_report.json)") from err
-    except ValueError as err:
-        raise ArtifactError(f"{path}: not valid JSON ({err}); the deploy artifact is damaged, quantize again") from err
+    return ck.read_file_json(path, error=ArtifactError, where=ARTIFACT, files=ARTIFACT_FILES)
 
 
 def read_deploy_config(deploy_dir: Path, preset: str | None = None) -> tuple[Any, dict[str, Any]]:
     """(ModelConfig, config.json) of DEPLOY_DIR; `preset`, when given, must be the artifact's."""
-    from rhinovla_model.config import ConfigError, ModelConfig
-
     where = deploy_dir / "config.json"
     doc = read_json(where)
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
@@ -48,10 +45,7 @@ def read_deploy_config(deploy_dir: Path, preset: str | None = None) -> tuple[Any
     missing = [k for k in ("model", "instance_id") if k not in doc]
     if missing:
         raise ArtifactError(f"{where}: lacks {missing} (rule: {FORMAT} config.json names the model config and the instance it serves)")
-    try:
-        cfg = ModelConfig.from_dict(doc["model"])
-    except (ConfigError, KeyError, TypeError) as err:
-        raise ArtifactError(f"{where}: bad model config ({err})") from err
+    cfg = ck.model_config(doc, where, error=ArtifactError)
     if preset is not None and cfg.preset != preset:
         raise ArtifactError(f"{deploy_dir}: artifact is preset {cfg.preset!r}, expected preset {preset!r} "
                           "(rule: an artifact loads only as the preset that wrote it)")
@@ -75,15 +69,7 @@ def read_norm_stats(deploy_dir: str | Path, instance_id: int) -> dict[str, Any]:
 
 
 def load_tensors(path: Path) -> dict[str, torch.Tensor]:
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file
-
-    if not path.is_file():
-        raise ArtifactError(f"{path}: missing (rule: a deploy artifact holds model.safetensors)")
-    try:
-        return load_file(str(path))
-    except (SafetensorError, OSError, ValueError, RuntimeError) as err:
-        raise ArtifactError(f"{path}: not a readable safetensors file ({err}); the deploy artifact is damaged, quantize again") from err
+    return ck.load_tensors(path, error=ArtifactError, where=ARTIFACT, files=ARTIFACT_FILES)
 
 
 def merge_vlm_lora(model: nn.Module) -> int:

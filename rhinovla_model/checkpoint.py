@@ -23,7 +23,7 @@ import torch
 
 from rhinovla_data.contract.atomic import staging_dir, swap_into_place, write_text_atomic
 from rhinovla_model.config import ConfigError, ModelConfig
-from rhinovla_model.errors import CheckpointError
+from rhinovla_model.errors import CheckpointError, ModelError
 
 FORMAT = "rhinovla-checkpoint/1"
 FILES = ("model.safetensors", "optimizer.safetensors", "trainer_state.json", "config.json", "norm_stats.json")
@@ -35,25 +35,33 @@ def _save_tensors(tensors: dict[str, torch.Tensor], path: Path, meta: dict[str, 
     save_file({k: v.detach().to("cpu").contiguous().clone() for k, v in tensors.items()}, str(path), metadata=meta)
 
 
-def load_tensors(path: Path) -> dict[str, torch.Tensor]:
+CHECKPOINT = ("a checkpoint", "the checkpoint is damaged, use an earlier one")  # (what holds the files, what to do)
+
+
+def load_tensors(path: Path, *, error: type[ModelError] = CheckpointError, where: tuple[str, str] = CHECKPOINT,
+                 files: tuple[str, ...] = FILES) -> dict[str, torch.Tensor]:
+    """The tensors of a safetensors file; the error names the path, what holds which files, and what to do."""
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 
+    holder, fix = where
     if not path.is_file():
-        raise CheckpointError(f"{path}: missing (rule: a checkpoint holds {', '.join(FILES)})")
+        raise error(f"{path}: missing (rule: {holder} holds {', '.join(files)})")
     try:
         return load_file(str(path))
     except (SafetensorError, OSError, ValueError, RuntimeError) as err:
-        raise CheckpointError(f"{path}: not a readable safetensors file ({err}); the checkpoint is damaged, use an earlier one") from err
+        raise error(f"{path}: not a readable safetensors file ({err}); {fix}") from err
 
 
-def _json(path: Path) -> Any:
+def read_file_json(path: Path, *, error: type[ModelError] = CheckpointError, where: tuple[str, str] = CHECKPOINT,
+                   files: tuple[str, ...] = FILES) -> Any:
+    holder, fix = where
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError as err:
-        raise CheckpointError(f"{path}: missing (rule: a checkpoint holds {', '.join(FILES)})") from err
+        raise error(f"{path}: missing (rule: {holder} holds {', '.join(files)})") from err
     except ValueError as err:
-        raise CheckpointError(f"{path}: not valid JSON ({err}); the checkpoint is damaged") from err
+        raise error(f"{path}: not valid JSON ({err}); {fix}") from err
 
 
 def model_tensors(model, vlm_from_path: bool) -> dict[str, torch.Tensor]:
@@ -114,14 +122,19 @@ def resolve_checkpoint(path: str | Path) -> Path:
     raise CheckpointError(f"{p}: no checkpoint (expected a checkpoint dir with config.json, or a run dir with checkpoints/LATEST)")
 
 
+def model_config(doc: dict[str, Any], where: Path, *, error: type[ModelError] = CheckpointError) -> ModelConfig:
+    """The ModelConfig stored under `model` in a config.json (checkpoint or deploy artifact)."""
+    try:
+        return ModelConfig.from_dict(doc["model"])
+    except (ConfigError, KeyError, TypeError) as err:
+        raise error(f"{where}: bad model config ({err})") from err
+
+
 def read_config(ckpt: Path, expect_preset: str | None = None) -> tuple[ModelConfig, dict[str, Any]]:
-    doc = _json(ckpt / "config.json")
+    doc = read_file_json(ckpt / "config.json")
     if doc.get("format") != FORMAT:
         raise CheckpointError(f"{ckpt / 'config.json'}: format {doc.get('format')!r}, expected {FORMAT!r}")
-    try:
-        cfg = ModelConfig.from_dict(doc["model"])
-    except (ConfigError, KeyError, TypeError) as err:
-        raise CheckpointError(f"{ckpt / 'config.json'}: bad model config ({err})") from err
+    cfg = model_config(doc, ckpt / "config.json")
     if expect_preset is not None and cfg.preset != expect_preset:
         raise CheckpointError(
             f"{ckpt}: checkpoint is preset {cfg.preset!r}, this run is preset {expect_preset!r} "
@@ -131,7 +144,7 @@ def read_config(ckpt: Path, expect_preset: str | None = None) -> tuple[ModelConf
 
 
 def read_json(ckpt: Path, name: str) -> Any:
-    return _json(Path(ckpt) / name)
+    return read_file_json(Path(ckpt) / name)
 
 
 def load_model_weights(model, ckpt: Path, vlm_from_path: bool) -> None:
