@@ -87,7 +87,7 @@ def write_valid_chunk_starts(root: Path, act: dict[str, dict[str, list[int]]], h
     import pyarrow as pa
 
     from rhinovla_data.contract.files import read_vector_columns
-    from rhinovla_data.write.language import set_frame_columns
+    from rhinovla_data.write.frame_columns import set_frame_columns
 
     cols = read_vector_columns(root, [STATE_MASK, ACTION_MASK])
     s_ok = cols[STATE_MASK][:, act["state"]["every"]].astype(bool).all(axis=1)

@@ -15,14 +15,13 @@ so `read_subtasks` recovers the annotations when the sidecar is rebuilt.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from rhinovla_data.contract.atomic import staging_dir, write_json_atomic
+from rhinovla_data.write.frame_columns import set_frame_columns
 
 PERSISTENT, EVENTS = "language_persistent", "language_events"  # lerobot.datasets.language.LANGUAGE_COLUMNS
 FEATURES = {name: {"dtype": "language", "shape": [1], "names": None} for name in (PERSISTENT, EVENTS)}
@@ -50,26 +49,6 @@ def write_language_columns(root: str | Path, episodes: list[dict[str, Any]], fps
                 EVENTS: pa.array([[] for _ in ep], type=events_type)}
 
     set_frame_columns(root, columns, FEATURES)
-
-
-def set_frame_columns(root: str | Path, columns, features: dict[str, dict]) -> None:
-    """Add or replace per-frame columns in every data file and declare them in info.json.
-
-    `columns(table) -> {name: array of table.num_rows}` is called per data file. Files are
-    rewritten one row group per episode (as lerobot writes them) via a temp file renamed over
-    the old one; info.json is written last.
-    """
-    root = Path(root)
-    for f in sorted((root / "data").glob("chunk-*/file-*.parquet")):
-        table = pq.read_table(f)
-        new = columns(table)
-        keep = [n for n in table.column_names if n not in new]
-        out = pa.Table.from_arrays([table.column(n) for n in keep] + list(new.values()), names=keep + list(new))
-        _write_by_episode(out.replace_schema_metadata(_hf_metadata(table.schema.metadata, out.schema, list(new))), f)
-    info_path = root / "meta" / "info.json"
-    info = json.loads(info_path.read_text(encoding="utf-8"))
-    info["features"].update(features)
-    write_json_atomic(info_path, info)
 
 
 def read_subtasks(root: str | Path, fps: int, lengths: dict[int, int]) -> dict[int, list[dict[str, Any]]]:
@@ -100,26 +79,3 @@ def _row_type(*, with_timestamp: bool) -> pa.StructType:
     if with_timestamp:
         fields.append(pa.field("timestamp", pa.float64()))
     return pa.struct(fields + [pa.field("camera", pa.null()), pa.field("tool_calls", pa.null())])
-
-
-def _hf_metadata(meta: dict | None, schema: pa.Schema, new: list[str]) -> dict | None:
-    """The file's `huggingface` schema metadata (written by datasets) with the new columns' features added."""
-    import datasets
-
-    if not meta or b"huggingface" not in meta:
-        return meta
-    doc = json.loads(meta[b"huggingface"])
-    feats = doc.setdefault("info", {}).setdefault("features", {})
-    feats.update(datasets.Features.from_arrow_schema(pa.schema([schema.field(n) for n in new])).to_dict())
-    return {**meta, b"huggingface": json.dumps(doc).encode()}
-
-
-def _write_by_episode(table: pa.Table, path: Path) -> None:
-    """One row group per episode (as lerobot writes them), via a temp file renamed over `path`."""
-    ep = table.column("episode_index").to_pylist()
-    starts = [i for i in range(len(ep)) if i == 0 or ep[i] != ep[i - 1]] + [len(ep)]
-    tmp = staging_dir(path, "language")
-    with pq.ParquetWriter(tmp, table.schema, compression="snappy", use_dictionary=True) as w:
-        for a, b in zip(starts[:-1], starts[1:], strict=True):
-            w.write_table(table.slice(a, b - a))
-    tmp.replace(path)
