@@ -122,7 +122,7 @@ class CopiedStreamCheck(threading.Thread):
             self.error = f"{self.path}: corrupt video, decoding frame {n} failed ({err})"
             return
         if n != self.n_frames:
-            self.error = f"{self.path}: {n} frames decode, the episode has {self.n_frames}"
+            self.error = f"{self.path}: corrupt or truncated video: {n} frames decode, the episode has {self.n_frames}"
         elif n >= 2:
             self.stats = tracker.get_statistics()
 

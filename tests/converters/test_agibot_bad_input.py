@@ -22,6 +22,9 @@ BAD = {
     "frame_mismatch": small(4005, video_extra_frames={"head_color": 2}),
     "not_in_task_info": small(4006, in_task_info=False),
     "no_timestamp": small(4007, drop_keys=("timestamp",)),
+    # issue 17 item 1: media damage a header check does not see (the stream would be copied as is)
+    "truncated_faststart": small(4008, damaged_video=("head_color", "truncate_faststart")),
+    "flipped_packet": small(4009, damaged_video=("hand_right_color", "flip_packet")),
 }
 GOOD = [small(4100), small(4101, sparse_actions=True)]
 
@@ -58,6 +61,8 @@ REASONS = {
     "frame_mismatch": "videos/head_color.mp4: frame count mismatch: video has 14 frames, proprio has 12",
     "not_in_task_info": "task_info/task_327.json: task_info has no entry for episode 4006",
     "no_timestamp": "field timestamp: missing or empty",
+    "truncated_faststart": "observations/327/4008/videos/head_color.mp4: corrupt or truncated video: 7 frames decode, the episode has 12",
+    "flipped_packet": "observations/327/4009/videos/hand_right_color.mp4: corrupt",
 }
 
 
