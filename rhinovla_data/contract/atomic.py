@@ -3,6 +3,8 @@
 Files are written to a temp file in the same directory and renamed over the target. Directories
 are built under a hidden staging name beside the target (`.NAME.partial-XXXXXXXX`) and swapped
 onto it only when complete; an existing target is moved aside first and removed afterwards.
+A process killed half-way leaves those names behind; `recover_swap` (called by the next writer of
+the same target, under its lock) removes them and puts a moved-aside target back.
 """
 
 from __future__ import annotations
@@ -51,3 +53,25 @@ def swap_into_place(staged: str | Path, target: str | Path) -> None:
     os.rename(staged, target)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
+
+
+def recover_swap(target: str | Path) -> list[str]:
+    """Undo what a killed or failed build of `target` left beside it; returns what was done.
+
+    Only for the one process that may write `target` now (it holds the output's lock):
+    `.NAME.partial-*` directories (builds that never finished) are removed; a `.NAME.old-*` is
+    the previous `target`, moved aside by `swap_into_place` just before the new one was renamed
+    in: it is put back when `target` is missing (the swap was cut between its two renames) and
+    removed otherwise.
+    """
+    target = Path(target)
+    done: list[str] = []
+    olds = sorted(target.parent.glob(f".{target.name}.old-*"), key=lambda p: p.stat().st_mtime)
+    if olds and not target.exists():
+        os.rename(olds[-1], target)
+        done.append(f"put the previous {target.name} back from {olds[-1].name} (a replace of it was interrupted)")
+        olds = olds[:-1]
+    for p in olds + sorted(target.parent.glob(f".{target.name}.partial-*")):
+        shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+        done.append(f"removed {p.name}, left by an interrupted run")
+    return done

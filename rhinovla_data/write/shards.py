@@ -31,15 +31,13 @@ recording the episode it is on, so a second crash names the episode.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import dataclasses
-import errno
 import hashlib
 import json
 import logging
-import multiprocessing
 import os
 import shutil
+import socket
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -48,14 +46,16 @@ from typing import Any
 
 from tqdm import tqdm
 
-from rhinovla_data.contract.atomic import staging_dir, swap_into_place, write_json_atomic
+from rhinovla_data.contract.atomic import recover_swap, staging_dir, swap_into_place, write_json_atomic
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.contract.mapping import RobotMapping, ViewSpec
 from rhinovla_data.contract.sidecar import SIDECAR, Quarantined, quarantine_beside, read_quarantine, write_quarantine, write_quarantine_file
 from rhinovla_data.write.episode import SlotEpisode
+from rhinovla_data.write.faults import disk_failure, tree_size
 from rhinovla_data.write.language import write_language_columns
 from rhinovla_data.write.lock import output_lock
 from rhinovla_data.write.summary import WriteSummary, summarize_checks
+from rhinovla_data.write.workers import LocalPool, RayPool, module_of
 from rhinovla_data.write.writer import SlotDatasetWriter, write_sidecar
 
 log = logging.getLogger(__name__)
@@ -135,14 +135,19 @@ class ShardTask:
 
 def run_shard(task: ShardTask) -> WriteSummary:
     """Convert one shard into its own dataset directory (runs inside a worker)."""
+    shards = Path(task.shard_dir).parent
+    if not shards.is_dir():  # a Ray node that does not mount the output's file system
+        raise RhinoVLAError(
+            f"{shards}: the work directory is not visible on host {socket.gethostname()}; with --executor ray on a cluster, "
+            "OUT_DIR must be on storage every node mounts at the same path"
+        )
     try:
         return _run_shard(task)
     except OSError as err:
-        if err.errno in (errno.ENOSPC, errno.EACCES, errno.EROFS, errno.EDQUOT):
-            raise RhinoVLAError(
-                f"{task.shard_dir}: {err.strerror} while writing (finished shards are kept; fix it and re-run with --resume)"
-            ) from err
-        raise
+        named = disk_failure(err, f"writing shard {Path(task.shard_dir).name}", shards, keep=shards.parent)
+        if named is None:
+            raise
+        raise named from err
 
 
 def _run_shard(task: ShardTask) -> WriteSummary:
@@ -225,61 +230,6 @@ def _plan_doc(refs: Sequence[Any], describe, mapping: RobotMapping, shard_size: 
     }
 
 
-class _LocalPool:
-    def __init__(self, workers: int):
-        self.workers = workers
-
-    def run(self, tasks: list[ShardTask], on_done: Callable[[ShardTask, WriteSummary], None]) -> list[ShardTask]:
-        """Run tasks; returns the tasks whose worker crashed (the pool broke under them)."""
-        if self.workers <= 1:  # in this process: no spawn cost; a crash stops the run (resume finishes it)
-            for t in tasks:
-                on_done(t, run_shard(t))
-            return []
-        crashed: list[ShardTask] = []
-        ctx = multiprocessing.get_context("spawn")  # fork + torch/encoder threads is unsafe
-        with cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx) as pool:
-            futures = {pool.submit(run_shard, t): t for t in tasks}
-            for fut in cf.as_completed(futures):
-                t = futures[fut]
-                try:
-                    on_done(t, fut.result())
-                except cf.process.BrokenProcessPool:
-                    crashed.append(t)
-        return crashed
-
-
-class _RayPool:
-    def __init__(self, workers: int):
-        try:
-            import ray
-        except ImportError as err:
-            raise RhinoVLAError(
-                "--executor ray needs the `ray` package (uv sync --extra ray); the local pool (--executor local) works without it"
-            ) from err
-        self.ray = ray
-        if not ray.is_initialized():
-            address = os.environ.get("RAY_ADDRESS")
-            try:
-                ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False, log_to_driver=False)
-            except Exception as err:
-                raise RhinoVLAError(f"cannot start or reach Ray ({'RAY_ADDRESS=' + address if address else 'local'}): {err}") from err
-        self.remote = ray.remote(max_retries=0)(run_shard)
-
-    def run(self, tasks: list[ShardTask], on_done) -> list[ShardTask]:
-        pending = {self.remote.remote(t): t for t in tasks}
-        crashed = []
-        while pending:
-            done, _ = self.ray.wait(list(pending), num_returns=1)
-            t = pending.pop(done[0])
-            try:
-                on_done(t, self.ray.get(done[0]))
-            except (self.ray.exceptions.WorkerCrashedError, self.ray.exceptions.RayTaskError) as err:
-                if isinstance(err, self.ray.exceptions.RayTaskError) and not isinstance(err.cause, (SystemExit, MemoryError)):
-                    raise
-                crashed.append(t)
-        return crashed
-
-
 def convert_sharded(
     refs: Sequence[Any],
     load: Callable[[Any, RobotMapping], SlotEpisode],
@@ -298,18 +248,26 @@ def convert_sharded(
     `load` must build the views of the mapping it is given (see `run_views`: `--views` and
     optional views absent from every episode, found with `has_view`, are left out of it).
     """
-    with output_lock(out_dir):
-        return _convert_locked(refs, load, mapping, out_dir, options, describe, pre_quarantined, has_view)
+    with output_lock(out_dir), _pool(options, load) as pool:  # local workers start now, while the run is planned
+        return _convert_locked(pool, refs, load, mapping, out_dir, options, describe, pre_quarantined, has_view)
 
 
-def _convert_locked(refs, load, mapping: RobotMapping, out_dir, options: RunOptions, describe, pre_quarantined, has_view) -> WriteSummary:
+def _pool(options: RunOptions, load) -> LocalPool | RayPool:
+    if options.executor not in EXECUTORS:
+        raise RhinoVLAError(f"unknown executor {options.executor!r}; known: {', '.join(EXECUTORS)}")
+    if options.executor == "ray":
+        return RayPool(options.workers)
+    return LocalPool(options.workers, preload=[m for m in (module_of(load),) if m])
+
+
+def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: RunOptions, describe, pre_quarantined, has_view) -> WriteSummary:
     t0 = time.perf_counter()
     mapping, dropped = run_views(mapping, refs, options, has_view)
-    workers, executor, resume, overwrite = options.workers, options.executor, options.resume, options.overwrite
+    workers, resume, overwrite = options.workers, options.resume, options.overwrite
     shard_size, progress, reencode = options.shard_size, options.progress, options.reencode
     out = Path(out_dir).absolute()
-    if executor not in EXECUTORS:
-        raise RhinoVLAError(f"unknown executor {executor!r}; known: {', '.join(EXECUTORS)}")
+    for note in recover_swap(out):  # what a killed or failed merge of an earlier run left beside OUT
+        log.warning("%s: %s", out, note)
     if out.exists() and not overwrite:
         raise RhinoVLAError(f"{out}: output exists; refusing to write over it (pass --overwrite to replace it)")
     work = out.parent / f".{out.name}.work"
@@ -357,12 +315,11 @@ def _convert_locked(refs, load, mapping: RobotMapping, out_dir, options: RunOpti
         results[t.index] = summary
         bar.update(len(t.refs))
 
-    pool = _RayPool(workers) if executor == "ray" else _LocalPool(workers)
-    crashed = pool.run(todo, done)
+    crashed = pool.run(todo, run_shard, done)
     for t in crashed:  # retry alone; a crash now names its episode through the marker file
         while True:
             t.marker.unlink(missing_ok=True)
-            again = _LocalPool(2).run([t], done) if executor == "local" else pool.run([t], done)
+            again = pool.run([t], run_shard, done)
             if not again:
                 break
             culprit = t.marker.read_text() if t.marker.exists() else None
@@ -372,7 +329,15 @@ def _convert_locked(refs, load, mapping: RobotMapping, out_dir, options: RunOpti
             t.exclude[culprit] = CRASHED
             shutil.rmtree(t.shard_dir, ignore_errors=True)
     bar.close()
-    summary = _merge(out, work, [results[t.index] for t in tasks], [Path(t.shard_dir) for t in tasks], mapping, pre_quarantined, overwrite)
+    try:
+        summary = _merge(out, work, [results[t.index] for t in tasks], [Path(t.shard_dir) for t in tasks], mapping, pre_quarantined, overwrite)
+    except BaseException as err:
+        for note in recover_swap(out):  # a half-built OUT must not hold the disk space a --resume needs
+            log.info("%s: %s", out, note)
+        named = disk_failure(err, f"merging the finished shards into {out.name}", out.parent, keep=work, need=tree_size(shards_dir)) if isinstance(err, OSError) else None
+        if named is None:
+            raise
+        raise named from err
     summary.seconds = time.perf_counter() - t0
     summary.dropped_views = dropped
     summary.resumed_shards = len(tasks) - len(todo)

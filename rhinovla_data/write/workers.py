@@ -1,0 +1,225 @@
+"""Worker pools of a sharded conversion: started once per run, preloaded, dying with their parent.
+
+    with LocalPool(2, preload=("converters.agibot",)) as pool:   # workers start here, in the background
+        ...                                                       # plan the run meanwhile
+        crashed = pool.run(tasks, fn, on_done)                    # tasks whose worker died
+
+    with RayPool(2) as pool:                                      # RAY_ADDRESS, else a local Ray of 2 CPUs
+        crashed = pool.run(tasks, fn, on_done)
+
+Local workers come from a `forkserver` that imports the heavy modules (torch, lerobot, PyAV, the
+converter) once: each worker is a fork of it, ready in milliseconds, and lives for the whole run
+(shards are handed to it one after another). The fork happens in the server, which runs no
+conversion threads (encoders, tqdm), so forking stays safe; `spawn` would import everything
+again in every worker (~7 s each).
+
+A worker never outlives the process that started it: it watches its parent's sentinel pipe (EOF
+when the parent dies, SIGKILL included) and exits at once; on Linux it also asks the kernel for
+SIGKILL when its own parent (the fork server) dies (`PR_SET_PDEATHSIG`). A failing shard (disk
+full, ...) stops the run at once: queued shards are cancelled and running workers killed (their
+unfinished shards are redone by `--resume`).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import contextlib
+import ctypes
+import logging
+import multiprocessing
+import multiprocessing.connection
+import os
+import signal
+import sys
+import threading
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
+
+from rhinovla_data.contract.errors import RhinoVLAError
+
+log = logging.getLogger(__name__)
+
+# Imported by the fork server once, so no worker pays for them; missing ones are skipped.
+HEAVY_MODULES = ("torch", "av", "datasets", "lerobot.datasets.lerobot_dataset", "rhinovla_data.write.shards")
+PR_SET_PDEATHSIG = 1
+START_METHOD = "forkserver"  # bench/workers.py sets "spawn" to measure the pool this replaced
+
+
+def module_of(fn: Any) -> str | None:
+    """The module defining `fn` (through functools.partial), to preload in the fork server."""
+    while hasattr(fn, "func"):
+        fn = fn.func
+    mod = getattr(fn, "__module__", None)
+    return mod if mod and mod != "__main__" else None
+
+
+def die_with_parent() -> None:
+    """Make this worker exit when its parent does (pool initializer; also run by hand in tests)."""
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    parent = multiprocessing.parent_process()
+    if parent is None or parent.sentinel is None:
+        return
+    if multiprocessing.connection.wait([parent.sentinel], timeout=0):  # died before we got here
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent.sentinel,), name="rhinovla-parent-watch", daemon=True).start()
+
+
+def _watch_parent(sentinel: int) -> None:
+    multiprocessing.connection.wait([sentinel])
+    os._exit(1)  # at once: no cleanup that could block; the unfinished shard is redone on --resume
+
+
+def _ready(_task: Any = None) -> int:
+    return os.getpid()
+
+
+class LocalPool:
+    """`workers` processes forked from a preloaded fork server (in-process when workers <= 1)."""
+
+    def __init__(self, workers: int, preload: Iterable[str] = ()):
+        self.workers = workers
+        self.preload = tuple(dict.fromkeys([*HEAVY_MODULES, *preload]))
+        self._pool: cf.ProcessPoolExecutor | None = None
+
+    def __enter__(self) -> LocalPool:
+        if self.workers > 1:
+            self._start()
+        return self
+
+    def __exit__(self, exc_type, *_) -> None:
+        self.close(kill=exc_type is not None)
+
+    def _start(self) -> cf.ProcessPoolExecutor:
+        if self._pool is None:
+            ctx = multiprocessing.get_context(START_METHOD)
+            if START_METHOD == "forkserver":  # takes effect when the server starts (once per process; later runs reuse it)
+                ctx.set_forkserver_preload(list(self.preload))
+            self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=die_with_parent)
+            for _ in range(self.workers):  # start every worker now, while the caller plans the run
+                self._pool.submit(_ready)
+        return self._pool
+
+    def pids(self) -> list[int]:
+        """The worker processes' ids (for tests and diagnostics)."""
+        return [p.pid for p in (self._pool._processes or {}).values()] if self._pool is not None else []
+
+    def run(self, tasks: Sequence[Any], fn: Callable[[Any], Any], on_done: Callable[[Any, Any], None]) -> list[Any]:
+        """Run `fn(task)` for every task, `on_done(task, result)` as each finishes, in this process.
+
+        Returns the tasks whose worker died (the pool broke under them); any other error of a
+        task stops the run: queued tasks are cancelled, running workers killed, the error raised.
+        """
+        if self.workers <= 1:  # in this process: nothing to start; a crash stops the run (resume finishes it)
+            for t in tasks:
+                on_done(t, fn(t))
+            return []
+        pool = self._start()
+        crashed: list[Any] = []
+        futures = {pool.submit(fn, t): t for t in tasks}
+        try:
+            for fut in cf.as_completed(futures):
+                t = futures[fut]
+                try:
+                    result = fut.result()
+                except cf.process.BrokenProcessPool:
+                    crashed.append(t)
+                    continue
+                on_done(t, result)
+        except BaseException:
+            self.close(kill=True)
+            raise
+        if crashed:  # a broken pool takes no more work; the next run() starts fresh forks
+            self.close(kill=True)
+        return crashed
+
+    def close(self, kill: bool = False) -> None:
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        if kill:
+            procs = list((pool._processes or {}).values())  # the executor has no public kill
+            pool.shutdown(wait=False, cancel_futures=True)
+            for p in procs:
+                with contextlib.suppress(Exception):
+                    p.kill()
+            for p in procs:
+                with contextlib.suppress(Exception):
+                    p.join(5)
+        else:
+            pool.shutdown(wait=True)
+
+
+class RayPool:
+    """Shards as Ray tasks: on the cluster at RAY_ADDRESS, else on a local Ray of `workers` CPUs.
+
+    Ray reuses its worker processes between tasks, so each pays its imports once per run. At
+    most `2 x cluster CPUs` shards are in flight (the driver never holds a million task
+    arguments). On a cluster, the output's work directory must be on storage every node mounts
+    at the same path (each task checks it and names the node that cannot see it), and every node
+    needs this package installed (the same environment as the driver).
+    """
+
+    def __init__(self, workers: int):
+        try:
+            import ray
+        except ImportError as err:
+            raise RhinoVLAError(
+                "--executor ray needs the `ray` package (uv sync --extra ray); the local pool (--executor local) works without it"
+            ) from err
+        self.ray = ray
+        self.workers = workers
+        self.started = False
+        self.address = os.environ.get("RAY_ADDRESS")
+
+    def __enter__(self) -> RayPool:
+        return self  # Ray starts (or is reached) on the first run(): a refused run never starts it
+
+    def _ensure(self) -> None:
+        ray = self.ray
+        if not ray.is_initialized():
+            try:
+                ray.init(
+                    address=self.address, num_cpus=None if self.address else max(1, self.workers),
+                    include_dashboard=False, log_to_driver=False,
+                )
+            except Exception as err:
+                raise RhinoVLAError(f"cannot start or reach Ray ({'RAY_ADDRESS=' + self.address if self.address else 'local'}): {err}") from err
+            self.started = True
+
+    def __exit__(self, *_) -> None:
+        if self.started:
+            self.ray.shutdown()
+            self.started = False
+
+    def run(self, tasks: Sequence[Any], fn: Callable[[Any], Any], on_done: Callable[[Any, Any], None]) -> list[Any]:
+        ray = self.ray
+        self._ensure()
+        remote = ray.remote(max_retries=0)(fn)
+        window = max(2, 2 * int(ray.cluster_resources().get("CPU", self.workers)))
+        todo = list(tasks)[::-1]
+        pending: dict[Any, Any] = {}
+        crashed = []
+        try:
+            while todo or pending:
+                while todo and len(pending) < window:
+                    t = todo.pop()
+                    pending[remote.remote(t)] = t
+                done, _ = ray.wait(list(pending), num_returns=1)
+                t = pending.pop(done[0])
+                try:
+                    result = ray.get(done[0])
+                except (ray.exceptions.WorkerCrashedError, ray.exceptions.RayTaskError) as err:
+                    if isinstance(err, ray.exceptions.RayTaskError) and not isinstance(err.cause, (SystemExit, MemoryError)):
+                        raise err.cause if isinstance(err.cause, RhinoVLAError) else err
+                    crashed.append(t)
+                    continue
+                on_done(t, result)
+        except BaseException:
+            for ref in pending:
+                with contextlib.suppress(Exception):
+                    ray.cancel(ref, force=True)
+            raise
+        return crashed

@@ -1,0 +1,136 @@
+"""Worker pools: preloaded forks that live for the run and never outlive their parent (issue 17 item 9)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from rhinovla_data.write.workers import module_of
+
+
+def alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has exited
+    except FileNotFoundError:
+        return False
+
+
+def session_members(sid: int) -> list[int]:
+    """Live processes of session `sid` (a child started with start_new_session=True leads one)."""
+    pids = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except (FileNotFoundError, ProcessLookupError):
+                continue
+            if int(fields[3]) == sid and fields[0] != "Z":
+                pids.append(int(d))
+    return pids
+
+
+def wait_gone(pids, seconds: float) -> list[int]:
+    deadline = time.time() + seconds
+    while time.time() < deadline and any(alive(p) for p in pids):
+        time.sleep(0.1)
+    return [p for p in pids if alive(p)]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_busy_workers_exit_when_their_parent_is_killed():
+    """A parent killed with SIGKILL while its workers are busy: they stop at once instead of
+    working through the queue and waiting forever for more (the fork server goes too)."""
+    script = textwrap.dedent("""
+        import time
+        import rhinovla_data.write.workers as w
+        w.HEAVY_MODULES = ()  # this test is about the lifecycle, not the preload
+        with w.LocalPool(2) as pool:
+            futs = [pool._start().submit(time.sleep, 30) for _ in range(6)]
+            while len(pool.pids()) < 2:
+                time.sleep(0.05)
+            time.sleep(0.5)
+            print(*pool.pids(), flush=True)
+            time.sleep(60)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        workers = [int(p) for p in proc.stdout.readline().split()]
+        assert len(workers) == 2 and all(alive(p) for p in workers)
+        others = [p for p in session_members(proc.pid) if p != proc.pid]  # workers, fork server, resource tracker
+        assert set(workers) <= set(others)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        assert wait_gone(others, 10) == []
+    finally:
+        for p in session_members(proc.pid):
+            os.kill(p, signal.SIGKILL)
+
+
+def run_script(body: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    """Run a pool in a fresh interpreter (its fork server is per process) without the heavy preload."""
+    script = "import os, time, json\nimport rhinovla_data.write.workers as w\nw.HEAVY_MODULES = ()\n" + textwrap.dedent(body)
+    return subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=timeout)
+
+
+def test_workers_start_once_and_serve_every_task():
+    r = run_script("""
+        calls = []
+        with w.LocalPool(2) as pool:
+            while len(pool.pids()) < 2:
+                time.sleep(0.01)
+            first = pool.pids()
+            crashed = pool.run(list(range(8)), w._ready, lambda t, pid: calls.append((t, pid)))
+            print(json.dumps({"first": first, "after": pool.pids(), "calls": calls, "crashed": crashed}))
+    """)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["crashed"] == [] and sorted(t for t, _ in doc["calls"]) == list(range(8))
+    assert sorted(doc["first"]) == sorted(doc["after"])  # the same two processes served all 8 tasks
+    assert {pid for _, pid in doc["calls"]} <= set(doc["first"])
+
+
+def test_a_failing_task_stops_the_run_at_once(tmp_path):
+    (tmp_path / "failing_task.py").write_text(textwrap.dedent("""
+        import time
+
+        def fail(task):
+            if task == 0:
+                time.sleep(0.5)
+                raise ValueError("disk on fire")
+            time.sleep(30)
+    """))
+    r = run_script(f"""
+        import sys
+        sys.path.insert(0, {str(tmp_path)!r})
+        from failing_task import fail
+        t0 = time.perf_counter()
+        pids = []
+        try:
+            with w.LocalPool(2, preload=["failing_task"]) as pool:
+                pids = pool.pids()
+                pool.run([0, 1, 2, 3], fail, lambda t, r: None)
+        except ValueError as err:
+            print(json.dumps({{"error": str(err), "seconds": time.perf_counter() - t0, "pids": pids}}))
+    """)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["error"] == "disk on fire" and len(doc["pids"]) == 2
+    assert doc["seconds"] < 10  # not after the other tasks' 30 s each
+    assert wait_gone(doc["pids"], 5) == []
+
+
+def test_the_preloaded_module_is_the_loaders():
+    import functools
+
+    assert module_of(functools.partial(json.dumps, 1)) == "json"
+    assert module_of(lambda: None) == __name__
+    assert module_of(eval("lambda: None", {"__name__": "__main__"})) is None
