@@ -397,6 +397,30 @@ def parse_robot_mapping(doc: Any, path: str, space: SlotSpace | None = None, reg
     )
 
 
+def layout_problems(mapping: RobotMapping, widths: dict[str, int]) -> list[str]:
+    """Required entries that no source can serve under a declared layout ({field: columns}).
+
+    For sources whose schema is known before any episode is read (a TFDS features.json): a field
+    the schema lacks, or a column index past its width, fails every episode alike, so it is a
+    mapping error to report before anything is written, not something to quarantine N times.
+    """
+    problems = []
+    for kind, entries in (("state", mapping.state), ("action", mapping.action)):
+        for e in entries:
+            why = []
+            for s in e.sources:
+                if s.field not in widths:
+                    why.append(f"no field {s.field!r}")
+                elif s.index is not None and max(s.index) >= widths[s.field]:
+                    why.append(f"{s.field} is declared {widths[s.field]} wide, the mapping reads column {max(s.index)}")
+                else:
+                    break
+            else:
+                if e.required:
+                    problems.append(f"{kind}[{e.name}]: {'; '.join(why)}")
+    return problems
+
+
 def load_robot_mapping(path: str | Path) -> RobotMapping:
     p = Path(path)
     return parse_robot_mapping(load_yaml(p), str(p))
@@ -425,7 +449,21 @@ def robot_mappings(directory: str | None = None) -> dict[str, RobotMapping]:
 def get_robot_mapping(name_or_path: str) -> RobotMapping:
     """A shipped robot by name, or a mapping YAML by path. Unknown names list the known ones."""
     if name_or_path.endswith((".yaml", ".yml")):
-        return load_robot_mapping(name_or_path)
+        mapping = load_robot_mapping(name_or_path)
+        shipped = robot_mappings()
+        taken = {m.instance_id: m.robot for m in shipped.values()}
+        rule = "one instance_id routes one robot's adapter"
+        if taken.get(mapping.instance_id, mapping.robot) != mapping.robot:
+            raise SchemaError(name_or_path, [
+                f"instance_id: {mapping.instance_id} is already robot {taken[mapping.instance_id]!r} (schemas/robots/); "
+                f"{rule}: give {mapping.robot!r} an unused id (free: >= {max(taken) + 1})"
+            ])
+        if mapping.robot in shipped and shipped[mapping.robot].instance_id != mapping.instance_id:
+            raise SchemaError(name_or_path, [
+                f"instance_id: robot {mapping.robot!r} is instance_id {shipped[mapping.robot].instance_id} in schemas/robots/, "
+                f"not {mapping.instance_id}; {rule}: keep its id or rename the robot"
+            ])
+        return mapping
     robots = robot_mappings()
     if name_or_path not in robots:
         raise KeyError(f"unknown robot {name_or_path!r}; known robots: {', '.join(sorted(robots))}")

@@ -13,7 +13,7 @@ from __future__ import annotations
 import difflib
 from collections.abc import Iterable, Iterator, Mapping
 
-from rhinovla_data.contract.errors import SchemaError
+from rhinovla_data.contract.errors import RhinoVLAError, SchemaError
 
 
 def did_you_mean(name: str, known: Iterable[str]) -> str:
@@ -25,6 +25,21 @@ def did_you_mean(name: str, known: Iterable[str]) -> str:
 def known_list(known: Iterable[str], *, sort: bool = False) -> str:
     items = [str(k) for k in known]
     return ", ".join(sorted(items) if sort else items)
+
+
+def check_selection(where: str, flag: str, wanted: Iterable, found: Iterable) -> None:
+    """Refuse ids that a selection flag (--episodes, --tasks) names and the source does not hold.
+
+    Raised while planning, so a typo exits 2 before anything is written instead of converting nothing.
+    """
+    found = set(found)
+    missing = [w for w in dict.fromkeys(wanted) if w not in found]
+    if missing:
+        order = sorted(found, key=lambda x: (len(str(x)), str(x)))
+        shown = ", ".join(map(str, order[:12])) + (f", ... ({len(order)} in all)" if len(order) > 12 else "")
+        raise RhinoVLAError(
+            f"{where}: {flag} {', '.join(map(str, missing))}: not in the source (it holds {shown or 'none'})"
+        )
 
 
 class Problems(list[str]):

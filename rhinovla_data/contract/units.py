@@ -7,6 +7,7 @@ Arrays are (T, k) float64 in, (T, k) float64 out.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -100,8 +101,8 @@ def check_conversion(spec: Any, raw_unit: str) -> tuple[list[str], str | None]:
             problems.append(f"conversion.{param}: missing (required by {kind!r})")
     numeric = [k for k in spec if k not in ("kind", "to")]
     for k in numeric:
-        if not isinstance(spec[k], (int, float)) or isinstance(spec[k], bool):
-            problems.append(f"conversion.{k}: expected a number, got {spec[k]!r}")
+        if not isinstance(spec[k], (int, float)) or isinstance(spec[k], bool) or not math.isfinite(spec[k]):
+            problems.append(f"conversion.{k}: expected a finite number, got {spec[k]!r}")
     if kind == "closed_ratio" and not problems and spec["open"] == spec["closed"]:
         problems.append("conversion: open and closed must differ")
     produced = spec.get("to") if kind == "linear" else conv.output_unit(raw_unit)

@@ -26,6 +26,7 @@ import numpy as np
 
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.contract.mapping import Entry, RobotMapping, Source, ViewSpec
+from rhinovla_data.contract.problems import check_selection
 from rhinovla_data.sources.frames import FrameRange, FrameSource
 from rhinovla_data.sources.lerobot import INFO, LeRobotEpisode, LeRobotSource, LeRobotSourceError, archive_stem, is_archive
 from rhinovla_data.write.assemble import assemble
@@ -121,6 +122,10 @@ def _resolve_source(src: LeRobotSource, s: Source) -> str | None:
             return f"field_descriptions of {s.field} have no sub-field {s.subfield!r}"
         if s.index is not None and max(s.index) >= len(cols):
             return f"sub-field {s.field}[{s.subfield}] has {len(cols)} column(s), the mapping reads column {max(s.index)}"
+    elif s.index is not None:
+        width = src.width(s.field)
+        if width is not None and max(s.index) >= width:
+            return f"{s.field} is declared {width} wide in info.json, the mapping reads column {max(s.index)}"
     if s.names is not None:
         have = src.subfield_column_names(s.field, s.subfield)
         if have is None:
@@ -290,6 +295,7 @@ def open_archives(
     archives: list[Archive] = []
     refs: list[EpisodeRef] = []
     errors: list[EpisodeError] = []
+    held: set[int] = set()  # episode indices of the readable archives (an --episodes id must be in one)
     for path in find_archives(src):
         arc = prepare_archive(path, mapping, robot_type, archive_name(path, src))
         if arc.source is not None:
@@ -298,6 +304,7 @@ def open_archives(
         if arc.source is None:
             errors.append(EpisodeError(f"{arc.name}/*", arc.problems, file=str(path)))
             continue
+        held.update(ep.index for ep in arc.source.episodes)
         for ep in arc.source.episodes:
             if episodes is not None and ep.index not in episodes:
                 continue
@@ -312,4 +319,12 @@ def open_archives(
             for c in cuts if cuts is not None else [None]:
                 sid = f"{base}/{c.label}" if c is not None and c.label else base
                 refs.append(EpisodeRef(len(archives) - 1, ep, sid, c))
+    if archives and all(a.source is not None and a.problems for a in archives):  # the mapping fits no archive: a config error
+        lines = dict.fromkeys(p for a in archives for p in a.problems)
+        raise RhinoVLAError(
+            f"{Path(mapping.path).name} does not fit {'the dataset' if len(archives) == 1 else f'any of the {len(archives)} datasets'} "
+            f"at {src}, so nothing was written: " + "; ".join(list(lines)[:8]) + (f"; ... ({len(lines)} problems)" if len(lines) > 8 else "")
+        )
+    if episodes and held:
+        check_selection(str(src), "--episodes", sorted(episodes), held)
     return archives, refs, errors

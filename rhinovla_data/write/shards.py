@@ -78,6 +78,12 @@ class RunOptions:
     reencode: bool = False  # decode and re-encode every video instead of stream-copying source mp4s
     views: tuple[str, ...] | None = None  # --views: convert only these views of the mapping (None: all)
 
+    def __post_init__(self) -> None:
+        """Counts are positive (refused before anything is written: -1 shards nothing, 0 workers run nothing)."""
+        for flag, value in (("--workers", self.workers), ("--shard-size", self.shard_size)):
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+                raise RhinoVLAError(f"{flag}: expected a whole number >= 1, got {value!r}")
+
     @property
     def sharded(self) -> bool:
         """True when shards would run outside this process (workers > 1 or Ray)."""

@@ -17,6 +17,7 @@ from rhinovla_cli.convert import main as cli_main
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.mapping import robot_mappings
 from rhinovla_data.contract.schema import slot_space
+from rhinovla_data.contract.sidecar import read_sidecar
 from rhinovla_data.contract.units import apply_conversion
 from rhinovla_data.sources.tfrecord import read_rlds_episodes
 from rhinovla_data.tools.validate import validate_dataset
@@ -31,7 +32,7 @@ BRIDGE = REAL / "rlds_bridge" / "1.0.0"
 
 def read_back(out: Path):
     ds = LeRobotDataset("rhinovla/oxe_test", root=out, video_backend="pyav")
-    sidecar = json.loads((out / "meta" / "rhinovla.json").read_text())
+    sidecar = read_sidecar(out, episodes=True)
     return ds, sidecar
 
 
@@ -176,6 +177,29 @@ def test_the_real_bridge_shard_converts(tmp_path):
 
 
 # -- bad input ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "args, expect",
+    [
+        (["--robot", "BAD"], "bad_bridge.yaml does not fit " + str(BRIDGE / "features.json") + ", so nothing was written: "
+         "state[gripper]: steps/observation/state is declared 7 wide, the mapping reads column 72"),
+        (["--episodes", "3", "25"], "--episodes 25: not in the source (it holds 0, 1, 2,"),
+        (["--max-episodes", "-1"], "--max-episodes: expected a whole number >= 1, got -1"),
+        (["--shard-size", "-1"], "--shard-size: expected a whole number >= 1, got -1"),
+        (["--workers", "0"], "--workers: expected a whole number >= 1, got 0"),
+    ],
+)
+def test_bad_options_exit_2_before_anything_is_written(tmp_path, capsys, args, expect):
+    """Issue 17 item 5: these used to exit 1 after creating OUT (or convert nothing and exit 0)."""
+    bad = tmp_path / "bad_bridge.yaml"
+    bad.write_text(Path(robot_mappings()["oxe_bridge"].path).read_text().replace("index: [6]}]", "index: [72]}]"))
+    args = [str(bad) if a == "BAD" else a for a in args]
+    out = tmp_path / "out"
+    assert cli_main(["oxe", str(BRIDGE), "--dataset", "bridge", "--out", str(out), "--quiet", *args]) == 2
+    assert expect in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad_bridge.yaml"]
+
 
 
 def test_bad_crc_corrupt_frames_blank_cameras_and_missing_task_are_quarantined(tmp_path):

@@ -168,6 +168,10 @@ def test_the_mapping_documents_round_trip_through_yaml():
         ("duplicate_key", "duplicate key 'fps' (first at line"),
         ("fps_true", "fps: expected a positive integer, got True"),
         ("polarity_list", "verify_polarity_with: expected the name of an action entry, got ['left_gripper']"),
+        ("nan_parameter", "state[left_gripper].conversion.closed: expected a finite number, got nan"),
+        ("inf_parameter", "state[left_gripper].conversion.open: expected a finite number, got -inf"),
+        ("instance_id_taken", "instance_id: 1 is already robot 'agibot_g1_dexhand' (schemas/robots/)"),
+        ("instance_id_moved", "instance_id: robot 'agibot_g1' is instance_id 0 in schemas/robots/, not 77"),
     ],
 )
 def test_broken_robot_files_are_schema_errors_naming_the_file(tmp_path, case, expect):
@@ -185,8 +189,16 @@ def test_broken_robot_files_are_schema_errors_naming_the_file(tmp_path, case, ex
         path.write_text(src.replace("fps: 30\n", "fps: 30\nfps: 15\n", 1))
     elif case == "fps_true":
         path.write_text(src.replace("fps: 30\n", "fps: true\n", 1))
+    elif case == "nan_parameter":
+        path.write_text(src.replace("closed: 120.0}", "closed: .nan}", 1))
+    elif case == "inf_parameter":
+        path.write_text(src.replace("open: 0.0,", "open: -.inf,", 1))
+    elif case == "instance_id_taken":  # a user robot (new name) under a shipped robot's id
+        path.write_text(src.replace("robot: agibot_g1\n", "robot: my_g1\n", 1).replace("instance_id: 0\n", "instance_id: 1\n", 1))
+    elif case == "instance_id_moved":  # a shipped robot's name under another id
+        path.write_text(src.replace("instance_id: 0\n", "instance_id: 77\n", 1))
     else:
         path.write_text(src.replace("verify_polarity_with: left_gripper", "verify_polarity_with: [left_gripper]", 1))
     with pytest.raises(SchemaError, match=re.escape(expect)) as err:
-        load_robot_mapping(path)
+        get_robot_mapping(str(path)) if case.startswith("instance_id") else load_robot_mapping(path)
     assert str(path) in str(err.value)
