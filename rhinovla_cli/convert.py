@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
+import signal
 import sys
-import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -15,6 +17,7 @@ from rhinovla_cli.table import format_table
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.mapping import get_robot_mapping, robot_mappings
 from rhinovla_data.contract.schema import slot_space
+from rhinovla_data.contract.scratch import scratch_dir
 from rhinovla_data.tools.hub import check_repo_id, default_root, push_to_hub
 from rhinovla_data.tools.validate import validate_dataset
 from rhinovla_data.write.shards import EXECUTORS, RunOptions
@@ -67,11 +70,12 @@ def run(conv: Converter, args: argparse.Namespace) -> int:
     options = run_options(args)
     if options.views and inv.robot:
         get_robot_mapping(inv.robot).select_views(list(options.views))  # an unknown view stops here too
-    with tempfile.TemporaryDirectory(prefix=f"rhinovla-{conv.name}-demo-") as tmp:
+    with contextlib.ExitStack() as stack:  # the generated --demo input is removed with the run (a killed run's: by the next one)
         if args.demo:
             if inv.src:
                 raise RhinoVLAError(f"--demo generates its own input; do not pass {conv.src_help.split(' ')[0]} with it")
-            inv = conv.demo(Path(tmp), inv, args.demo if isinstance(args.demo, str) else None)
+            tmp = stack.enter_context(scratch_dir(f"{conv.name}-demo"))
+            inv = conv.demo(tmp, inv, args.demo if isinstance(args.demo, str) else None)
             print(f"demo: generated {inv.label}")
         elif not inv.src:
             raise RhinoVLAError(f"give {conv.src_help} or --demo")
@@ -194,13 +198,21 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     t0 = time.perf_counter()
+    # SIGTERM (kill, a scheduler's timeout) unwinds like Ctrl-C: workers stop, temp trees are removed
+    previous = signal.signal(signal.SIGTERM, _terminate) if threading.current_thread() is threading.main_thread() else None
     try:
         return run(CONVERTERS[args.family], args)
     except (RhinoVLAError, KeyError) as err:
         print(f"error: {err.args[0] if isinstance(err, KeyError) else err}", file=sys.stderr)
         return 2
     finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
         logging.getLogger(__name__).debug("took %.1fs", time.perf_counter() - t0)
+
+
+def _terminate(signum: int, _frame) -> None:
+    raise SystemExit(128 + signum)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,6 @@ Sizes are kept small (64x80 frames, <= 6 episodes x 40 frames) so all three buil
 
 from __future__ import annotations
 
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ from converters.fixtures import agibot as agibot_fx
 from converters.fixtures.agibot import RawEpisode, small_episode
 from converters.registry import load_converters
 from rhinovla_data.contract.errors import RhinoVLAError
+from rhinovla_data.contract.scratch import scratch_dir
 from rhinovla_data.sources.media import quiet_media_logs
 from rhinovla_data.write.shards import RunOptions
 from rhinovla_data.write.summary import WriteSummary
@@ -96,8 +96,8 @@ def build_demo(name: str, out_dir: str | Path) -> WriteSummary:
         raise RhinoVLAError(f"unknown demo dataset {name!r}; known demos: {', '.join(DEMOS)}")
     quiet_media_logs()  # the raw generator encodes mp4s too
     conv = load_converters()[demo.family]
-    with tempfile.TemporaryDirectory(prefix=f"rhinovla-demo-{name}-") as tmp:
-        raw = demo.write_raw(Path(tmp) / "raw")
+    with scratch_dir(f"demo-{name}") as tmp:  # a killed build's raw tree is removed by the next run (see scratch)
+        raw = demo.write_raw(tmp / "raw")
         summary = conv.convert(raw, out_dir, demo.robot, RunOptions(progress=False))
     if not summary.episodes:
         raise RhinoVLAError(f"demo {name!r}: no episode converted into {out_dir}")

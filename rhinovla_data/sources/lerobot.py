@@ -55,9 +55,7 @@ at those positions (None when neither names them).
 from __future__ import annotations
 
 import json
-import shutil
 import tarfile
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,6 +68,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from rhinovla_data.contract.errors import RhinoVLAError
+from rhinovla_data.contract.scratch import make_scratch, remove_scratch
 from rhinovla_data.sources.frames import FrameSource, FrameSourceError, Probe, VideoFile, settled
 
 SUPPORTED_VERSIONS = ("v2.1", "v3.0")
@@ -269,7 +268,7 @@ class LeRobotSource:
         if self.origin.is_file():
             if not is_archive(self.origin):
                 raise LeRobotSourceError(f"{self.origin}: not a directory or a {'/'.join(ARCHIVE_SUFFIXES)} archive")
-            self._tmp = Path(tempfile.mkdtemp(prefix=f"rhinovla-{archive_stem(self.origin)[:40]}-"))
+            self._tmp = make_scratch(archive_stem(self.origin))  # removed by close(); a killed run's by the next run
             try:
                 safe_extract(self.origin, self._tmp)
                 self.root = _find_dataset_root(self._tmp, str(self.origin))
@@ -285,7 +284,7 @@ class LeRobotSource:
     def close(self) -> None:
         self._table_cache = None
         if self._tmp is not None:
-            shutil.rmtree(self._tmp, ignore_errors=True)
+            remove_scratch(self._tmp)
             self._tmp = None
 
     def __enter__(self) -> LeRobotSource:
