@@ -44,6 +44,43 @@ class _StrictLoader(_BASE_LOADER):  # type: ignore[misc, valid-type]
 
 
 _SAFE_LOADER = _StrictLoader
+MAX_YAML_NODES = 100_000  # nodes after expanding aliases; a robot file has ~2,000, a mixture fewer
+
+
+def _expanded_nodes(root: yaml.Node) -> int:
+    """How many nodes the document has once every alias is expanded (memoised: linear in the file)."""
+    sizes: dict[int, int] = {}
+    order, stack = [], [root]
+    while stack:  # iterative post-order: deep documents must not hit the recursion limit
+        node = stack.pop()
+        if id(node) in sizes:
+            continue
+        sizes[id(node)] = 0
+        order.append(node)
+        if isinstance(node, yaml.SequenceNode):
+            stack.extend(node.value)
+        elif isinstance(node, yaml.MappingNode):
+            stack.extend(n for pair in node.value for n in pair)
+    for node in reversed(order):
+        kids = node.value if isinstance(node, yaml.SequenceNode) else [n for pair in node.value for n in pair] if isinstance(node, yaml.MappingNode) else []
+        sizes[id(node)] = min(1 + sum(sizes[id(k)] for k in kids), MAX_YAML_NODES + 1)
+    return sizes[id(root)]
+
+
+def _load_bounded(stream) -> Any:
+    """yaml.load with the strict loader, refusing documents whose aliases expand past MAX_YAML_NODES."""
+    loader = _SAFE_LOADER(stream)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        if _expanded_nodes(node) > MAX_YAML_NODES:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"aliases expand to more than {MAX_YAML_NODES:,} nodes (rule: no alias bombs; write the values out)", node.start_mark
+            )
+        return loader.construct_document(node)
+    finally:
+        loader.dispose()
 
 
 def schema_dir() -> Path:
@@ -55,7 +92,7 @@ def load_yaml(path: Path) -> Any:
     """Parse one YAML file; a syntax error becomes a SchemaError naming the file."""
     try:
         with open(path, encoding="utf-8") as f:
-            return yaml.load(f, Loader=_SAFE_LOADER)
+            return _load_bounded(f)
     except FileNotFoundError as err:
         raise SchemaError(str(path), ["file not found"]) from err
     except IsADirectoryError as err:

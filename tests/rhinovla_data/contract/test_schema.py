@@ -171,6 +171,7 @@ def test_the_mapping_documents_round_trip_through_yaml():
         ("nan_parameter", "state[left_gripper].conversion.closed: expected a finite number, got nan"),
         ("inf_parameter", "state[left_gripper].conversion.open: expected a finite number, got -inf"),
         ("instance_id_taken", "instance_id: 1 is already robot 'agibot_g1_dexhand' (schemas/robots/)"),
+        ("alias_bomb", "aliases expand to more than 100,000 nodes (rule: no alias bombs"),
         ("instance_id_moved", "instance_id: robot 'agibot_g1' is instance_id 0 in schemas/robots/, not 77"),
     ],
 )
@@ -195,6 +196,10 @@ def test_broken_robot_files_are_schema_errors_naming_the_file(tmp_path, case, ex
         path.write_text(src.replace("open: 0.0,", "open: -.inf,", 1))
     elif case == "instance_id_taken":  # a user robot (new name) under a shipped robot's id
         path.write_text(src.replace("robot: agibot_g1\n", "robot: my_g1\n", 1).replace("instance_id: 0\n", "instance_id: 1\n", 1))
+    elif case == "alias_bomb":  # issue 17 item 8: 5 KB that expand to 10^9 strings (and a 228 MB sidecar)
+        rows = ['a0: &a0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+        rows += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 9) + "]" for i in range(1, 10)]
+        path.write_text(src + "\n".join(rows) + "\n")
     elif case == "instance_id_moved":  # a shipped robot's name under another id
         path.write_text(src.replace("instance_id: 0\n", "instance_id: 77\n", 1))
     else:
