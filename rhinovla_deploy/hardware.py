@@ -24,6 +24,8 @@ from pathlib import Path
 
 import yaml
 
+from rhinovla_data.contract.errors import SchemaError
+from rhinovla_data.contract.schema import load_yaml
 from rhinovla_deploy.errors import DeployError
 
 HARDWARE_DIR = Path(__file__).resolve().parents[1] / "schemas" / "hardware"
@@ -270,9 +272,9 @@ def load_hardware(name_or_path: str | Path) -> Hardware:
     else:
         raise DeployError(f"unknown hardware {s!r}; known hardware: {', '.join(known)} (or a path to a .yaml spec)")
     try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        raise DeployError(f"hardware spec {path}: not valid YAML: {err}") from err
+        raw = load_yaml(path)  # strict and bounded: duplicate keys and alias bombs are refused
+    except SchemaError as err:
+        raise DeployError(f"hardware spec {path}: {'; '.join(err.problems)}") from err
     return parse_hardware(raw, str(path))
 
 
