@@ -60,6 +60,7 @@ def run_options(args: argparse.Namespace) -> RunOptions:
         resume=args.resume,
         shard_size=args.shard_size,
         reencode=args.reencode,
+        writer=args.writer,
         views=tuple(v.strip() for v in args.views.split(",") if v.strip()) if args.views else None,
     )
 
@@ -181,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--shard-size", type=int, default=None, metavar="EPISODES", help="episodes per shard, the unit of --resume (default 16 with one worker, else about 4 shards per worker)")
         sp.add_argument("--log-level", choices=LOG_LEVELS, default=argparse.SUPPRESS, help="as before the family (default warning)")
         sp.add_argument("--reencode", action="store_true", help="decode and re-encode every video instead of stream-copying source mp4s")
+        sp.add_argument("--writer", choices=("file", "lerobot"), default="file", help="file: every dataset file written once (default); lerobot: episode by episode through LeRobotDataset.save_episode (for comparison)")
         sp.add_argument(
             "--views", metavar="V,V", help="convert only these views of the robot mapping: {role}_{modality} (e.g. head_rgb,left_wrist_rgb), "
             "feature key or camera name; default all (an optional view in no episode is left out)",

@@ -33,10 +33,15 @@ def quiet_media_logs(verbose: bool | None = None) -> None:
 
 
 def depth_encoder():
-    """lerobot's lossless 12-bit HEVC depth encoder, with x265's banner silenced."""
+    """lerobot's lossless 12-bit HEVC depth encoder, with x265's banner silenced.
+
+    No B-frames: episodes are concatenated into shared mp4s, and a stream whose decode order
+    runs ahead of its display order (dts < pts) cannot follow an episode shorter than that
+    delay (a 1- or 2-frame episode) without non-increasing timestamps (issue 17 item 3).
+    """
     from lerobot.configs.video import DepthEncoderConfig
 
-    return DepthEncoderConfig(extra_options={"x265-params": "lossless=1:log-level=error"})
+    return DepthEncoderConfig(extra_options={"x265-params": "lossless=1:log-level=error:bframes=0"})
 
 
 def video_backend() -> str:

@@ -123,7 +123,7 @@ class CopiedStreamCheck(threading.Thread):
             return
         if n != self.n_frames:
             self.error = f"{self.path}: corrupt or truncated video: {n} frames decode, the episode has {self.n_frames}"
-        elif n >= 2:
+        else:  # lerobot's encoder thread gives none for a 1-frame episode; its count is pixels, so one frame is enough
             self.stats = tracker.get_statistics()
 
 
@@ -135,6 +135,10 @@ class ConversionEncoder(StreamingVideoEncoder):
         self._remux: dict[str, str] = {}
         self._checks: dict[str, CopiedStreamCheck] = {}
         self._temp_dir: Path | None = None
+        self._first: dict[str, np.ndarray | None] = {}  # frame 0 of each encoded view, while it is the only one
+        # True: copied views come back as their source mp4 (the file-level writer muxes them once);
+        # False: as a remuxed temp copy (lerobot's writer moves or concatenates it)
+        self.copy_in_place = False
 
     def remux_next(self, sources: dict[str, str], n_frames: int | None) -> None:
         """Views of the next episode to copy from these mp4 files instead of encoding frames.
@@ -157,6 +161,7 @@ class ConversionEncoder(StreamingVideoEncoder):
         self._temp_dir = Path(temp_dir)
         encode = [k for k in video_keys if k not in self._remux]
         super().start_episode(encode, temp_dir, [k for k in (depth_video_keys or []) if k in encode])
+        self._first = {k: None for k in encode}
 
     def feed_frame(self, video_key: str, image: np.ndarray) -> None:
         thread = self._threads[video_key]
@@ -164,7 +169,9 @@ class ConversionEncoder(StreamingVideoEncoder):
             if not thread.is_alive():
                 return super().feed_frame(video_key, image)  # raises with the thread's error
             try:
-                self._frame_queues[video_key].put(np.ascontiguousarray(image).copy(), timeout=1.0)
+                frame = np.ascontiguousarray(image).copy()
+                self._frame_queues[video_key].put(frame, timeout=1.0)
+                self._first[video_key] = frame if video_key in self._first and self._first[video_key] is None else False
                 return
             except queue.Full:
                 continue
@@ -174,12 +181,20 @@ class ConversionEncoder(StreamingVideoEncoder):
         problems = self.verify_copies()
         if problems:  # the writer verifies before saving; this guards any other caller
             raise RemuxError("; ".join(problems))
+        for key, (path, stats) in list(results.items()):
+            frame = self._first.get(key)
+            if stats is None and isinstance(frame, np.ndarray):  # a 1-frame episode: lerobot's thread gives no stats
+                results[key] = (path, single_frame_stats(frame))
         for key, src in self._remux.items():
+            stats = self._checks[key].stats if key in self._checks else None
+            if self.copy_in_place:
+                results[key] = (Path(src), stats)
+                continue
             d = Path(tempfile.mkdtemp(dir=self._temp_dir))
             dst = d / f"{key}_remux.mp4"
             remux(src, dst)
-            results[key] = (dst, self._checks[key].stats if key in self._checks else None)
-        self._remux, self._checks = {}, {}
+            results[key] = (dst, stats)
+        self._remux, self._checks, self._first = {}, {}, {}
         return results
 
     def cancel_episode(self) -> None:
@@ -187,6 +202,15 @@ class ConversionEncoder(StreamingVideoEncoder):
         for t in self._checks.values():
             t.join()
         self._remux, self._checks = {}, {}
+
+
+def single_frame_stats(frame: np.ndarray) -> dict[str, np.ndarray]:
+    """The image statistics lerobot's encoder thread computes, for an episode of one (H, W, C) frame."""
+    img = frame.transpose(2, 0, 1) if frame.ndim == 3 else frame[None]
+    small = auto_downsample_height_width(img)
+    tracker = RunningQuantileStats()
+    tracker.update(small.transpose(1, 2, 0).reshape(-1, small.shape[0]))
+    return tracker.get_statistics()
 
 
 def mark_stream_copied(info_path: Path, keys: list[str]) -> None:

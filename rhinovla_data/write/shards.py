@@ -76,6 +76,7 @@ class RunOptions:
     resume: bool = False  # finish an interrupted run of the same command
     shard_size: int | None = None  # episodes per shard (the unit of resume); None: chosen from workers
     reencode: bool = False  # decode and re-encode every video instead of stream-copying source mp4s
+    writer: str = "file"  # --writer: "file" (every dataset file written once) or "lerobot" (LeRobotDataset.save_episode)
     views: tuple[str, ...] | None = None  # --views: convert only these views of the mapping (None: all)
 
     def __post_init__(self) -> None:
@@ -132,6 +133,7 @@ class ShardTask:
     mapping: RobotMapping  # the object itself: a converter may adjust it (e.g. a --fps override)
     describe: Callable[[Any], str]
     reencode: bool = False
+    writer: str = "file"  # SlotDatasetWriter engine
     exclude: dict[str, str] = field(default_factory=dict)  # source id -> quarantine reason
 
     @property
@@ -158,7 +160,7 @@ def run_shard(task: ShardTask) -> WriteSummary:
 
 def _run_shard(task: ShardTask) -> WriteSummary:
     mapping = task.mapping
-    with SlotDatasetWriter(task.shard_dir, mapping, reencode=task.reencode) as writer:
+    with SlotDatasetWriter(task.shard_dir, mapping, reencode=task.reencode, engine=task.writer) as writer:
         for ref in task.refs:
             sid = task.describe(ref)
             if sid in task.exclude:
@@ -303,7 +305,7 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
     if len(refs) > shard_size:  # several shards: each must give every view the same frame size
         mapping = pin_view_sizes(mapping, refs, load, describe)
     tasks = [
-        ShardTask(i, list(refs[s : s + shard_size]), str(shards_dir / f"shard-{i:05d}"), load, mapping, describe, reencode)
+        ShardTask(i, list(refs[s : s + shard_size]), str(shards_dir / f"shard-{i:05d}"), load, mapping, describe, reencode, writer=options.writer)
         for i, s in enumerate(range(0, len(refs), shard_size))
     ]
     results: dict[int, WriteSummary] = {}

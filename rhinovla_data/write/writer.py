@@ -52,6 +52,7 @@ DEPTH_UNIT = "mm"  # lerobot's `depth_unit` of our uint16 depth views
 EXPECTED_DTYPE = {"rgb": ("uint8", 3), "depth": ("uint16", 1), "rgbd": ("uint16", 4)}
 
 
+WRITERS = ("file", "lerobot")  # SlotDatasetWriter engines (--writer)
 SKIP_NOOP_IMAGE_EMBEDDING = True  # False runs lerobot's own path (tests compare both)
 
 
@@ -208,17 +209,23 @@ class SlotDatasetWriter:
         overwrite: bool = False,
         repo_id: str | None = None,
         reencode: bool = False,
+        engine: str = "file",
     ):
-        """reencode: decode and re-encode every view even when its source mp4 could be stream-copied."""
+        """reencode: decode and re-encode every view even when its source mp4 could be stream-copied.
+        engine: one of WRITERS; "file" writes every file of the dataset once (write/file_writer.py),
+        "lerobot" saves each episode through lerobot's LeRobotDataset.save_episode."""
+        if engine not in WRITERS:
+            raise RhinoVLAError(f"unknown writer {engine!r}; known: {', '.join(WRITERS)}")
         self.out_dir = Path(out_dir).absolute()
         self.reencode = reencode
+        self.engine = engine
         self._signatures: dict[str, StreamSignature] = {}  # view -> stream of its copied episodes
         self._copied_views: set[str] = set()
         self.mapping = mapping
         self.overwrite = overwrite
         self.repo_id = repo_id or f"rhinovla/{mapping.robot}"
         self._tmp = staging_dir(self.out_dir)
-        self._ds = None  # LeRobotDataset, created on the first valid episode (frame sizes come from it)
+        self._ds = None  # LeRobotDataset or FileLevelDataset, created on the first valid episode (frame sizes come from it)
         self._features: dict[str, dict] | None = None
         self._episodes: list[dict[str, Any]] = []
         self.summary = WriteSummary(out_dir=str(self.out_dir), robot=mapping.robot)
@@ -300,6 +307,17 @@ class SlotDatasetWriter:
         return probe.height, probe.width
 
     def _dataset(self, probes: dict[str, Probe]):
+        if self._ds is None and self.engine == "file":
+            from lerobot.configs.video import rgb_encoder_defaults
+
+            from rhinovla_data.write.file_writer import FileLevelDataset
+
+            self._features = contract_features(self.mapping, probes)
+            encoders = {k: depth_encoder() if ft.get("info", {}).get("is_depth_map") else rgb_encoder_defaults()
+                        for k, ft in self._features.items() if ft["dtype"] == "video"}
+            self._ds = FileLevelDataset(self._tmp, self.repo_id, self.mapping.fps, self._features, self.mapping.robot, encoders)
+            self._encoder = ConversionEncoder(self.mapping.fps, depth_encoder=depth_encoder())
+            self._encoder.copy_in_place = True  # copied views are muxed from their source, once per dataset file
         if self._ds is None:
             from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -363,7 +381,7 @@ class SlotDatasetWriter:
         a = ep.arrays
         n = ep.n_frames
         video_keys = list(ds.meta.video_keys)
-        buf = ds.writer._create_episode_buffer()
+        buf = ds.writer._create_episode_buffer() if self.engine == "lerobot" else {}
         buf.update(
             {
                 "size": n,
@@ -395,8 +413,12 @@ class SlotDatasetWriter:
             problems = self._encoder.verify_copies()  # every copied frame decodes, before anything is saved
             if problems:
                 raise FrameSourceError("; ".join(problems))
-            with _no_noop_image_embedding():
-                ds.save_episode(episode_data=buf)
+            if self.engine == "lerobot":
+                with _no_noop_image_embedding():
+                    ds.save_episode(episode_data=buf)
+            else:
+                videos = {k: (path, stats, k not in copies) for k, (path, stats) in self._encoder.finish_episode().items()}
+                ds.add_episode(n, buf["task"], {k: buf[k] for k in (STATE, STATE_MASK, ACTION, ACTION_MASK, INSTANCE_ID)}, videos)
         except FrameSourceError as err:
             self._encoder.cancel_episode()
             raise EpisodeError(ep.source_id, [str(err)], file=ep.source_file) from err

@@ -104,3 +104,13 @@ def test_every_command_has_log_level_and_episode_options_say_what_they_select(ca
     with contextlib.suppress(SystemExit):
         inspect.main(["--help"])
     assert "dataset episode indices" in " ".join(capsys.readouterr().out.split())
+
+
+def test_writer_flag_selects_lerobots_writer_and_defaults_to_the_file_level_one():
+    from rhinovla_cli.convert import build_parser, run_options
+
+    parser = build_parser()
+    assert run_options(parser.parse_args(["agibot", "--demo", "--writer", "lerobot"])).writer == "lerobot"
+    assert run_options(parser.parse_args(["agibot", "--demo"])).writer == "file"
+    with pytest.raises(SystemExit):
+        parser.parse_args(["agibot", "--demo", "--writer", "fast"])

@@ -146,8 +146,8 @@ def test_skipping_lerobots_noop_image_embedding_writes_identical_parquet(raw, si
 
     import rhinovla_data.write.writer as writer
 
-    monkeypatch.setattr(writer, "SKIP_NOOP_IMAGE_EMBEDDING", False)
-    convert(raw, tmp_path / "lerobot_path", options=RunOptions(shard_size=100, progress=False))
+    monkeypatch.setattr(writer, "SKIP_NOOP_IMAGE_EMBEDDING", False)  # lerobot's writer exactly as it ships, against ours
+    convert(raw, tmp_path / "lerobot_path", options=RunOptions(shard_size=100, progress=False, writer="lerobot"))
     name = "data/chunk-000/file-000.parquet"
     a, b = pq.read_table(single / name), pq.read_table(tmp_path / "lerobot_path" / name)
     assert a.equals(b)  # same schema, same values

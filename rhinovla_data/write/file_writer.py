@@ -1,0 +1,348 @@
+"""LeRobot v3.0 dataset files written once each: the file-level writer behind SlotDatasetWriter.
+
+lerobot 0.6's `save_episode` appends every episode to the current mp4 by concatenating the
+whole file so far with the new episode into a temp file (and a faststart pass), so each video
+byte is rewritten about (episodes per file) / 2 times; meta/episodes, info.json and stats.json
+are rewritten per episode too. `FileLevelDataset` keeps lerobot's layout and decisions and
+writes each file once:
+
+- data/chunk-XXX/file-YYY.parquet: one ParquetWriter per file, one row group per episode
+  (as lerobot writes them), the same arrow schema (the `datasets` features of lerobot's
+  `get_hf_features_from_features`, with their `huggingface` metadata) and the same roll-over
+  rule (current file size + average bytes per frame x episode frames >= data_files_size_in_mb);
+- videos/KEY/chunk-XXX/file-YYY.mp4: the episodes of a file are listed while they come (a
+  stream-copied view: its source mp4; an encoded view: the encoder's per-episode temp file)
+  and, when the file is full or at the end, muxed ONCE: one pass over their packets, timestamps
+  rebased so episode k starts where episode k-1 ends (what lerobot's concat demuxer does),
+  with lerobot's roll-over rule (size so far + episode size >= video_files_size_in_mb) and its
+  from/to timestamps (the running sum of each episode mp4's stream duration);
+- meta/episodes/chunk-XXX/file-YYY.parquet: lerobot's rows (the same columns, built with
+  `pa.Table.from_pydict` as lerobot does) written once per file;
+- meta/tasks.parquet, meta/info.json (lerobot's own `create_empty_dataset_info` and
+  `update_video_info`) and meta/stats.json (lerobot's `aggregate_stats`, folded per episode
+  in the same order as lerobot) once, at `finalize`.
+
+Documented differences from lerobot's writer (they change no value a reader gets): mp4s are
+not faststart (moov at the end, as lerobot's first file of every key is too), row groups of
+meta/episodes are one per file instead of one per 10 episodes, and the video roll-over uses
+the sum of the episodes' mp4 sizes (lerobot: the size of the concatenated file, a few hundred
+bytes of container headers less). tests/rhinovla_data/write/test_file_writer.py converts the
+same episodes with both writers and compares everything else.
+"""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass, field
+from fractions import Fraction
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from rhinovla_data.contract.errors import RhinoVLAError
+
+MB = 1024**2  # lerobot's get_file_size_in_mb
+
+
+@dataclass
+class _Segment:
+    path: Path
+    temporary: bool  # an encoder's temp file, removed once muxed
+
+
+@dataclass
+class _VideoFile:
+    chunk: int
+    file: int
+    segments: list[_Segment] = field(default_factory=list)
+    size: int = 0  # bytes of the segments so far
+    duration: float = 0.0  # seconds so far (lerobot's from_timestamp of the next episode)
+
+
+def next_indices(chunk: int, file: int, chunks_size: int) -> tuple[int, int]:
+    """lerobot's `update_chunk_file_indices`: the next (chunk, file)."""
+    from lerobot.datasets.utils import update_chunk_file_indices
+
+    return update_chunk_file_indices(chunk, file, chunks_size)
+
+
+def concat_mp4(segments: list[Path], dst: Path) -> None:
+    """Mux the first video stream of each mp4 into `dst`, one after the other, in one pass.
+
+    Episode k's packets are shifted so that its first packet lands where episode k-1's stream
+    ends (its stream duration; lerobot's concat demuxer places files the same way), so decoded
+    frame i of episode k has timestamp from_timestamp(k) + i / fps. Every segment must use the
+    same codec parameters (the writer checks stream signatures before copying).
+    """
+    import av
+
+    if not segments:
+        raise ValueError("no segments to concatenate")
+    tmp = dst.with_name(f".{dst.name}.partial")
+    with av.open(str(tmp), "w", format="mp4") as out:
+        s_out = None
+        offset = Fraction(0)  # seconds
+        for path in segments:
+            with av.open(str(path)) as inp:
+                s_in = inp.streams.video[0]
+                tb = s_in.time_base
+                if s_out is None:
+                    s_out = out.add_stream_from_template(s_in, opaque=True)
+                    s_out.time_base = tb
+                first = None
+                shift = 0
+                for packet in inp.demux(s_in):
+                    if packet.dts is None:  # the demuxer's flush packet
+                        continue
+                    if first is None:
+                        first = packet.dts
+                        shift = round(offset / tb) - first
+                    packet.dts += shift
+                    if packet.pts is not None:
+                        packet.pts += shift
+                    packet.stream = s_out
+                    out.mux(packet)
+                offset += _stream_duration(s_in, inp)
+    tmp.replace(dst)
+
+
+def _stream_duration(stream, container) -> Fraction:
+    """Seconds of a video stream, as lerobot's `get_video_duration_in_s` reads them."""
+    if stream.duration is not None:
+        return Fraction(stream.duration) * stream.time_base
+    return Fraction(container.duration, 1_000_000)
+
+
+def video_duration_s(path: Path) -> float:
+    """lerobot's `get_video_duration_in_s` (the to_timestamp - from_timestamp of an episode)."""
+    from lerobot.datasets.video_utils import get_video_duration_in_s
+
+    return get_video_duration_in_s(path)
+
+
+class FileLevelDataset:
+    """A LeRobot v3.0 dataset under construction at `root`, every file written once (module doc).
+
+        ds = FileLevelDataset(root, repo_id, fps, features, robot_type, encoders)
+        ds.add_episode(length, tasks, columns, videos)   # per episode
+        ds.finalize()
+
+    `features` are lerobot's user features (lerobot's defaults are added); `encoders` gives the
+    VideoEncoderConfig recorded in info.json per video key (as lerobot's `update_video_info`).
+    """
+
+    def __init__(self, root: Path, repo_id: str, fps: int, features: dict, robot_type: str, encoders: dict[str, Any]):
+        from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+        from lerobot.datasets.feature_utils import get_hf_features_from_features
+
+        self.root = Path(root)
+        self.meta = LeRobotDatasetMetadata.create(repo_id, fps=fps, features=features, robot_type=robot_type, root=self.root, use_videos=True)
+        self.encoders = encoders
+        hf = get_hf_features_from_features(self.meta.features)
+        self._schema = hf.arrow_schema
+        self._columns = list(hf)
+        self._stats: dict | None = None
+        self._tasks: dict[str, int] = {}
+        self._frames = 0
+        self._episodes = 0
+        # data parquet
+        self._data_at: tuple[int, int] | None = None
+        self._data_writer: pq.ParquetWriter | None = None
+        self._data_path: Path | None = None
+        self._data_file_start = 0  # global index of the current data file's first frame
+        # videos
+        self._videos: dict[str, _VideoFile] = {}
+        # meta/episodes
+        self._meta_at = (0, 0)
+        self._meta_rows: list[dict[str, Any]] = []
+        self._meta_bytes = 0
+        self._finalized = False
+
+    # -- episodes --------------------------------------------------------------------------
+    @property
+    def total_episodes(self) -> int:
+        return self._episodes
+
+    def add_episode(self, length: int, tasks: list[str], columns: dict[str, np.ndarray], videos: dict[str, tuple[Path, dict | None, bool]]) -> None:
+        """Append one episode.
+
+        tasks: the task of every frame; columns: every user feature that is not a video, (length, ...)
+        arrays; videos: key -> (episode mp4, its image statistics from the encoder or the copy
+        check (lerobot's streaming-encoder format), True when the mp4 is a temp file to remove).
+        """
+        from lerobot.utils.utils import flatten_dict
+
+        meta = self.meta
+        index = self._episodes
+        for t in dict.fromkeys(tasks):
+            self._tasks.setdefault(t, len(self._tasks))
+        data = dict(columns)
+        data.update(
+            timestamp=np.arange(length) / meta.fps,  # lerobot: frame_index / fps in float64 (its stats), float32 in the parquet
+            frame_index=np.arange(length, dtype=np.int64),
+            episode_index=np.full(length, index, dtype=np.int64),
+            index=np.arange(self._frames, self._frames + length, dtype=np.int64),
+            task_index=np.array([self._tasks[t] for t in tasks], dtype=np.int64),
+        )
+        row: dict[str, Any] = {"episode_index": index, "tasks": list(set(tasks)), "length": length}
+        row.update(self._write_data(data, length))
+        for key in meta.video_keys:
+            path, _, temporary = videos[key]
+            row.update(self._place_video(key, Path(path), temporary))
+        row.update(flatten_dict({"stats": self._episode_stats(data, videos)}))
+        self._add_meta_row(row, length)
+        self._frames += length
+        self._episodes += 1
+        meta.info.total_episodes = self._episodes
+        meta.info.total_frames = self._frames
+
+    def _episode_stats(self, data: dict[str, np.ndarray], videos) -> dict[str, dict]:
+        """lerobot's episode statistics: compute_episode_stats on the non-video columns (in the
+        features' order, as lerobot's episode buffer holds them), then the views' image stats."""
+        from lerobot.datasets.compute_stats import aggregate_stats, compute_episode_stats
+
+        feats = {k: v for k, v in self.meta.features.items() if v["dtype"] != "video"}
+        ordered = {k: _stats_view(data[k], feats[k]) for k in feats if k in data}
+        stats = compute_episode_stats(ordered, feats)
+        for key in self.meta.video_keys:
+            vs = videos[key][1]
+            if vs is not None:
+                norm = 1.0 if key in self.meta.depth_keys else 255.0
+                stats[key] = {k: v if k == "count" else np.squeeze(v.reshape(1, -1, 1, 1) / norm, axis=0) for k, v in vs.items()}
+        self._stats = aggregate_stats([self._stats, stats]) if self._stats is not None else stats
+        return stats
+
+    def _write_data(self, data: dict[str, np.ndarray], length: int) -> dict[str, int]:
+        table = pa.Table.from_arrays([_arrow(data[n], self._schema.field(n).type) for n in self._columns], schema=self._schema)
+        meta = self.meta
+        if self._data_at is None:
+            self._data_at = (0, 0)
+            self._data_file_start = 0
+        else:
+            size_mb = self._data_path.stat().st_size / MB
+            in_file = self._frames - self._data_file_start
+            per_frame = size_mb / in_file if in_file > 0 else 0
+            if size_mb + per_frame * length >= meta.data_files_size_in_mb:
+                self._data_at = next_indices(*self._data_at, meta.chunks_size)
+                self._close_data()
+                self._data_file_start = self._frames
+        chunk, file = self._data_at
+        if self._data_writer is None:
+            self._data_path = self.root / meta.data_path.format(chunk_index=chunk, file_index=file)
+            self._data_path.parent.mkdir(parents=True, exist_ok=True)
+            self._data_writer = pq.ParquetWriter(self._data_path, schema=table.schema, compression="snappy", use_dictionary=True)
+        self._data_writer.write_table(table)
+        return {"data/chunk_index": chunk, "data/file_index": file, "dataset_from_index": self._frames, "dataset_to_index": self._frames + length}
+
+    def _close_data(self) -> None:
+        if self._data_writer is not None:
+            self._data_writer.close()
+            self._data_writer = None
+
+    def _place_video(self, key: str, path: Path, temporary: bool) -> dict[str, Any]:
+        size = path.stat().st_size
+        duration = video_duration_s(path)
+        cur = self._videos.get(key)
+        if cur is None:
+            cur = self._videos[key] = _VideoFile(0, 0)
+        elif cur.size / MB + size / MB >= self.meta.video_files_size_in_mb:
+            self._mux(key, cur)
+            cur = self._videos[key] = _VideoFile(*next_indices(cur.chunk, cur.file, self.meta.chunks_size))
+        start = cur.duration
+        cur.segments.append(_Segment(path, temporary))
+        cur.size += size
+        cur.duration = start + duration
+        return {
+            f"videos/{key}/chunk_index": cur.chunk,
+            f"videos/{key}/file_index": cur.file,
+            f"videos/{key}/from_timestamp": start,
+            f"videos/{key}/to_timestamp": start + duration,
+        }
+
+    def _mux(self, key: str, vf: _VideoFile) -> None:
+        missing = [str(s.path) for s in vf.segments if not s.path.is_file()]
+        if missing:
+            raise RhinoVLAError(f"{missing[0]}: the episode's video disappeared before it was written into the dataset ({len(missing)} missing)")
+        dst = self.root / self.meta.video_path.format(video_key=key, chunk_index=vf.chunk, file_index=vf.file)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        concat_mp4([s.path for s in vf.segments], dst)
+        for s in vf.segments:
+            if s.temporary:  # the encoder's own temp directory
+                shutil.rmtree(s.path.parent, ignore_errors=True)
+        vf.segments = []
+
+    def _add_meta_row(self, row: dict[str, Any], length: int) -> None:
+        # lerobot's rule (DatasetMetadata._save_episode_metadata): a new meta/episodes file once the
+        # current one would reach data_files_size_in_mb; its size here is the rows' arrow size
+        if self._meta_rows:
+            size_mb = self._meta_bytes / MB
+            per = size_mb / len(self._meta_rows)
+            if size_mb + per >= self.meta.data_files_size_in_mb:
+                self._flush_meta()
+                self._meta_at = next_indices(*self._meta_at, self.meta.chunks_size)
+        row["meta/episodes/chunk_index"], row["meta/episodes/file_index"] = self._meta_at
+        self._meta_rows.append(row)
+        self._meta_bytes += sum(np.asarray(v).nbytes if not isinstance(v, str) else len(v) for v in row.values())
+
+    def _flush_meta(self) -> None:
+        if not self._meta_rows:
+            return
+        combined: dict[str, list] = {}
+        for r in self._meta_rows:
+            for k, v in r.items():
+                combined.setdefault(k, []).append(v.tolist() if isinstance(v, np.ndarray) else v)
+        chunk, file = self._meta_at
+        from lerobot.datasets.utils import DEFAULT_EPISODES_PATH
+
+        path = self.root / DEFAULT_EPISODES_PATH.format(chunk_index=chunk, file_index=file)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(pa.Table.from_pydict(combined), path, compression="snappy", use_dictionary=True)
+        self._meta_rows, self._meta_bytes = [], 0
+
+    # -- finish ----------------------------------------------------------------------------
+    def finalize(self) -> None:
+        """Write what is still buffered: the last mp4 of every view, meta/episodes, tasks, info, stats."""
+        import pandas as pd
+        from lerobot.datasets.io_utils import write_info, write_stats, write_tasks
+
+        if self._finalized:
+            return
+        self._close_data()
+        for key, vf in self._videos.items():
+            if vf.segments:
+                self._mux(key, vf)
+        self._flush_meta()
+        meta = self.meta
+        write_tasks(pd.DataFrame({"task_index": list(self._tasks.values())}, index=pd.Index(list(self._tasks), name="task")), self.root)
+        meta.info.total_tasks = len(self._tasks)
+        meta.info.splits = {"train": f"0:{self._episodes}"}
+        for key in meta.video_keys:
+            meta.update_video_info(key, video_encoder=self.encoders.get(key))
+        write_info(meta.info, self.root)
+        if self._stats is not None:
+            write_stats(self._stats, self.root)
+        self._finalized = True
+
+    def abort(self) -> None:
+        """Release the open data file (the caller removes the directory)."""
+        self._close_data()
+
+
+def _stats_view(values: np.ndarray, ft: dict) -> np.ndarray:
+    """A column as lerobot's save_episode hands it to compute_episode_stats ((N,) for shape (1,))."""
+    return values.reshape(len(values)) if tuple(ft["shape"]) == (1,) and ft["dtype"] != "string" else values
+
+
+def _arrow(values: np.ndarray, typ: pa.DataType) -> pa.Array:
+    """A (N, ...) numpy column as the arrow type `datasets` gives its feature."""
+    values = np.asarray(values)
+    if pa.types.is_fixed_size_list(typ) or pa.types.is_list(typ):
+        n = len(values)
+        flat = values.reshape(n, -1)
+        inner = pa.array(flat.reshape(-1), type=typ.value_type)
+        arr = pa.FixedSizeListArray.from_arrays(inner, flat.shape[1])
+        return arr if arr.type == typ else arr.cast(typ)
+    return pa.array(values.reshape(len(values)).astype(typ.to_pandas_dtype(), copy=False), type=typ)

@@ -1,0 +1,115 @@
+"""The file-level writer (write/file_writer.py) against lerobot's own writer on the same episodes.
+
+Episodes of 10, 1, 5, 2 and 12 frames (the 1- and 2-frame ones are issue 17 item 3: they used to
+crash lerobot's concatenation and its episode-stats table), three stream-copied colour views and
+one encoded depth view.
+"""
+
+from __future__ import annotations
+
+import json
+
+import av
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from converters.agibot import convert
+from converters.fixtures.agibot import small_episode, write_raw_tree
+from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.write.shards import RunOptions
+
+LENGTHS = [10, 1, 5, 2, 12]
+EPISODES = [small_episode(8100 + i, n_frames=n) for i, n in enumerate(LENGTHS)]
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    base = tmp_path_factory.mktemp("writers")
+    raw = write_raw_tree(base / "raw", EPISODES)
+    out = {}
+    for writer in ("lerobot", "file"):
+        summary = convert(raw, base / writer, options=RunOptions(progress=False, writer=writer))
+        assert summary.episodes == len(EPISODES) and not summary.quarantined, (writer, summary.quarantined)
+        out[writer] = base / writer
+    return raw, out["lerobot"], out["file"]
+
+
+def files(root):
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
+
+
+def decode_all(path):
+    with av.open(str(path)) as c:
+        s = c.streams.video[0]
+        fmt = "gray16le" if "gray" in s.codec_context.pix_fmt or s.codec_context.pix_fmt.startswith("yuv420p12") else "rgb24"
+        return [(f.time, f.to_ndarray()) for f in c.decode(s)], fmt
+
+
+def test_both_writers_give_the_same_files_info_parquet_columns_and_stats(pair):
+    _, ref, ours = pair
+    assert files(ours) == files(ref)
+    assert json.loads((ours / "meta/info.json").read_text()) == json.loads((ref / "meta/info.json").read_text())
+    for rel in files(ref):
+        if not rel.endswith(".parquet"):
+            continue
+        a, b = pq.read_table(ref / rel), pq.read_table(ours / rel)
+        assert a.schema == b.schema and a.schema.metadata == b.schema.metadata, rel
+        for name in a.column_names:  # data: every column; meta/episodes: from/to timestamps, chunk/file indices, stats
+            assert a.column(name).to_pylist() == b.column(name).to_pylist(), f"{rel}: column {name}"
+    sa, sb = (json.loads((r / "meta/stats.json").read_text()) for r in (ref, ours))
+    assert sa.keys() == sb.keys()
+    for feature, block in sa.items():
+        for stat, value in block.items():
+            np.testing.assert_allclose(np.asarray(sb[feature][stat], float), np.asarray(value, float), rtol=1e-12, err_msg=f"{feature} {stat}")
+
+
+def test_every_decoded_frame_and_timestamp_is_the_same(pair):
+    _, ref, ours = pair
+    for rel in (r for r in files(ref) if r.endswith(".mp4")):
+        (a, _), (b, _) = decode_all(ref / rel), decode_all(ours / rel)
+        assert len(a) == len(b) == sum(LENGTHS), rel
+        for k, ((ta, fa), (tb, fb)) in enumerate(zip(a, b, strict=True)):
+            assert ta == tb, f"{rel} frame {k}"
+            np.testing.assert_array_equal(fa, fb, err_msg=f"{rel} frame {k}")
+
+
+def test_stream_copied_frames_are_the_source_frames_pixel_for_pixel(pair):
+    raw, _, ours = pair
+    ds = LeRobotDataset("rhinovla/file", root=ours, video_backend="pyav")
+    assert ds.num_episodes == len(EPISODES) and ds.num_frames == sum(LENGTHS)
+    for i, ep in enumerate(EPISODES):
+        src, _ = decode_all(raw / f"observations/327/{ep.episode_id}/videos/hand_left_color.mp4")
+        meta = ds.meta.episodes[i]
+        for k in sorted({0, ep.n_frames // 2, ep.n_frames - 1}):
+            item = ds[meta["dataset_from_index"] + k]
+            got = (item["observation.images.left_wrist_rgb"] * 255).round().byte().permute(1, 2, 0).numpy()
+            with av.open(str(raw / f"observations/327/{ep.episode_id}/videos/hand_left_color.mp4")) as c:
+                want = [f.to_ndarray(format="rgb24") for f in c.decode(c.streams.video[0])][k]
+            np.testing.assert_array_equal(got, want, err_msg=f"episode {i} frame {k}")
+            assert int(item["episode_index"]) == i and int(item["frame_index"]) == k
+
+
+def test_the_output_validates_and_lerobots_edit_tools_work_on_it(pair, tmp_path):
+    from lerobot.datasets.dataset_tools import delete_episodes, split_dataset
+
+    _, _, ours = pair
+    report = validate_dataset(ours)
+    assert report.ok, report.format()
+    ds = LeRobotDataset("rhinovla/file", root=ours, video_backend="pyav")
+    cut = delete_episodes(ds, [1, 3], output_dir=tmp_path / "cut", repo_id="rhinovla/cut")
+    assert cut.num_episodes == 3 and cut.num_frames == 10 + 5 + 12
+    parts = split_dataset(ds, {"a": [0, 1], "b": [2, 3, 4]}, output_dir=tmp_path / "split")
+    assert parts["a"].num_frames == 11 and parts["b"].num_frames == 19
+    last = parts["b"][parts["b"].num_frames - 1]
+    assert int(last["frame_index"]) == 11
+
+
+def test_the_lerobot_writer_stays_selectable_and_unknown_writers_are_refused(tmp_path):
+    from rhinovla_data.contract.errors import RhinoVLAError
+    from rhinovla_data.contract.mapping import get_robot_mapping
+    from rhinovla_data.write.writer import SlotDatasetWriter
+
+    with pytest.raises(RhinoVLAError, match="unknown writer 'fast'; known: file, lerobot"):
+        SlotDatasetWriter(tmp_path / "x", get_robot_mapping("agibot_g1"), engine="fast")
