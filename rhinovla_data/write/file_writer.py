@@ -331,6 +331,35 @@ class FileLevelDataset:
         self._close_data()
 
 
+def place_shards(roots: list[Path], repo_ids: list[str], dst: Path, repo_id: str) -> None:
+    """Merge finished datasets into `dst` with lerobot's `aggregate_datasets`, videos placed, not rewritten.
+
+    lerobot re-indexes data, episodes metadata, tasks and stats; with `concatenate_videos=False`
+    every source mp4 becomes its own file of the merged dataset (from/to timestamps unchanged),
+    and the copy lerobot makes of it is a hard link here (a copy only across file systems), so
+    no video byte is muxed or written again. The sources must not change afterwards (they are
+    the work directory's finished shards, removed once the merge is in place).
+    """
+    import os
+    import types
+
+    import lerobot.datasets.aggregate as aggregate
+
+    def link(src, dst_path, *, follow_symlinks=True):
+        try:
+            os.link(src, dst_path)
+        except OSError:
+            shutil.copy(src, dst_path)
+        return dst_path
+
+    original = aggregate.shutil
+    aggregate.shutil = types.SimpleNamespace(**{**vars(shutil), "copy": link})  # this module's name only
+    try:
+        aggregate.aggregate_datasets(repo_ids, repo_id, roots=roots, aggr_root=dst, concatenate_videos=False)
+    finally:
+        aggregate.shutil = original
+
+
 def _stats_view(values: np.ndarray, ft: dict) -> np.ndarray:
     """A column as lerobot's save_episode hands it to compute_episode_stats ((N,) for shape (1,))."""
     return values.reshape(len(values)) if tuple(ft["shape"]) == (1,) and ft["dtype"] != "string" else values

@@ -11,7 +11,8 @@ One bad episode never stops the run: it is quarantined with its reasons and the 
 Episodes are split into shards (in source order). Each shard is an ordinary dataset written by
 SlotDatasetWriter into `.<out>.work/shards/shard-NNNNN` (atomically: a finished shard is a
 renamed, finalized dataset, an unfinished one a hidden `.partial` directory). When every shard
-is done they are merged with lerobot's `aggregate_datasets`, the sidecar is merged (episode
+is done they are merged with lerobot's `aggregate_datasets` (every shard's mp4s placed as files of
+the result, hard-linked, never muxed again: write/file_writer.place_shards), the sidecar is merged (episode
 list in source order, masked statistics recomputed over the merged data, quarantine lists
 joined) and the result renamed onto OUT_DIR.
 
@@ -384,9 +385,8 @@ def _copied_views(shards: list[Path], mapping: RobotMapping) -> list[str]:
 
 
 def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Path], mapping: RobotMapping, pre: Sequence[EpisodeError], overwrite: bool) -> WriteSummary:
-    from lerobot.datasets.aggregate import aggregate_datasets
-
     from rhinovla_data.write.encoding import mark_stream_copied
+    from rhinovla_data.write.file_writer import place_shards
 
     with_data = [p for p in shards if (p / SIDECAR).exists()]
     total = WriteSummary(out_dir=str(out), robot=mapping.robot)
@@ -402,9 +402,7 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
     if len(with_data) == 1:
         os.rename(with_data[0], tmp)  # the work dir goes away anyway
     else:
-        aggregate_datasets(
-            [f"rhinovla/{p.name}" for p in with_data], f"rhinovla/{out.name}", roots=with_data, aggr_root=tmp
-        )
+        place_shards(with_data, [f"rhinovla/{p.name}" for p in with_data], tmp, f"rhinovla/{out.name}")  # no video rewritten
     sides = [json.loads(((tmp if len(with_data) == 1 else p) / SIDECAR).read_text()) for p in with_data]
     episodes = [e for s in sides for e in s["episodes"]]
     for i, e in enumerate(episodes):

@@ -8,6 +8,7 @@ one encoded depth view.
 from __future__ import annotations
 
 import json
+import shutil
 
 import av
 import numpy as np
@@ -113,3 +114,32 @@ def test_the_lerobot_writer_stays_selectable_and_unknown_writers_are_refused(tmp
 
     with pytest.raises(RhinoVLAError, match="unknown writer 'fast'; known: file, lerobot"):
         SlotDatasetWriter(tmp_path / "x", get_robot_mapping("agibot_g1"), engine="fast")
+
+
+def test_shards_merge_with_their_videos_placed_not_rewritten(pair, tmp_path, monkeypatch):
+    import lerobot.datasets.aggregate as aggregate
+
+    from rhinovla_data.write.file_writer import place_shards
+
+    raw, _, ours = pair
+
+    def no_concat(*_a, **_k):
+        raise AssertionError("a shard's video was concatenated (rewritten) by the merge")
+
+    monkeypatch.setattr(aggregate, "concatenate_video_files", no_concat)
+    # placed: the merged file is the shard's file itself (a hard link), episode timestamps unchanged
+    shard = tmp_path / "shard"
+    shutil.copytree(ours, shard)
+    place_shards([ours, shard], ["rhinovla/a", "rhinovla/b"], tmp_path / "placed", "rhinovla/placed")
+    key = "observation.images.head_rgb"
+    assert (tmp_path / "placed" / f"videos/{key}/chunk-000/file-001.mp4").stat().st_ino == (shard / f"videos/{key}/chunk-000/file-000.mp4").stat().st_ino
+    # a sharded run (3 shards) gives the single run's frames and columns
+    convert(raw, tmp_path / "sharded", options=RunOptions(progress=False, shard_size=2))
+    a, b = (LeRobotDataset(f"rhinovla/{r.name}", root=r, video_backend="pyav") for r in (ours, tmp_path / "sharded"))
+    assert b.num_episodes == a.num_episodes and b.num_frames == a.num_frames
+    for i in range(a.num_frames):
+        x, y = a[i], b[i]
+        for k in x:
+            if hasattr(x[k], "shape"):
+                assert (x[k] == y[k]).all(), f"frame {i} {k}"
+    assert validate_dataset(tmp_path / "sharded").ok
