@@ -297,6 +297,14 @@ def load_mixture(
             problems.append(f"datasets[{i}]: {d.root} lacks view(s) {', '.join(lacking)} (missing_view: error; use drop to mask them)")
         elif len(lacking) == len(views):
             problems.append(f"datasets[{i}]: {d.root} has none of the requested views {', '.join(views)} (it has {', '.join(d.view_map)})")
+    if datasets and not any(d.sidecar.get("active_action_slots") for d in datasets):
+        problems.append(
+            "datasets: no dataset of this mixture has an active action slot, so the action loss would be exactly 0 "
+            "(rule: a training mixture supervises at least one action slot; add a dataset whose mapping writes actions)"
+        )
+    for d in datasets:
+        if not d.sidecar.get("active_action_slots"):
+            log.warning("%s: dataset %s has no active action slot: it adds no action loss (only its robot's state context)", path, d.name)
     if problems:
         raise MixtureError(str(path), problems)
     return Mixture(

@@ -423,6 +423,11 @@ def assemble(
         _next_state(idx, state, state_mask, action, action_mask)
         warnings.append(f"action[{entry.name}]: not recorded ({tried} absent): derived from the next state (action_from: next_state; last frame masked)")
         checks.setdefault("derived_actions", []).append({"entry": entry.name, "policy": "next_state"})
+    if not problems and n > 0 and not state_mask.any() and not action_mask.any():
+        problems.append(
+            "no active slot: the mapping wrote no state and no action value on any frame of this episode "
+            "(rule: an episode has at least one active slot; check the mapping's fields against the source)"
+        )
     # Reserved slots are never written: the mapping loader rejects them; this is a second guard.
     reserved = list(space.reserved_indices)
     assert not state_mask[:, reserved].any() and not action_mask[:, reserved].any(), "reserved slot written"

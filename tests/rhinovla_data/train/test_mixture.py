@@ -151,6 +151,17 @@ def test_duplicate_instance_id_with_a_different_robot(demo_dir, tmp_path):
     ]
 
 
+def test_a_mixture_that_supervises_no_action_slot_is_refused(demo_dir, tmp_path, caplog):
+    """Issue 17 item 10: it trained with a loss of exactly 0 and exit 0."""
+    ds = copy_dataset(demo_dir, "agibot_g1_small", tmp_path / "state_only", lambda d: d.update(active_action_slots=[]))
+    with pytest.raises(MixtureError) as err:
+        load_mixture(write_mix(tmp_path, {"datasets": [{"name": "state_only", "path": str(ds)}]}))
+    assert "no dataset of this mixture has an active action slot, so the action loss would be exactly 0" in problems(err)[0]
+    mix = load_mixture(write_mix(tmp_path, {"datasets": [entry(demo_dir, "agibot_g1"), {"name": "state_only", "path": str(ds)}]}))
+    assert len(mix.datasets) == 2
+    assert "dataset state_only has no active action slot: it adds no action loss" in caplog.text
+
+
 def test_requested_view_a_dataset_lacks_errors_or_drops_per_policy(demo_dir, tmp_path):
     doc = {"views": ["head_rgb", "front_rgb"], "missing_view": "error", "datasets": [entry(demo_dir, "agibot_g1_small")]}
     with pytest.raises(MixtureError) as err:
