@@ -22,6 +22,7 @@ from rhinovla_data.tools.hub import check_repo_id, default_root, push_to_hub
 from rhinovla_data.tools.validate import validate_dataset
 from rhinovla_data.write.shards import EXECUTORS, RunOptions
 from rhinovla_data.write.summary import WriteSummary, describe_checks
+from rhinovla_data.write.workers import prestart
 
 EPILOG = """examples:
   rhinovla-convert agibot --demo --out out/agibot_demo
@@ -67,8 +68,10 @@ def run_options(args: argparse.Namespace) -> RunOptions:
 
 def run(conv: Converter, args: argparse.Namespace) -> int:
     """One family's conversion from the command line: source or --demo, convert, report, validate."""
-    inv = conv.from_args(args)  # schema errors stop here, before anything is generated or written
     options = run_options(args)
+    if options.workers > 1 and options.executor == "local":
+        prestart([conv.convert.__module__])  # the workers' imports run while this process discovers the input
+    inv = conv.from_args(args)  # schema errors stop here, before anything is generated or written
     if options.views and inv.robot:
         get_robot_mapping(inv.robot).select_views(list(options.views))  # an unknown view stops here too
     with contextlib.ExitStack() as stack:  # the generated --demo input is removed with the run (a killed run's: by the next one)

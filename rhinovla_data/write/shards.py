@@ -328,7 +328,7 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
     for t in crashed:  # retry alone; a crash now names its episode through the marker file
         while True:
             t.marker.unlink(missing_ok=True)
-            again = pool.run([t], run_shard, done)
+            again = pool.run([t], run_shard, done, isolate=True)
             if not again:
                 break
             culprit = t.marker.read_text() if t.marker.exists() else None

@@ -32,6 +32,7 @@ import os
 import signal
 import sys
 import threading
+from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
@@ -72,6 +73,17 @@ def _watch_parent(sentinel: int) -> None:
     os._exit(1)  # at once: no cleanup that could block; the unfinished shard is redone on --resume
 
 
+def prestart(preload: Iterable[str] = ()) -> None:
+    """Start the fork server now, so its imports overlap with the caller's own work (a command
+    line calls this first thing with --workers > 1). Returns at once; a no-op when running."""
+    if START_METHOD != "forkserver":
+        return
+    import multiprocessing.forkserver as fs
+
+    multiprocessing.get_context("forkserver").set_forkserver_preload(list(dict.fromkeys([*HEAVY_MODULES, *preload])))
+    fs.ensure_running()
+
+
 def _ready(_task: Any = None) -> int:
     return os.getpid()
 
@@ -83,6 +95,7 @@ class LocalPool:
         self.workers = workers
         self.preload = tuple(dict.fromkeys([*HEAVY_MODULES, *preload]))
         self._pool: cf.ProcessPoolExecutor | None = None
+        self._warm: list[cf.Future] = []  # one start-up task per worker: done when it is up
 
     def __enter__(self) -> LocalPool:
         if self.workers > 1:
@@ -95,48 +108,77 @@ class LocalPool:
     def _start(self) -> cf.ProcessPoolExecutor:
         if self._pool is None:
             ctx = multiprocessing.get_context(START_METHOD)
-            if START_METHOD == "forkserver":  # takes effect when the server starts (once per process; later runs reuse it)
-                ctx.set_forkserver_preload(list(self.preload))
+            prestart(self.preload)  # the preload takes effect when the server starts (once per process; later runs reuse it)
             self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=die_with_parent)
-            for _ in range(self.workers):  # start every worker now, while the caller plans the run
-                self._pool.submit(_ready)
+            # start every worker now, while the caller plans the run
+            self._warm = [self._pool.submit(_ready) for _ in range(self.workers)]
         return self._pool
 
     def pids(self) -> list[int]:
         """The worker processes' ids (for tests and diagnostics)."""
         return [p.pid for p in (self._pool._processes or {}).values()] if self._pool is not None else []
 
-    def run(self, tasks: Sequence[Any], fn: Callable[[Any], Any], on_done: Callable[[Any, Any], None]) -> list[Any]:
+    def ready_workers(self) -> int:
+        """How many workers have started (run their warm-up task)."""
+        return sum(f.done() for f in self._warm)
+
+    def run(self, tasks: Sequence[Any], fn: Callable[[Any], Any], on_done: Callable[[Any, Any], None], isolate: bool = False) -> list[Any]:
         """Run `fn(task)` for every task, `on_done(task, result)` as each finishes, in this process.
 
-        Returns the tasks whose worker died (the pool broke under them); any other error of a
-        task stops the run: queued tasks are cancelled, running workers killed, the error raised.
+        Each ready worker has at most 2 tasks queued. Until the first worker is up, this process
+        runs tasks itself (so a small run costs what one worker costs); `isolate` turns that off
+        (a task retried to find the episode that crashes its worker must not run here).
+        Returns the tasks whose worker died (the pool broke under them; the others go on in new
+        forks); any other error of a task stops the run: queued tasks are cancelled, running
+        workers killed, the error raised.
         """
         if self.workers <= 1:  # in this process: nothing to start; a crash stops the run (resume finishes it)
             for t in tasks:
                 on_done(t, fn(t))
             return []
-        pool = self._start()
+        todo = deque(tasks)
+        inflight: dict[cf.Future, Any] = {}
         crashed: list[Any] = []
-        futures = {pool.submit(fn, t): t for t in tasks}
         try:
-            for fut in cf.as_completed(futures):
-                t = futures[fut]
-                try:
-                    result = fut.result()
-                except cf.process.BrokenProcessPool:
-                    crashed.append(t)
+            while todo or inflight:
+                pool = self._start()
+                up = self.ready_workers()
+                while todo and len(inflight) < 2 * up:
+                    t = todo.popleft()
+                    try:
+                        inflight[pool.submit(fn, t)] = t
+                    except cf.process.BrokenProcessPool:  # broke before these got in: the caller retries them alone
+                        crashed.extend([t, *todo])
+                        todo.clear()
+                if todo and up == 0 and not isolate:
+                    t = todo.popleft()
+                    on_done(t, fn(t))
                     continue
-                on_done(t, result)
+                if not inflight:  # waiting for the first worker
+                    cf.wait(self._warm, timeout=0.05, return_when=cf.FIRST_COMPLETED)
+                    continue
+                done, _ = cf.wait(inflight, timeout=None if up == self.workers else 0.2, return_when=cf.FIRST_COMPLETED)
+                broken = False
+                for fut in done:
+                    t = inflight.pop(fut)
+                    try:
+                        result = fut.result()
+                    except cf.process.BrokenProcessPool:
+                        crashed.append(t)
+                        broken = True
+                        continue
+                    on_done(t, result)
+                if broken:  # every task in the broken pool went with it; the rest go to fresh forks
+                    crashed.extend(inflight.values())
+                    inflight.clear()
+                    self.close(kill=True)
         except BaseException:
             self.close(kill=True)
             raise
-        if crashed:  # a broken pool takes no more work; the next run() starts fresh forks
-            self.close(kill=True)
         return crashed
 
     def close(self, kill: bool = False) -> None:
-        pool, self._pool = self._pool, None
+        pool, self._pool, self._warm = self._pool, None, []
         if pool is None:
             return
         if kill:
@@ -194,7 +236,7 @@ class RayPool:
             self.ray.shutdown()
             self.started = False
 
-    def run(self, tasks: Sequence[Any], fn: Callable[[Any], Any], on_done: Callable[[Any, Any], None]) -> list[Any]:
+    def run(self, tasks: Sequence[Any], fn: Callable[[Any], Any], on_done: Callable[[Any, Any], None], isolate: bool = False) -> list[Any]:
         ray = self.ray
         self._ensure()
         remote = ray.remote(max_retries=0)(fn)

@@ -85,7 +85,7 @@ def test_workers_start_once_and_serve_every_task():
     r = run_script("""
         calls = []
         with w.LocalPool(2) as pool:
-            while len(pool.pids()) < 2:
+            while pool.ready_workers() < 2:
                 time.sleep(0.01)
             first = pool.pids()
             crashed = pool.run(list(range(8)), w._ready, lambda t, pid: calls.append((t, pid)))
@@ -96,6 +96,24 @@ def test_workers_start_once_and_serve_every_task():
     assert doc["crashed"] == [] and sorted(t for t, _ in doc["calls"]) == list(range(8))
     assert sorted(doc["first"]) == sorted(doc["after"])  # the same two processes served all 8 tasks
     assert {pid for _, pid in doc["calls"]} <= set(doc["first"])
+
+
+def test_this_process_converts_until_a_worker_is_up_but_never_an_isolated_task(tmp_path):
+    (tmp_path / "slow_start.py").write_text("import time\ntime.sleep(3)\n")  # a fork server slow to import
+    r = run_script(f"""
+        import sys
+        sys.path.insert(0, {str(tmp_path)!r})
+        me, calls = os.getpid(), []
+        with w.LocalPool(2, preload=["slow_start"]) as pool:
+            pool.run(list(range(4)), w._ready, lambda t, pid: calls.append(pid))
+            early = calls[:]
+            pool.run([9], w._ready, lambda t, pid: calls.append(pid), isolate=True)
+            print(json.dumps({{"me": me, "early": early, "isolated": calls[-1]}}))
+    """)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["early"] == [doc["me"]] * 4  # all done here before the workers' 3 s start
+    assert doc["isolated"] != doc["me"]
 
 
 def test_a_failing_task_stops_the_run_at_once(tmp_path):
@@ -134,3 +152,37 @@ def test_the_preloaded_module_is_the_loaders():
     assert module_of(functools.partial(json.dumps, 1)) == "json"
     assert module_of(lambda: None) == __name__
     assert module_of(eval("lambda: None", {"__name__": "__main__"})) is None
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_kill_9_of_a_two_worker_conversion_stops_every_worker_and_resume_finishes(tmp_path):
+    """The reported case: `kill -9 <main pid>` of `rhinovla-convert ... --workers 2`; its workers went on
+    converting the queued shards and then waited forever. Now they die with it."""
+    from converters.fixtures.agibot import small_episode, write_raw_tree
+
+    episodes = [small_episode(7300 + i, n_frames=30) for i in range(8)]
+    raw = write_raw_tree(tmp_path / "raw", episodes)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "rhinovla_cli.convert", "agibot", str(raw), "--out", str(out), "--quiet", "--workers", "2", "--shard-size", "1"]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    shards = tmp_path / ".out.work" / "shards"
+    try:
+        deadline = time.time() + 300
+        while time.time() < deadline and proc.poll() is None and not list(shards.glob("shard-*")):
+            time.sleep(0.02)
+        helpers = [p for p in session_members(proc.pid) if p != proc.pid]
+        assert len(helpers) >= 3, helpers  # fork server + 2 workers (+ resource tracker)
+        os.kill(proc.pid, signal.SIGKILL)  # the main process only
+        proc.wait()
+        assert wait_gone(helpers, 15) == []
+        finished = sorted(p.name for p in shards.glob("shard-*"))
+        time.sleep(2)
+        assert sorted(p.name for p in shards.glob("shard-*")) == finished  # nobody is converting any more
+        assert len(finished) < len(episodes)
+    finally:
+        for p in session_members(proc.pid):
+            os.kill(p, signal.SIGKILL)
+    r = subprocess.run(cmd + ["--resume"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert not (tmp_path / ".out.work").exists() and out.is_dir()
