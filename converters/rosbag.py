@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
-import json
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -41,7 +40,7 @@ import numpy as np
 from converters.registry import Invocation
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.contract.mapping import RobotMapping, ViewSpec, get_robot_mapping
-from rhinovla_data.contract.sidecar import SIDECAR
+from rhinovla_data.contract.sidecar import SIDECAR, iter_episodes
 from rhinovla_data.sources import mcap_protobuf, ros
 from rhinovla_data.write.assemble import assemble
 from rhinovla_data.write.episode import SlotEpisode, View
@@ -680,7 +679,7 @@ def alignment_rows(summary: WriteSummary, refs: list[BagRef]) -> list[dict[str, 
     side_path = Path(summary.out_dir) / SIDECAR
     written = {}
     if side_path.exists():
-        for e in json.loads(side_path.read_text())["episodes"]:
+        for e in iter_episodes(summary.out_dir):
             md = e.get("metadata", {})
             written[e["source"]] = {"grid": md.get("grid_frames"), "kept": md.get("kept_frames"), "dropped": md.get("dropped_frames")}
     rows = []

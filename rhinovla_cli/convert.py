@@ -19,7 +19,6 @@ from rhinovla_data.contract.mapping import get_robot_mapping, robot_mappings
 from rhinovla_data.contract.schema import slot_space
 from rhinovla_data.contract.scratch import scratch_dir
 from rhinovla_data.tools.hub import check_repo_id, default_root, push_to_hub
-from rhinovla_data.tools.validate import validate_dataset
 from rhinovla_data.write.shards import EXECUTORS, RunOptions
 from rhinovla_data.write.summary import WriteSummary, describe_checks
 from rhinovla_data.write.workers import prestart
@@ -115,6 +114,8 @@ def finish_conversion(summary: WriteSummary, args: argparse.Namespace) -> int:
         print(f"check: {line}")
     valid = "skipped"
     if summary.episodes and not args.no_validate:
+        from rhinovla_data.tools.validate import validate_dataset  # pyarrow: imported only to validate
+
         report = validate_dataset(summary.out_dir)
         valid = "VALID" if report.ok else "INVALID"
         if not report.ok:
@@ -196,9 +197,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    setup_logging(args.log_level)
-    if args.list:
+    if args.list:  # before setup_logging: --list needs no media library (av)
         return _list()
+    setup_logging(args.log_level)
     if not args.family:
         parser.print_help()
         return 2

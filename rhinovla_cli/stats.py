@@ -20,10 +20,6 @@ from rhinovla_cli.table import format_table
 from rhinovla_data.contract.atomic import write_text_atomic
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.sidecar import SIDECAR, read_sidecar
-from rhinovla_data.tools.migrate import migrate_mask_names
-from rhinovla_data.tools.reference import export_dataset, export_mixture
-from rhinovla_data.write.stats import dataset_norm_stats, sidecar_stats, write_masked_lerobot_stats
-from rhinovla_data.write.writer import rebuild_sidecar
 
 EPILOG = """examples:
   rhinovla-stats out/g1
@@ -39,6 +35,12 @@ Exit status 0 only when every dataset's statistics were written."""
 def recompute(root: Path, *, export_reference: bool = False, horizon: int = 30, image_size: int = 256, migrate: bool = False,
               rebuild: bool = False, robot: str | None = None) -> dict:
     """Recompute one dataset's stats into its sidecar; returns a summary row as a dict."""
+    # pyarrow, and lerobot for --rebuild: imported only when a dataset is processed, so --help stays fast
+    from rhinovla_data.tools.migrate import migrate_mask_names
+    from rhinovla_data.tools.reference import export_dataset
+    from rhinovla_data.write.stats import dataset_norm_stats, sidecar_stats, write_masked_lerobot_stats
+    from rhinovla_data.write.writer import rebuild_sidecar
+
     root = Path(root)
     path = root / SIDECAR
     migrated = migrate_mask_names(root) if migrate else []
@@ -75,6 +77,7 @@ def recompute(root: Path, *, export_reference: bool = False, horizon: int = 30, 
 
 def _export_mix(args: argparse.Namespace) -> int:
     from rhinovla_cli.demos import build_demo
+    from rhinovla_data.tools.reference import export_mixture
     from rhinovla_data.train.mixture import load_mixture
 
     if not args.export_reference or args.datasets:

@@ -13,6 +13,7 @@ from rhinovla_data.tools.validate import validate_dataset
 EPILOG = """examples:
   rhinovla-validate out/agibot_demo
   rhinovla-validate out/a out/b --no-decode
+  rhinovla-validate out/agibot_demo --full     # decode every frame of every video
 
 Exit status 0 only when every dataset satisfies every rule; 1 on any violation; 2 when a
 DATASET_DIR does not exist (usage)."""
@@ -24,6 +25,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("datasets", nargs="+", metavar="DATASET_DIR")
     p.add_argument("--no-decode", action="store_true", help="skip decoding the first/last frame of each episode")
+    p.add_argument("--full", action="store_true", help="decode EVERY frame of every video and check each episode frame is at its "
+                   "timestamp (catches a corrupt frame mid-GOP; costs a full decode, reported in seconds per 1000 frames)")
     add_log_level(p)
     args = p.parse_args(argv)
     setup_logging(args.log_level)
@@ -34,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     rows, ok = [], True
     for d in args.datasets:
-        report = validate_dataset(d, decode_frames=not args.no_decode, progress=sys.stderr.isatty())
+        report = validate_dataset(d, decode_frames=not args.no_decode, full=args.full, progress=sys.stderr.isatty())
         print(report.format())
         ok &= report.ok
         rows.append([d, report.episodes, report.frames, len(report.violations), "VALID" if report.ok else "INVALID"])

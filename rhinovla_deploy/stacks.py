@@ -36,9 +36,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from rhinovla_deploy.hardware import STACK_KINDS, Hardware, Stack
-from rhinovla_deploy.trace import Op
+
+if TYPE_CHECKING:  # annotations only: the tracer imports torch, which `rhinovla-deploy --help` must not
+    from rhinovla_deploy.trace import Op
 
 MIB = 1024 * 1024
 

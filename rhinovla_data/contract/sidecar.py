@@ -1,8 +1,14 @@
 """The files a slot-contract dataset carries beside lerobot's own: names, reading and writing.
 
-    meta/rhinovla.json     the sidecar: schema versions, robot, view map, mapping, active slots,
-                           masked norm stats, per-episode source ids and sub-tasks (SPEC section 3)
-    meta/quarantine.json   episodes that were not converted, each with its file and reasons
+    meta/rhinovla.json           the sidecar: schema versions, robot, view map, mapping, active
+                                 slots, masked norm stats (SPEC section 3); its size does not grow
+                                 with the number of episodes
+    meta/rhinovla_episodes.jsonl one line per episode, in episode order: source id, length, task,
+                                 sub-tasks, warnings, fields, checks (read with `iter_episodes`)
+    meta/quarantine.json         episodes that were not converted, each with its file and reasons
+
+Datasets written before the episodes file (sidecar format rhinovla-sidecar/1) keep the episode
+list inside meta/rhinovla.json; `iter_episodes` reads both, `migrate_episodes` moves it out.
 
 Only names and (de)serialisation live here, so readers (training, validation, inspection) need
 no writer; the sidecar's CONTENT is computed by `rhinovla_data.write.writer.write_sidecar`.
@@ -11,35 +17,112 @@ no writer; the sidecar's CONTENT is computed by `rhinovla_data.write.writer.writ
 from __future__ import annotations
 
 import json
+import os
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rhinovla_data.contract.atomic import write_json_atomic
+from rhinovla_data.contract.atomic import staging_dir, write_json_atomic
 from rhinovla_data.contract.errors import RhinoVLAError
 
 SIDECAR = "meta/rhinovla.json"
 QUARANTINE = "meta/quarantine.json"
-SIDECAR_FORMAT = "rhinovla-sidecar/1"
+EPISODES = "meta/rhinovla_episodes.jsonl"
+SIDECAR_FORMAT = "rhinovla-sidecar/2"  # episodes in EPISODES
+LEGACY_SIDECAR_FORMAT = "rhinovla-sidecar/1"  # episodes inline, under "episodes"
 
 
 class SidecarError(RhinoVLAError):
     """The sidecar is missing or unreadable."""
 
 
-def read_sidecar(root: str | Path, *, rule: str = "every slot-contract dataset has meta/rhinovla.json; reconvert it") -> dict[str, Any]:
-    """The parsed sidecar of the dataset at `root`; SidecarError names the path and `rule`."""
+def read_sidecar(
+    root: str | Path, *, rule: str = "every slot-contract dataset has meta/rhinovla.json; reconvert it", episodes: bool = False
+) -> dict[str, Any]:
+    """The parsed sidecar of the dataset at `root`; SidecarError names the path and `rule`.
+
+    episodes: also load every per-episode entry under "episodes" (the whole list in memory: for
+    small datasets and tests; code that walks the episodes uses `iter_episodes`).
+    """
     path = Path(root) / SIDECAR
     if not path.is_file():
         raise SidecarError(f"{path}: sidecar missing (rule: {rule})")
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        doc = json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise SidecarError(f"{path}: not valid JSON ({err})") from err
+    if episodes and isinstance(doc, dict):
+        doc["episodes"] = read_episodes(root, doc)
+    return doc
 
 
 def write_sidecar_doc(root: str | Path, doc: dict[str, Any]) -> None:
     write_json_atomic(Path(root) / SIDECAR, doc)
+
+
+def iter_episodes(root: str | Path, sidecar: dict[str, Any] | None = None) -> Iterator[dict[str, Any]]:
+    """The per-episode entries of the dataset at `root`, one at a time (memory flat in their number).
+
+    From meta/rhinovla_episodes.jsonl; for a sidecar of format rhinovla-sidecar/1, from its inline
+    `episodes` list (`sidecar`: the already parsed document, else it is read). SidecarError names
+    the file and line of an entry that is not a JSON object.
+    """
+    path = Path(root) / EPISODES
+    if not path.is_file():
+        doc = sidecar if sidecar is not None else read_sidecar(root)
+        if "episodes" not in doc:
+            raise SidecarError(f"{path}: missing (rule: the sidecar's episode list is in {EPISODES}; reconvert or rhinovla-stats DIR --rebuild)")
+        yield from doc["episodes"]
+        return
+    with path.open(encoding="utf-8") as f:
+        for n, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            try:
+                entry = json.loads(line)
+            except json.JSONDecodeError as err:
+                raise SidecarError(f"{path}: line {n}: not valid JSON ({err}) (rule: one JSON object per episode)") from err
+            if not isinstance(entry, dict):
+                raise SidecarError(f"{path}: line {n}: a {type(entry).__name__}, not an object (rule: one JSON object per episode)")
+            yield entry
+
+
+def read_episodes(root: str | Path, sidecar: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+    """Every per-episode entry as a list (see `iter_episodes`)."""
+    return list(iter_episodes(root, sidecar))
+
+
+def write_episodes(root: str | Path, episodes: Iterable[dict[str, Any]]) -> int:
+    """Write meta/rhinovla_episodes.jsonl atomically, streaming `episodes`; returns how many."""
+    path = Path(root) / EPISODES
+    tmp = staging_dir(path, "tmp")
+    n = 0
+    try:
+        with tmp.open("w", encoding="utf-8") as f:
+            for e in episodes:
+                f.write(json.dumps(e, separators=(",", ":")) + "\n")
+                n += 1
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return n
+
+
+def migrate_episodes(root: str | Path) -> bool:
+    """Move the inline episode list of a rhinovla-sidecar/1 sidecar into the episodes file; False if
+    there was none. The file is written first, so a killed migration leaves a readable dataset."""
+    doc = read_sidecar(root)
+    if "episodes" not in doc:
+        return False
+    write_episodes(root, doc["episodes"])
+    doc = {k: v for k, v in doc.items() if k != "episodes"}
+    doc["format"] = SIDECAR_FORMAT
+    write_sidecar_doc(root, doc)
+    return True
 
 
 @dataclass

@@ -13,9 +13,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-import av
-import cv2
 import numpy as np
+
+from rhinovla_data.contract.lazy import lazy_import
+
+av = lazy_import("av")  # imported on first use: `--help` stays fast
+cv2 = lazy_import("cv2")
 
 
 class FrameSourceError(Exception):

@@ -61,15 +61,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import av
 import numpy as np
-import pyarrow as pa
-import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
 from rhinovla_data.contract.errors import RhinoVLAError
+from rhinovla_data.contract.lazy import lazy_import
 from rhinovla_data.contract.scratch import make_scratch, remove_scratch
 from rhinovla_data.sources.frames import FrameSource, FrameSourceError, Probe, VideoFile, settled
+
+av = lazy_import("av")  # imported on first use: `--help` stays fast
+pa = lazy_import("pyarrow")
+pc = lazy_import("pyarrow.compute")
+pq = lazy_import("pyarrow.parquet")
 
 SUPPORTED_VERSIONS = ("v2.1", "v3.0")
 ARCHIVE_SUFFIXES = (".tar.gz", ".tgz", ".tar")

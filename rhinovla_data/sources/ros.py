@@ -20,10 +20,12 @@ from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-import cv2
 import numpy as np
 
+from rhinovla_data.contract.lazy import lazy_import
 from rhinovla_data.sources.frames import FrameSourceError, Probe
+
+cv2 = lazy_import("cv2")  # imported on first use: `--help` stays fast
 
 AlignPolicy = Literal["nearest", "hold"]
 ALIGN_POLICIES: tuple[str, ...] = ("nearest", "hold")

@@ -52,7 +52,7 @@ from rhinovla_data.contract.columns import ACTION, ACTION_MASK, STATE, STATE_MAS
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.files import read_vector_columns
 from rhinovla_data.contract.schema import SLOT_DIM, slot_space
-from rhinovla_data.contract.sidecar import SIDECAR, read_sidecar
+from rhinovla_data.contract.sidecar import SIDECAR, read_episodes, read_sidecar
 
 APP_ID = "rhinovla-inspect"
 COMPARE_ENTITY = "compare/action_mask_hamming"
@@ -80,7 +80,7 @@ class DatasetInfo:
     @property
     def episodes(self) -> list[dict[str, Any]]:
         if self.sidecar is not None:
-            return list(self.sidecar.get("episodes", []))
+            return read_episodes(self.root, self.sidecar)
         return [{"episode_index": i} for i in range(int(self.info.get("total_episodes", 0)))]
 
     @property

@@ -50,12 +50,21 @@ from tqdm import tqdm
 from rhinovla_data.contract.atomic import recover_swap, staging_dir, swap_into_place, write_json_atomic
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.contract.mapping import RobotMapping, ViewSpec
-from rhinovla_data.contract.sidecar import SIDECAR, Quarantined, quarantine_beside, read_quarantine, write_quarantine, write_quarantine_file
+from rhinovla_data.contract.sidecar import (
+    SIDECAR,
+    Quarantined,
+    iter_episodes,
+    quarantine_beside,
+    read_quarantine,
+    write_quarantine,
+    write_quarantine_file,
+)
 from rhinovla_data.write.episode import SlotEpisode
 from rhinovla_data.write.faults import disk_failure, tree_size
 from rhinovla_data.write.language import write_language_columns
 from rhinovla_data.write.lock import output_lock
 from rhinovla_data.write.summary import WriteSummary, summarize_checks
+from rhinovla_data.write.validation import require_valid
 from rhinovla_data.write.workers import LocalPool, RayPool, module_of
 from rhinovla_data.write.writer import SlotDatasetWriter, write_sidecar
 
@@ -359,9 +368,9 @@ def _summary_of_finished_shard(shard: Path, robot: str) -> WriteSummary:
     s = WriteSummary(out_dir=str(shard), robot=robot)
     s.quarantined = read_quarantine(shard)
     if (shard / SIDECAR).exists():
-        side = json.loads((shard / SIDECAR).read_text())
-        s.episodes = len(side["episodes"])
-        s.frames = sum(e["length"] for e in side["episodes"])
+        for e in iter_episodes(shard):
+            s.episodes += 1
+            s.frames += e["length"]
     return s
 
 
@@ -403,8 +412,7 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
         os.rename(with_data[0], tmp)  # the work dir goes away anyway
     else:
         place_shards(with_data, [f"rhinovla/{p.name}" for p in with_data], tmp, f"rhinovla/{out.name}")  # no video rewritten
-    sides = [json.loads(((tmp if len(with_data) == 1 else p) / SIDECAR).read_text()) for p in with_data]
-    episodes = [e for s in sides for e in s["episodes"]]
+    episodes = [e for p in with_data for e in iter_episodes(tmp if len(with_data) == 1 else p)]
     for i, e in enumerate(episodes):
         e["episode_index"] = i
     if copied:
@@ -417,5 +425,6 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
     total.active_action_slots = side["active_action_slots"]
     total.checks = summarize_checks(episodes)
     write_quarantine(tmp, total.quarantined)
+    total.validation = require_valid(tmp, out)  # an existing OUT_DIR is replaced only by a valid dataset
     swap_into_place(tmp, out)
     return total

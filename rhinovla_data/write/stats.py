@@ -106,9 +106,13 @@ class EmptyStatsError(StatsError):
 
 
 Batches = Callable[[], Iterator[tuple[Any, int, dict[str, tuple[np.ndarray, np.ndarray]]]]]
+# Rows per record batch: what a pass holds at once (4096 x 72 float64 = 2.4 MB per array), so
+# memory stops growing with the dataset past a few thousand frames; more rows per batch buy
+# little speed (the per-batch work is vectorized over rows).
+BATCH_ROWS = 4096
 
 
-def dataset_batches(roots: Path | list[Path], batch_rows: int = 65536) -> Batches:
+def dataset_batches(roots: Path | list[Path], batch_rows: int = BATCH_ROWS) -> Batches:
     """Re-iterable (file, first row, {kind: (values (n, 72) float64, mask (n, 72) bool)}) over datasets."""
     roots = [Path(r) for r in (roots if isinstance(roots, list) else [roots])]
     columns = [c for pair in KINDS.values() for c in pair]
@@ -122,7 +126,7 @@ def dataset_batches(roots: Path | list[Path], batch_rows: int = 65536) -> Batche
 
 
 def stream_norm_stats(
-    root: Path | list[Path], *, bins: int = 2048, cap: int = 1 << 20, batch_rows: int = 65536, quantiles: tuple[float, ...] = QUANTILES
+    root: Path | list[Path], *, bins: int = 2048, cap: int = 1 << 20, batch_rows: int = BATCH_ROWS, quantiles: tuple[float, ...] = QUANTILES
 ) -> dict[str, Any]:
     """Exact masked stats of `observation.state` and `action`, streamed (see the module docstring).
 

@@ -27,6 +27,7 @@ class WriteSummary:
     checks: dict[str, Any] = field(default_factory=dict)  # summarize_checks() of the written episodes
     quarantine_file: str | None = None  # where the quarantine report went when no dataset was written
     dropped_views: list[str] = field(default_factory=list)  # optional views absent from every episode
+    validation: Any = None  # the ValidationReport that let this output replace an existing dataset (None: not replacing)
 
 
 def summarize_checks(episodes: list[dict[str, Any]]) -> dict[str, Any]:

@@ -26,6 +26,7 @@ import json
 import logging
 import shutil
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +38,17 @@ from rhinovla_data.contract.columns import ACTION, ACTION_MASK, INSTANCE_ID, STA
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.contract.mapping import RobotMapping, ViewSpec, get_robot_mapping
 from rhinovla_data.contract.schema import SLOT_DIM, slot_space, view_registry
-from rhinovla_data.contract.sidecar import SIDECAR, SIDECAR_FORMAT, Quarantined, write_quarantine, write_sidecar_doc
+from rhinovla_data.contract.sidecar import (
+    EPISODES,
+    SIDECAR,
+    SIDECAR_FORMAT,
+    Quarantined,
+    SidecarError,
+    read_episodes,
+    write_episodes,
+    write_quarantine,
+    write_sidecar_doc,
+)
 from rhinovla_data.sources.frames import FrameSourceError, Probe, Resized, VideoFile
 from rhinovla_data.sources.media import depth_encoder, quiet_media_logs, video_backend
 from rhinovla_data.write.encoding import ConversionEncoder, RemuxError, StreamSignature, check_remuxable, mark_stream_copied
@@ -45,6 +56,7 @@ from rhinovla_data.write.episode import SlotEpisode, View
 from rhinovla_data.write.language import read_subtasks
 from rhinovla_data.write.stats import dataset_norm_stats, sidecar_stats, write_masked_lerobot_stats
 from rhinovla_data.write.summary import WriteSummary
+from rhinovla_data.write.validation import require_valid
 
 log = logging.getLogger(__name__)
 
@@ -115,8 +127,9 @@ def contract_features(mapping: RobotMapping, probes: dict[str, Probe]) -> dict[s
     return feats
 
 
-def write_sidecar(root: Path, mapping: RobotMapping, episodes: list[dict[str, Any]], quarantined: int) -> dict[str, Any]:
-    """Write `meta/rhinovla.json` for a finalized dataset at `root`; returns the document.
+def write_sidecar(root: Path, mapping: RobotMapping, episodes: Iterable[dict[str, Any]], quarantined: int) -> dict[str, Any]:
+    """Write `meta/rhinovla.json` and its episodes file (streamed from `episodes`, in episode order)
+    for a finalized dataset at `root`; returns the sidecar document.
 
     Active slots and the masked statistics are computed from the written data, so the sidecar
     always describes exactly what is on disk; the same pass makes lerobot's own meta/stats.json
@@ -127,6 +140,7 @@ def write_sidecar(root: Path, mapping: RobotMapping, episodes: list[dict[str, An
     full = dataset_norm_stats(Path(root))
     write_masked_lerobot_stats(Path(root), full)
     stats = sidecar_stats(full)
+    n_episodes = write_episodes(root, episodes)
     doc = {
         "format": SIDECAR_FORMAT,
         "slot_schema_version": space.version,
@@ -146,7 +160,8 @@ def write_sidecar(root: Path, mapping: RobotMapping, episodes: list[dict[str, An
         "active_state_slots": [d for d, c in enumerate(stats["state"]["count"]) if c],
         "active_action_slots": [d for d, c in enumerate(stats["action"]["count"]) if c],
         "norm_stats": {str(mapping.instance_id): stats},
-        "episodes": episodes,
+        "episodes_file": EPISODES,
+        "episode_count": n_episodes,
         "quarantined": quarantined,
     }
     write_sidecar_doc(root, doc)
@@ -186,8 +201,12 @@ def rebuild_sidecar(root: str | Path, robot: str | None = None) -> dict[str, Any
         rows += pq.read_table(f, columns=["episode_index", "length", "tasks"]).to_pylist()
     rows.sort(key=lambda r: r["episode_index"])
     old = (root / SIDECAR).is_file() and json.loads((root / SIDECAR).read_text(encoding="utf-8"))
-    if old and len(old.get("episodes", [])) == len(rows):
-        episodes = old["episodes"]
+    try:
+        kept = read_episodes(root, old) if old else []
+    except SidecarError:
+        kept = []
+    if kept and len(kept) == len(rows):
+        episodes = kept
     else:
         subtasks = read_subtasks(root, int(info["fps"]), {r["episode_index"]: int(r["length"]) for r in rows})
         episodes = [
@@ -459,5 +478,6 @@ class SlotDatasetWriter:
             shutil.rmtree(self._tmp, ignore_errors=True)
             s.seconds = time.perf_counter() - self._t0
             return
+        s.validation = require_valid(self._tmp, self.out_dir)  # an existing OUT_DIR is replaced only by a valid dataset
         swap_into_place(self._tmp, self.out_dir)  # with overwrite: the old one goes only now
         s.seconds = time.perf_counter() - self._t0

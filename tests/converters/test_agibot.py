@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -15,6 +13,7 @@ from converters.fixtures.agibot import small_episode as small
 from converters.fixtures.readback import episode_arrays
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.schema import slot_space
+from rhinovla_data.contract.sidecar import read_sidecar
 from rhinovla_data.tools.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions
 
@@ -40,7 +39,7 @@ def converted(tmp_path_factory):
     raw = write_raw_tree(tmp / "raw", GOOD)
     summary = convert_tree(raw, tmp / "out")
     ds = LeRobotDataset("rhinovla/agibot_test", root=tmp / "out", video_backend="pyav")
-    sidecar = json.loads((tmp / "out" / "meta" / "rhinovla.json").read_text())
+    sidecar = read_sidecar(tmp / "out", episodes=True)
     by_source = {e["source"]: e["episode_index"] for e in sidecar["episodes"]}
     return summary, ds, sidecar, by_source, tmp / "out"
 
@@ -228,7 +227,7 @@ def test_the_fixture_gripper_stroke_is_the_one_the_mapping_declares():
 def test_tasks_and_episodes_select_what_is_converted(tmp_path):
     raw = write_raw_tree(tmp_path / "raw", [small(6001), small(6002), small(6003, task_id=351)])
     summary = convert_tree(raw, tmp_path / "a", options=RunOptions(progress=False), tasks=["327"], episodes=["6002"])
-    side = json.loads((tmp_path / "a" / "meta" / "rhinovla.json").read_text())
+    side = read_sidecar(tmp_path / "a", episodes=True)
     assert summary.episodes == 1 and [e["source"] for e in side["episodes"]] == ["task_327/episode_6002"]
     with pytest.raises(RhinoVLAError, match="unknown task id\\(s\\) 999; known: 327, 351"):
         convert_tree(raw, tmp_path / "b", tasks=["999"])

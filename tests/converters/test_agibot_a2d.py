@@ -19,6 +19,7 @@ from converters import agibot
 from converters.fixtures import agibot as fx
 from rhinovla_cli.convert import main as convert_main
 from rhinovla_data.contract.schema import slot_space
+from rhinovla_data.contract.sidecar import read_sidecar
 from rhinovla_data.tools.validate import validate_dataset
 
 S = slot_space()
@@ -38,7 +39,7 @@ def a2d(tmp_path_factory):
         fx.write_a2d_episode(root, ep)
     out = root.parent / "out"
     rc = convert_main(["agibot", str(root), "--out", str(out), "--quiet"])
-    side = json.loads((out / "meta" / "rhinovla.json").read_text())
+    side = read_sidecar(out, episodes=True)
     ds = LeRobotDataset("rhinovla/a2d", root=out, video_backend="pyav")
     return rc, out, {e["source"]: e for e in side["episodes"]}, ds, root
 
@@ -188,7 +189,7 @@ def test_episode_of_another_size_cannot_join_a_stream_copied_view(tmp_path):
     # with --reencode every view is encoded: the second episode is resized, not quarantined
     out2 = tmp_path / "out2"
     assert convert_main(["agibot", str(raw), "--out", str(out2), "--quiet", "--reencode", "--shard-size", "1"]) == 0
-    side = json.loads((out2 / "meta" / "rhinovla.json").read_text())
+    side = read_sidecar(out2, episodes=True)
     assert len(side["episodes"]) == 2 and validate_dataset(out2).ok
     assert any("frame size 96x128 differs from the dataset's 48x64" in w for w in side["episodes"][1]["warnings"])
 
@@ -198,7 +199,7 @@ def test_episodes_recording_a_view_as_mp4_and_as_images_all_convert(tmp_path):
         fx.write_a2d_episode(tmp_path / "raw", ep)
     out = tmp_path / "out"
     assert convert_main(["agibot", str(tmp_path / "raw"), "--out", str(out), "--quiet"]) == 0
-    side = json.loads((out / "meta" / "rhinovla.json").read_text())
+    side = read_sidecar(out, episodes=True)
     assert len(side["episodes"]) == 2 and validate_dataset(out).ok
     info = json.loads((out / "meta" / "info.json").read_text())
     assert not (info["features"]["observation.images.head_rgb"].get("info") or {}).get("rhinovla.stream_copied")

@@ -20,6 +20,7 @@ from rhinovla_cli.convert import main as convert_main
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.mapping import get_robot_mapping
 from rhinovla_data.contract.schema import slot_space
+from rhinovla_data.contract.sidecar import read_sidecar
 from rhinovla_data.tools.validate import validate_dataset
 from rhinovla_data.write.lerobot_ingest import find_archives, prepare_archive
 
@@ -52,7 +53,7 @@ def converted(tmp_path_factory):
     out = tmp / "out"
     rc = convert_main(["agibot-g2", str(src), "--out", str(out), "--quiet"])
     ds = LeRobotDataset("rhinovla/agibot_g2_test", root=out, video_backend="pyav")
-    sidecar = json.loads((out / "meta" / "rhinovla.json").read_text())
+    sidecar = read_sidecar(out, episodes=True)
     quarantine = json.loads((out / "meta" / "quarantine.json").read_text())
     by_source = {e["source"]: e for e in sidecar["episodes"]}
     reasons = {q["episode"]: " ".join(q["reasons"]) for q in quarantine["episodes"]}

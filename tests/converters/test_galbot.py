@@ -18,6 +18,7 @@ from converters.fixtures.galbot import FPS, T0_NS, GalbotEpisode, colour, truth
 from rhinovla_cli.convert import main as convert_main
 from rhinovla_data.contract.errors import EpisodeError
 from rhinovla_data.contract.mapping import get_robot_mapping
+from rhinovla_data.contract.sidecar import read_sidecar
 from rhinovla_data.tools.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions
 
@@ -31,7 +32,7 @@ def dataset(root):
 
 def episode(root, source: str) -> tuple[LeRobotDataset, dict, dict[str, np.ndarray]]:
     """(dataset, episode meta, its per-frame arrays) of the episode converted from `source`."""
-    side = json.loads((root / "meta" / "rhinovla.json").read_text())
+    side = read_sidecar(root, episodes=True)
     e = next(e for e in side["episodes"] if e["source"] == source)
     ds = dataset(root)
     ep = ds.meta.episodes[e["episode_index"]]

@@ -17,6 +17,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from converters.fixtures import lerobot as fx
 from rhinovla_cli.convert import main as convert_main
+from rhinovla_data.contract.sidecar import read_sidecar
 from rhinovla_data.tools.validate import validate_dataset
 
 REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "real" / "lerobot_v30_so101"
@@ -41,7 +42,7 @@ def test_real_so101_v30_converts_by_column_name(tmp_path):
     np.testing.assert_allclose(r["observation.state"][:, :5], np.stack(ep0["observation.state"])[:, :5], atol=1e-6)
     np.testing.assert_allclose(r["action"][:, :5], np.stack(ep0["action"])[:, :5], atol=1e-6)
     assert r["mask.state"][:, :5].all() and not r["mask.state"][:, 5:].any()
-    side = json.loads((out / "meta" / "rhinovla.json").read_text())
+    side = read_sidecar(out, episodes=True)
     assert side["episodes"][0]["source"] == "lerobot_v30_so101/episode_000000" and side["episodes"][0]["length"] == len(ep0)
     assert list(json.loads((out / "meta" / "info.json").read_text())["features"]).count("observation.images.wrist_rgb") == 1
 
@@ -57,7 +58,7 @@ def test_unitree_nested_names_map_by_name_whatever_the_column_order(tmp_path):
     fx.write_v21_dataset(tmp_path / "src" / "b", features=feats, episodes=rev, cameras=fx.UNITREE_CAMERAS, fps=30)
     out = tmp_path / "out"
     assert convert_main(["lerobot", str(tmp_path / "src"), "--robot", "unitree_g1_dex1", "--out", str(out), "--quiet"]) == 0
-    side = json.loads((out / "meta" / "rhinovla.json").read_text())
+    side = read_sidecar(out, episodes=True)
     assert [e["source"] for e in side["episodes"]] == ["a/episode_000000", "a/episode_000001", "b/episode_000000", "b/episode_000001"]
     a, b = _rows(out, 0), _rows(out, 2)
     np.testing.assert_array_equal(a["observation.state"], b["observation.state"])

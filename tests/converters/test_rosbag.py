@@ -30,6 +30,7 @@ from converters.fixtures.rosbag import (
 from rhinovla_cli.convert import main as convert_main
 from rhinovla_data.contract.errors import EpisodeError, SchemaError
 from rhinovla_data.contract.schema import slot_space
+from rhinovla_data.contract.sidecar import read_sidecar
 from rhinovla_data.sources.frames import FrameSourceError
 from rhinovla_data.tools.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions
@@ -82,7 +83,7 @@ def converted(tmp_path_factory):
     rows: list[dict] = []
     summary = rosbag.convert([tmp / "bags"], tmp / "out", mapping, options=RunOptions(progress=False), settings=rosbag.Settings(tolerance_ms=TOL_MS), episodes=rows)
     ds = LeRobotDataset("rhinovla/fixture_arm", root=tmp / "out", video_backend="pyav")
-    sidecar = json.loads((tmp / "out" / "meta" / "rhinovla.json").read_text())
+    sidecar = read_sidecar(tmp / "out", episodes=True)
     by_source = {e["source"]: e for e in sidecar["episodes"]}
     return summary, ds, by_source, rows, tmp
 

@@ -124,3 +124,205 @@ def test_counts_are_exact_when_more_violations_exist_than_are_listed(copy):
     assert report.counts["masked slots hold zero"] == n
     assert sum(v.rule == "masked slots hold zero" for v in report.violations) == 5
     assert f"({n} violation(s))" in report.format() and f"... and {n - 5} more" in report.format()
+
+
+# -- issue 17 item 6: each edit below is caught by a named rule ------------------------------------
+
+
+def edit_json(path, fn):
+    doc = json.loads(path.read_text())
+    fn(doc)
+    path.write_text(json.dumps(doc))
+
+
+def test_edited_sidecar_mean_and_q99_and_lerobot_stats_are_recomputed_and_caught(copy):
+    def edit(doc):
+        block = doc["norm_stats"]["0"]
+        block["state"]["mean"][0] += 0.05
+        block["action"]["q99"][14] = 0.5
+    edit_json(copy / "meta" / "rhinovla.json", edit)
+    report = validate_dataset(copy, decode_frames=False)
+    assert rules(report) == {"norm stats match the data"}
+    text = report.format()
+    assert "meta/rhinovla.json.norm_stats.0.state.mean[0]" in text and "meta/rhinovla.json.norm_stats.0.action.q99[14]: 0.5, the data gives" in text
+
+    shutil.copy(copy / "meta" / "rhinovla.json", copy / "edited.json")
+    edit_json(copy / "meta" / "rhinovla.json", lambda d: d["norm_stats"]["0"]["state"]["mean"].__setitem__(0, d["norm_stats"]["0"]["state"]["mean"][0] - 0.05)
+              or d["norm_stats"]["0"]["action"]["q99"].__setitem__(14, None))
+    assert "norm stats match the data" in rules(validate_dataset(copy, decode_frames=False))  # a value where the data has one -> None is caught too
+
+    def unmask(doc):  # lerobot's stats.json: a never-active slot must hold the identity, an active one its masked stats
+        doc["action"]["std"][20] = 0.3
+        doc["observation.state"]["q01"][0] -= 1.0
+    edit_json(copy / "meta" / "stats.json", unmask)
+    report = validate_dataset(copy, decode_frames=False)
+    assert "stats.json mask-aware" in rules(report)
+    assert "meta/stats.json action.std[20]: 0.3, the data gives 1.0" in report.format()
+
+
+@pytest.mark.parametrize("fps", [30.4, True, 0, "30"])
+def test_info_fps_must_be_a_positive_integer(copy, fps):
+    edit_json(copy / "meta" / "info.json", lambda d: d.__setitem__("fps", fps))
+    report = validate_dataset(copy, decode_frames=False)
+    assert "fps is a positive integer" in rules(report)
+    assert f"meta/info.json fps: {fps!r} (rule: a positive integer" in report.format()
+
+
+def test_a_wrong_fps_is_caught_against_timestamps_videos_and_sidecar(copy):
+    edit_json(copy / "meta" / "info.json", lambda d: d.__setitem__("fps", 29))  # 29 on 2 x 12-frame episodes at 30 fps
+    report = validate_dataset(copy, decode_frames=False)
+    assert "fps matches timestamps and videos" in rules(report)
+    text = report.format()
+    assert "meta/rhinovla.json.fps: 30 != meta/info.json fps 29" in text
+    assert "observation.images.head_rgb.info.video.fps: 30 != fps 29" in text
+    # sidecar + 4 video features' video.fps + 4 mp4 streams + 22 timestamps (frames 1-11 of both episodes)
+    assert report.counts["fps matches timestamps and videos"] == 1 + 4 + 4 + 22
+    assert "video spans match episodes" not in rules(report)  # the old span check alone let this through
+
+    edit_json(copy / "meta" / "info.json", lambda d: d.__setitem__("fps", 30))
+    rewrite_column(copy, "timestamp", lambda a: a + (np.arange(len(a)) == 1) * 0.01)
+    report = validate_dataset(copy, decode_frames=False)
+    assert rules(report) == {"fps matches timestamps and videos"}
+    assert "episode 0 frame 1: timestamp 0.04333s != frame_index / fps = 0.03333s (30 fps)" in report.format()
+
+
+def test_sidecar_fps_lengths_and_mapping_are_compared_with_the_data(copy):
+    side = copy / "meta" / "rhinovla.json"
+    edit_json(side, lambda d: d.__setitem__("fps", 30.4))
+    assert "fps is a positive integer" in rules(validate_dataset(copy, decode_frames=False))
+    edit_json(side, lambda d: d.__setitem__("fps", 30))
+
+    eps = copy / "meta" / "rhinovla_episodes.jsonl"
+    lines = eps.read_text().splitlines()
+    first = json.loads(lines[0])
+    first["length"] = 13
+    eps.write_text("\n".join([json.dumps(first)] + lines[1:]) + "\n")
+    report = validate_dataset(copy, decode_frames=False)
+    assert rules(report) == {"sidecar episodes match the data"}
+    assert "meta/rhinovla_episodes.jsonl episode 0: length 13, the data holds 12 frames of it" in report.format()
+    eps.write_text("\n".join(lines[:1]) + "\n")  # an entry missing
+    assert "1 entries, the dataset has 2 episodes" in validate_dataset(copy, decode_frames=False).format()
+    eps.write_text("\n".join(lines) + "\n")
+
+    edit_json(side, lambda d: d["mapping"].__setitem__("sha256", "0" * 64))
+    report = validate_dataset(copy, decode_frames=False)
+    assert rules(report) == {"sidecar mapping matches provenance"}
+    assert "meta/rhinovla.json.mapping.sha256: '0000" in report.format()
+
+
+def test_quarantine_list_schema_is_checked(copy):
+    q = copy / "meta" / "quarantine.json"
+    q.write_text(json.dumps({"count": 2, "episodes": [{"episode": "task_1/episode_9", "file": None, "reasons": []}]}))
+    report = validate_dataset(copy, decode_frames=False)
+    assert rules(report) == {"quarantine list well-formed"}
+    text = report.format()
+    assert "meta/quarantine.json episodes[0].reasons: [] (rule: a non-empty list" in text
+    assert "meta/quarantine.json.count: 2, the list holds 1 episodes" in text
+    assert "meta/rhinovla.json.quarantined: 0, meta/quarantine.json lists 1 episodes" in text
+    q.write_text("[1, 2")
+    assert "not valid JSON" in validate_dataset(copy, decode_frames=False).format()
+
+
+def test_a_truncated_data_parquet_is_a_named_violation_not_a_traceback(copy):
+    f = next((copy / "data").glob("chunk-*/file-*.parquet"))
+    f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
+    report = validate_dataset(copy)
+    assert "data files readable" in rules(report)
+    assert any(v.where == "data/chunk-000/file-000.parquet" and "cannot be read" in v.detail for v in report.violations)
+    assert validate_main([str(copy), "--no-decode"]) == 1
+
+
+# -- issue 17 item 1: --full decodes every frame ----------------------------------------------------
+
+
+def corrupt_packet(mp4, which):
+    """XOR the bytes of one (non-key) packet in the middle of the file: it still parses, that frame is lost."""
+    import av
+
+    with av.open(str(mp4)) as c:
+        packets = [(p.pos, p.size, p.is_keyframe) for p in c.demux(c.streams.video[0]) if p.size]
+    pos, size, key = packets[which]
+    assert not key and 0 < which < len(packets) - 1
+    b = bytearray(mp4.read_bytes())
+    for i in range(pos + size // 4, pos + size - 1):
+        b[i] ^= 0x5A
+    mp4.write_bytes(bytes(b))
+
+
+def test_full_decode_catches_a_corrupt_frame_mid_gop_that_first_last_decoding_misses(copy, capsys):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    corrupt_packet(next((copy / "videos" / "observation.images.head_rgb").glob("chunk-*/file-*.mp4")), 6)
+    assert validate_dataset(copy).ok  # the default mode decodes only first/last frames
+    report = validate_dataset(copy, full=True)
+    assert rules(report) == {"every video frame decodes"}
+    assert report.violations[0].where == "episode 0 frame 6 (observation.images.head_rgb)"
+    assert report.decoded_frames == 4 * 24 - 1 and report.decode_seconds > 0
+    with pytest.raises(Exception, match="tolerance"):  # what a training run would hit at that frame
+        LeRobotDataset("rhinovla/ds", root=copy, video_backend="pyav")[6]
+    assert validate_main([str(copy), "--full"]) == 1
+    assert "per 1000 frames" in capsys.readouterr().out
+
+
+def test_a_clean_dataset_passes_full_decoding(clean):
+    report = validate_dataset(clean, full=True)
+    assert report.ok, report.format()
+    assert report.decoded_frames == 4 * report.frames  # 4 views
+
+
+# -- issue 17 item 1: --overwrite replaces a dataset only with one that validates ------------------
+
+
+def test_overwrite_with_an_invalid_new_output_keeps_the_old_dataset(tmp_path, monkeypatch, capsys):
+    import rhinovla_data.write.writer as writer
+    from rhinovla_cli.convert import main as convert_main
+
+    raw = write_raw_tree(tmp_path / "raw", [small(5001), small(5002)])
+    out = tmp_path / "out"
+    assert convert_main(["agibot", str(raw), "--out", str(out), "--quiet"]) == 0
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+
+    real = writer.sidecar_stats
+
+    def stale(full):  # a writer bug: the sidecar's statistics no longer describe the data
+        stats = real(full)
+        stats["state"]["mean"][0] += 1.0
+        return stats
+
+    monkeypatch.setattr(writer, "sidecar_stats", stale)
+    code = convert_main(["agibot", str(raw), "--out", str(out), "--overwrite", "--quiet"])
+    err = capsys.readouterr().err
+    assert code != 0
+    assert "norm stats match the data" in err and "NOT replaced, the old dataset is kept" in err
+    assert f"{out}.rejected" in err and (tmp_path / "out.rejected" / "meta" / "info.json").is_file()
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert validate_dataset(out).ok
+
+    monkeypatch.setattr(writer, "sidecar_stats", real)  # a valid new output replaces it, validated once
+    calls = []
+    import rhinovla_cli.convert as cli
+
+    monkeypatch.setattr(cli, "validate_dataset", lambda *a, **k: calls.append(a))
+    assert convert_main(["agibot", str(raw), "--out", str(out), "--overwrite", "--resume", "--quiet"]) == 0  # the run's work dir is kept
+    assert calls == []  # the gate's report was used, not a second validation
+
+
+# -- issue 14 item 6: the per-episode entries live beside the sidecar; old datasets still read ------
+
+
+def test_an_old_sidecar_with_inline_episodes_reads_validates_and_migrates(copy):
+    from rhinovla_cli.stats import main as stats_main
+    from rhinovla_data.contract.sidecar import EPISODES, LEGACY_SIDECAR_FORMAT, SIDECAR, read_episodes, read_sidecar
+
+    side = read_sidecar(copy)
+    assert "episodes" not in side and side["episode_count"] == 2  # the sidecar no longer grows with the episodes
+    entries = read_episodes(copy)
+    assert [e["source"] for e in entries] == ["task_327/episode_5001", "task_327/episode_5002"]
+    legacy = {k: v for k, v in side.items() if k not in ("episodes_file", "episode_count")}
+    (copy / SIDECAR).write_text(json.dumps({**legacy, "format": LEGACY_SIDECAR_FORMAT, "episodes": entries}))
+    (copy / EPISODES).unlink()
+    assert read_episodes(copy) == entries
+    assert validate_dataset(copy, decode_frames=False).ok
+    assert stats_main([str(copy), "--migrate"]) == 0
+    assert (copy / EPISODES).is_file() and "episodes" not in read_sidecar(copy) and read_episodes(copy) == entries
+    assert validate_dataset(copy, decode_frames=False).ok

@@ -23,6 +23,7 @@ from lerobot.utils.feature_utils import dataset_to_policy_features
 from rhinovla_cli.stats import main as stats_main
 from rhinovla_data.contract.columns import ACTION, ACTION_MASK, LEGACY_MASKS, STATE, STATE_MASK
 from rhinovla_data.contract.files import read_vector_columns
+from rhinovla_data.contract.sidecar import read_episodes, read_sidecar
 from rhinovla_data.tools.migrate import rename_features
 from rhinovla_data.tools.validate import validate_dataset
 
@@ -160,7 +161,7 @@ def test_subtasks_are_in_lerobots_language_columns(demo_dir):
     from lerobot.datasets.language_render import active_at
 
     root = demo_dir / "demo" / "agibot_g1"
-    side = json.loads((root / "meta" / "rhinovla.json").read_text())
+    side = read_sidecar(root, episodes=True)
     ep = next(e for e in side["episodes"] if len(e["subtasks"]) >= 2)
     ds = _dataset(root)
     assert ds.meta.has_language_columns
@@ -173,7 +174,7 @@ def test_subtasks_are_in_lerobots_language_columns(demo_dir):
 
 def test_lerobots_edit_tools_then_rebuild_gives_a_valid_dataset(demo_dir, tmp_path):
     src = demo_dir / "demo" / "agibot_g1"
-    side = json.loads((src / "meta" / "rhinovla.json").read_text())
+    side = read_sidecar(src, episodes=True)
     cut = tmp_path / "cut"
     _edit("--repo_id", "rhinovla/g1", "--root", str(src), "--new_root", str(cut), "--operation.type", "delete_episodes",
           "--operation.episode_indices", "[0]")
@@ -181,7 +182,7 @@ def test_lerobots_edit_tools_then_rebuild_gives_a_valid_dataset(demo_dir, tmp_pa
     assert not validate_dataset(cut, decode_frames=False).ok
     assert stats_main([str(cut), "--rebuild"]) == 0  # ... the data and info.json's provenance rebuild it
     assert validate_dataset(cut).ok
-    rebuilt = json.loads((cut / "meta" / "rhinovla.json").read_text())
+    rebuilt = read_sidecar(cut, episodes=True)
     assert rebuilt["robot"] == side["robot"] and rebuilt["view_map"] == side["view_map"]
     assert [e["task"] for e in rebuilt["episodes"]] == [e["task"] for e in side["episodes"][1:]]
     # sub-tasks come back from lerobot's language columns (which its tools keep)
@@ -210,4 +211,4 @@ def test_a_split_by_lerobot_rebuilds_into_two_valid_datasets(demo_dir, tmp_path)
     for name, count in (("train", n - 1), ("val", 1)):
         part = tmp_path / "split" / name
         assert stats_main([str(part), "--rebuild"]) == 0
-        assert validate_dataset(part).ok and len(json.loads((part / "meta" / "rhinovla.json").read_text())["episodes"]) == count
+        assert validate_dataset(part).ok and len(read_episodes(part)) == count

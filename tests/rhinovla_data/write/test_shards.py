@@ -18,6 +18,7 @@ from converters.agibot import convert
 from converters.fixtures.agibot import small_episode, write_raw_tree
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.files import read_vector_columns
+from rhinovla_data.contract.sidecar import read_sidecar
 from rhinovla_data.tools.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions
 
@@ -79,8 +80,8 @@ def test_shards_from_two_workers_aggregate_to_the_single_run(raw, single, tmp_pa
     a, b = read_vector_columns(single, COLS), read_vector_columns(tmp_path / "multi", COLS)
     for c in COLS:
         np.testing.assert_array_equal(a[c], b[c])
-    sa = json.loads((single / "meta" / "rhinovla.json").read_text())
-    sb = json.loads((tmp_path / "multi" / "meta" / "rhinovla.json").read_text())
+    sa = read_sidecar(single, episodes=True)
+    sb = read_sidecar(tmp_path / "multi", episodes=True)
     assert [e["source"] for e in sa["episodes"]] == [e["source"] for e in sb["episodes"]]
     assert sa["norm_stats"] == sb["norm_stats"]
     da = LeRobotDataset("rhinovla/a", root=single, video_backend="pyav")
@@ -113,7 +114,7 @@ def test_sigkill_mid_run_then_resume_finishes_every_episode_exactly_once(raw, tm
     r = subprocess.run(cmd + ["--resume"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-2000:]
     assert f"resuming: {len(finished)} of {len(EPISODES)} shards already finished" in r.stderr
-    side = json.loads((out / "meta" / "rhinovla.json").read_text())
+    side = read_sidecar(out, episodes=True)
     sources = [e["source"] for e in side["episodes"]]
     assert sources == [f"task_327/episode_{e.episode_id}" for e in EPISODES]  # no duplicates, no gaps, in order
     assert validate_dataset(out).ok
