@@ -28,17 +28,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import h5py
 import numpy as np
 
 from converters.registry import Invocation
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
+from rhinovla_data.contract.lazy import lazy_import
 from rhinovla_data.contract.mapping import RobotMapping, ViewSpec, get_robot_mapping
 from rhinovla_data.sources.frames import FrameSource, PngSequence, VideoFile
 from rhinovla_data.write.assemble import assemble
 from rhinovla_data.write.episode import SlotEpisode, Subtask, View
 from rhinovla_data.write.shards import RunOptions, convert_sharded
 from rhinovla_data.write.summary import WriteSummary
+
+h5py = lazy_import("h5py")  # imported on first use: `--help` and `--list` stay fast
 
 log = logging.getLogger(__name__)
 

@@ -50,11 +50,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from converters.registry import Invocation
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
+from rhinovla_data.contract.lazy import lazy_import
 from rhinovla_data.contract.mapping import RobotMapping, get_robot_mapping
 from rhinovla_data.sources.frames import FrameSourceError, Probe
 from rhinovla_data.sources.tfrecord import TFRecordError, load_features_json, masked_crc32c, oversized, parse_example, rlds_episode
@@ -62,6 +62,8 @@ from rhinovla_data.write.assemble import assemble
 from rhinovla_data.write.episode import SlotEpisode, View
 from rhinovla_data.write.shards import RunOptions, convert_sharded
 from rhinovla_data.write.summary import WriteSummary
+
+cv2 = lazy_import("cv2")  # imported on first use: `--help` and `--list` stay fast
 
 log = logging.getLogger(__name__)
 

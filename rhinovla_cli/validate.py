@@ -8,7 +8,6 @@ from pathlib import Path
 
 from rhinovla_cli.common import add_log_level, setup_logging
 from rhinovla_cli.table import format_table
-from rhinovla_data.tools.validate import validate_dataset
 
 EPILOG = """examples:
   rhinovla-validate out/agibot_demo
@@ -30,6 +29,8 @@ def main(argv: list[str] | None = None) -> int:
     add_log_level(p)
     args = p.parse_args(argv)
     setup_logging(args.log_level)
+    from rhinovla_data.tools.validate import validate_dataset  # pyarrow: imported after parsing, so --help stays fast
+
     missing = [d for d in args.datasets if not Path(d).is_dir()]
     if missing:  # a usage error, like the other commands: nothing to validate
         for d in missing:

@@ -43,9 +43,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
-
-from tqdm import tqdm
+from typing import TYPE_CHECKING, Any
 
 from rhinovla_data.contract.atomic import recover_swap, staging_dir, swap_into_place, write_json_atomic
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
@@ -61,14 +59,21 @@ from rhinovla_data.contract.sidecar import (
 )
 from rhinovla_data.write.episode import SlotEpisode
 from rhinovla_data.write.faults import disk_failure, tree_size
-from rhinovla_data.write.language import write_language_columns
 from rhinovla_data.write.lock import output_lock
 from rhinovla_data.write.summary import WriteSummary, summarize_checks
-from rhinovla_data.write.validation import require_valid
 from rhinovla_data.write.workers import LocalPool, RayPool, module_of
-from rhinovla_data.write.writer import SlotDatasetWriter, write_sidecar
+
+if TYPE_CHECKING:
+    from rhinovla_data.write.writer import SlotDatasetWriter
 
 log = logging.getLogger(__name__)
+
+
+def write_sidecar(*args: Any, **kwargs: Any) -> dict:
+    """`rhinovla_data.write.writer.write_sidecar`, imported when the merge runs (the writer imports lerobot)."""
+    from rhinovla_data.write.writer import write_sidecar as write
+
+    return write(*args, **kwargs)
 
 EXECUTORS = ("local", "ray")
 PLAN = "plan.json"
@@ -169,6 +174,8 @@ def run_shard(task: ShardTask) -> WriteSummary:
 
 
 def _run_shard(task: ShardTask) -> WriteSummary:
+    from rhinovla_data.write.writer import SlotDatasetWriter  # datasets and lerobot: imported only to write
+
     mapping = task.mapping
     with SlotDatasetWriter(task.shard_dir, mapping, reencode=task.reencode, engine=task.writer) as writer:
         for ref in task.refs:
@@ -279,6 +286,8 @@ def _pool(options: RunOptions, load) -> LocalPool | RayPool:
 
 
 def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: RunOptions, describe, pre_quarantined, has_view) -> WriteSummary:
+    from tqdm import tqdm
+
     t0 = time.perf_counter()
     mapping, dropped = run_views(mapping, refs, options, has_view)
     workers, resume, overwrite = options.workers, options.resume, options.overwrite
@@ -396,6 +405,8 @@ def _copied_views(shards: list[Path], mapping: RobotMapping) -> list[str]:
 def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Path], mapping: RobotMapping, pre: Sequence[EpisodeError], overwrite: bool) -> WriteSummary:
     from rhinovla_data.write.encoding import mark_stream_copied
     from rhinovla_data.write.file_writer import place_shards
+    from rhinovla_data.write.language import write_language_columns
+    from rhinovla_data.write.validation import require_valid
 
     with_data = [p for p in shards if (p / SIDECAR).exists()]
     total = WriteSummary(out_dir=str(out), robot=mapping.robot)
