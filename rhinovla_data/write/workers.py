@@ -8,10 +8,13 @@
         crashed = pool.run(tasks, fn, on_done)
 
 Local workers come from a `forkserver` that imports the heavy modules (torch, lerobot, PyAV, the
-converter) once: each worker is a fork of it, ready in milliseconds, and lives for the whole run
-(shards are handed to it one after another). The fork happens in the server, which runs no
-conversion threads (encoders, tqdm), so forking stays safe; `spawn` would import everything
-again in every worker (~7 s each).
+converter) once: each worker is a fork of it, ready in milliseconds once the server is up, and
+lives for the whole run (shards are handed to it one after another). The fork happens in the
+server, which runs no conversion threads (encoders, tqdm), so forking stays safe; `spawn` would
+import everything again in every worker (~7-12 s each, N imports competing for the cores). The
+server's own import still takes that long once: `rhinovla-convert` starts it (`prestart`) before
+it reads the input, and until the first worker is up this process converts shards itself, so a
+small run with `--workers 2` costs about what one worker costs (see bench/results/workers.md).
 
 A worker never outlives the process that started it: it watches its parent's sentinel pipe (EOF
 when the parent dies, SIGKILL included) and exits at once; on Linux it also asks the kernel for
@@ -214,7 +217,7 @@ class RayPool:
         self.ray = ray
         self.workers = workers
         self.started = False
-        self.address = os.environ.get("RAY_ADDRESS")
+        self.address = os.environ.get("RAY_ADDRESS") or None  # unset or empty: a local Ray
 
     def __enter__(self) -> RayPool:
         return self  # Ray starts (or is reached) on the first run(): a refused run never starts it
