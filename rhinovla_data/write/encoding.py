@@ -9,8 +9,9 @@ from/to timestamps, exactly as for files it encoded itself.
 
 Every copied stream is still DECODED once, on a thread per view while the episode's other views
 encode: that proves every frame decodes (a corrupt frame quarantines the episode before anything
-is written) and gives the view the same image statistics lerobot's streaming encoder computes
-for the frames it encodes (per channel, over every frame downsampled as lerobot does), so
+is written) and gives the view the image statistics lerobot's streaming encoder computes for
+the frames it encodes (per channel, over every frame downsampled as lerobot does; exact from a
+256-bin count, `Uint8ChannelStats`, where lerobot's running histograms approximate them), so
 meta/stats.json has an entry for every camera, copied or encoded.
 """
 
@@ -26,7 +27,7 @@ from pathlib import Path
 
 import av
 import numpy as np
-from lerobot.datasets.compute_stats import RunningQuantileStats, auto_downsample_height_width
+from lerobot.datasets.compute_stats import DEFAULT_QUANTILES, RunningQuantileStats, auto_downsample_height_width
 from lerobot.datasets.video_utils import StreamingVideoEncoder
 
 # Codecs lerobot's decoders (PyAV / torchcodec) read; a stream in one of these can be copied.
@@ -98,8 +99,49 @@ def remux(src: str | Path, dst: Path) -> None:
             out.mux(packet)
 
 
+class Uint8ChannelStats:
+    """Exact per-channel statistics of uint8 images, in the format of lerobot's RunningQuantileStats.
+
+    A 256-bin count per channel holds the whole distribution, so min, max, mean, std and the
+    quantiles (lerobot's rule: the first value whose cumulative count reaches q x count) are
+    exact, at a fraction of the cost of lerobot's 5000-bin running histograms, whose quantiles
+    approximate the same values. `count` is the number of pixels, as lerobot counts them.
+    """
+
+    def __init__(self, quantiles=DEFAULT_QUANTILES):
+        self.quantiles = tuple(quantiles)
+        self.hist: np.ndarray | None = None
+
+    def update(self, chw: np.ndarray) -> None:
+        """Add one (C, H, W) uint8 image."""
+        if self.hist is None:
+            self.hist = np.zeros((chw.shape[0], 256), np.int64)
+        for c in range(chw.shape[0]):
+            self.hist[c] += np.bincount(chw[c].ravel(), minlength=256)
+
+    def get_statistics(self) -> dict[str, np.ndarray]:
+        if self.hist is None:
+            raise ValueError("no image seen")
+        values = np.arange(256, dtype=np.float64)
+        n = self.hist.sum(axis=1)
+        mean = self.hist @ values / n
+        var = self.hist @ (values**2) / n - mean**2
+        cum = np.cumsum(self.hist, axis=1)
+        nonzero = self.hist > 0
+        stats = {
+            "min": np.argmax(nonzero, axis=1).astype(np.float64),
+            "max": (255 - np.argmax(nonzero[:, ::-1], axis=1)).astype(np.float64),
+            "mean": mean,
+            "std": np.sqrt(np.maximum(var, 0.0)),
+            "count": np.array([int(n[0])]),
+        }
+        for q in self.quantiles:
+            stats[f"q{int(q * 100):02d}"] = np.array([np.searchsorted(cum[c], q * n[c]) for c in range(len(n))], dtype=np.float64)
+        return stats
+
+
 class CopiedStreamCheck(threading.Thread):
-    """Decode every frame of a copied mp4: count them, and accumulate lerobot's image statistics."""
+    """Decode every frame of a copied mp4: count them, and accumulate their image statistics."""
 
     def __init__(self, path: str, n_frames: int):
         super().__init__(daemon=True, name=f"verify {Path(path).name}")
@@ -108,15 +150,14 @@ class CopiedStreamCheck(threading.Thread):
         self.error: str | None = None
 
     def run(self) -> None:
-        tracker, n = RunningQuantileStats(), 0
+        tracker, n = Uint8ChannelStats(), 0
         try:
             with av.open(self.path) as c:
                 stream = c.streams.video[0]
                 stream.thread_type = "AUTO"
                 for frame in c.decode(stream):
                     img = frame.to_ndarray(format="rgb24").transpose(2, 0, 1)  # (3, H, W) uint8, as lerobot decodes
-                    small = auto_downsample_height_width(img)  # lerobot's streaming-stats downsampling
-                    tracker.update(small.transpose(1, 2, 0).reshape(-1, small.shape[0]))
+                    tracker.update(auto_downsample_height_width(img))  # lerobot's streaming-stats downsampling
                     n += 1
         except (av.error.FFmpegError, OSError, ValueError) as err:
             self.error = f"{self.path}: corrupt video, decoding frame {n} failed ({err})"

@@ -143,3 +143,27 @@ def test_shards_merge_with_their_videos_placed_not_rewritten(pair, tmp_path, mon
             if hasattr(x[k], "shape"):
                 assert (x[k] == y[k]).all(), f"frame {i} {k}"
     assert validate_dataset(tmp_path / "sharded").ok
+
+
+def test_copied_view_image_stats_are_exact_and_agree_with_lerobots_running_estimate():
+    from lerobot.datasets.compute_stats import RunningQuantileStats
+
+    from rhinovla_data.write.encoding import Uint8ChannelStats
+
+    rng = np.random.default_rng(0)
+    frames = [np.clip(rng.normal([40, 120, 200], [3, 50, 20], (30, 40, 3)), 0, 255).astype(np.uint8) for _ in range(6)]
+    ours, theirs = Uint8ChannelStats(), RunningQuantileStats()
+    for f in frames:
+        ours.update(f.transpose(2, 0, 1))
+        theirs.update(f.reshape(-1, 3))
+    got, approx = ours.get_statistics(), theirs.get_statistics()
+    pixels = np.concatenate([f.reshape(-1, 3) for f in frames]).astype(np.float64)
+    np.testing.assert_array_equal(got["min"], pixels.min(0))
+    np.testing.assert_array_equal(got["max"], pixels.max(0))
+    np.testing.assert_allclose(got["mean"], pixels.mean(0), rtol=1e-12)
+    np.testing.assert_allclose(got["std"], pixels.std(0), rtol=1e-9)
+    assert got["count"].tolist() == approx["count"].tolist() == [len(pixels)]
+    for q in (0.01, 0.10, 0.50, 0.90, 0.99):
+        key = f"q{int(q * 100):02d}"
+        np.testing.assert_array_equal(got[key], np.quantile(pixels, q, axis=0, method="inverted_cdf"), err_msg=key)
+        np.testing.assert_allclose(got[key], approx[key], atol=1.0, err_msg=key)
