@@ -34,6 +34,7 @@ from converters.registry import Invocation
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.contract.lazy import lazy_import
 from rhinovla_data.contract.mapping import RobotMapping, ViewSpec, get_robot_mapping
+from rhinovla_data.contract.problems import check_selection
 from rhinovla_data.sources.frames import FrameSource, PngSequence, VideoFile
 from rhinovla_data.write.assemble import assemble
 from rhinovla_data.write.episode import SlotEpisode, Subtask, View
@@ -119,17 +120,17 @@ def discover(
         p.stem.removeprefix("task_") for p in (root / "task_info").glob("task_*.json")
     }, key=lambda s: (len(s), s))
     if tasks:
-        unknown = sorted(set(tasks) - set(task_ids))
-        if unknown:
-            raise RhinoVLAError(f"{root}: unknown task id(s) {', '.join(unknown)}; known: {', '.join(task_ids)}")
+        check_selection(str(root), "--tasks", tasks, task_ids)
         task_ids = [t for t in task_ids if t in set(tasks)]
     refs: list[EpisodeRef] = []
     errors: list[EpisodeError] = []
+    seen: set[str] = set()
     for tid in task_ids:
         info_path = root / "task_info" / f"task_{tid}.json"
         infos, problem = _load_task_info(info_path) if info_path.exists() else ({}, None)
         proprio_dir = root / "proprio_stats" / tid
         on_disk = {p.name for p in proprio_dir.iterdir() if p.is_dir()} if proprio_dir.is_dir() else set()
+        seen |= on_disk | set(infos)
         for eid in sorted(on_disk | set(infos), key=lambda s: (len(s), s)):
             if episodes and eid not in episodes:
                 continue
@@ -138,6 +139,8 @@ def discover(
                 errors.append(EpisodeError(ref.source_id, [problem], file=str(info_path)))
             else:
                 refs.append(ref)
+    if episodes:
+        check_selection(str(root), "--episodes", episodes, seen)
     return refs, errors
 
 
@@ -158,6 +161,8 @@ def find_a2d(root: Path) -> list[Path]:
 
 
 def discover_a2d(root: Path, dirs: list[Path], episodes: list[str] | None) -> tuple[list[EpisodeRef], list[EpisodeError]]:
+    if episodes:
+        check_selection(str(root), "--episodes", episodes, (d.name for d in dirs))
     refs, errors = [], []
     for d in dirs:
         if episodes and d.name not in episodes:
@@ -236,22 +241,46 @@ def encode_mixed_views(mapping: RobotMapping, refs: list[EpisodeRef], raw_root: 
     return dataclasses.replace(mapping, views=tuple(views))
 
 
-def _h5_getter(f: h5py.File):
-    """get(key) over whole-array datasets, or over one group per frame ("0", "1", ...) stacked."""
+H5_MIN_CAP = 64 << 20  # bytes one dataset may declare whatever the file size (a long real episode is ~10 MB)
+H5_EXPANSION = 100  # declared bytes per file byte: HDF5 fill values let a 38 KB file "hold" 10^8 rows
+
+
+def _h5_getter(f: h5py.File, refused: dict[str, str]):
+    """get(key) over whole-array datasets, or over one group per frame ("0", "1", ...) stacked.
+
+    Nothing is read whose declared size the file cannot hold (or, once `limit_rows` is set, that
+    is longer than the episode): such a field reads as absent and `refused[key]` says why, so an
+    optional one is masked and a required one quarantines the episode, never an allocation of GBs.
+    """
     frames = sorted((k for k in f if k.isdigit() and isinstance(f[k], h5py.Group)), key=int)
+    cap = max(H5_MIN_CAP, H5_EXPANSION * Path(f.filename).stat().st_size)
+    limit_rows: list[int] = []  # [n] once the episode length is known
+
+    def fits(key: str, node: h5py.Dataset) -> bool:
+        declared = int(np.prod(node.shape, dtype=np.int64)) * node.dtype.itemsize
+        rows = node.shape[0] if node.shape else 1
+        if declared > cap:
+            refused[key] = f"declares shape {node.shape} ({declared / 2**20:.0f} MiB), more than the {Path(f.filename).stat().st_size / 2**10:.0f} KiB file can hold; not read"
+        elif limit_rows and rows > 2 * limit_rows[0] + 16:
+            refused[key] = f"declares {rows} rows, the episode has {limit_rows[0]} frames; not read"
+        else:
+            return True
+        return False
 
     def get(key: str) -> np.ndarray | None:
         node = f.get(key)
         if isinstance(node, h5py.Dataset):
-            return node[()]
+            return node[()] if fits(key, node) else None
         if not frames or key not in f[frames[0]]:
             return None
         rows = [f[k].get(key) for k in frames]
         if not all(isinstance(r, h5py.Dataset) for r in rows):
             return None
+        if not all(fits(key, r) for r in rows[:1]):
+            return None
         return np.stack([r[()] for r in rows])
 
-    return get, len(frames)
+    return get, len(frames), limit_rows
 
 
 def load_episode(raw_root: str | Path, ref: EpisodeRef, mapping: RobotMapping) -> SlotEpisode:
@@ -271,17 +300,24 @@ def load_episode(raw_root: str | Path, ref: EpisodeRef, mapping: RobotMapping) -
     except OSError as err:
         raise EpisodeError(ref.source_id, problems + [f"unreadable HDF5 ({err})"], file=str(h5_path)) from err
     with f:
-        get, grouped = _h5_getter(f)
-        ts = get("timestamp") if get("timestamp") is not None else get("main_timestamp")
+        refused: dict[str, str] = {}
+        get, grouped, limit_rows = _h5_getter(f, refused)
+        ts = get("timestamp")
+        ts = ts if ts is not None else get("main_timestamp")
         if ts is None or ts.size == 0:
-            problems.append("field timestamp: missing or empty (it defines the episode's frames)")
+            why = "; ".join(f"{k}: {v}" for k, v in refused.items())
+            problems.append(f"field timestamp: missing or empty (it defines the episode's frames){' (' + why + ')' if why else ''}")
             raise EpisodeError(ref.source_id, problems, file=str(h5_path))
         n = int(ts.shape[0])
+        limit_rows.append(n)
         warnings: list[str] = []
         if n > 1 and np.any(np.diff(ts.astype(np.int64)) <= 0):
             warnings.append("field timestamp: not strictly increasing")
         arrays, slot_problems = assemble(mapping, get, n)
         problems += slot_problems
+        required = {s.field for e in (*mapping.state, *mapping.action) if e.required for s in e.sources}
+        for key, why in refused.items():
+            (problems if slot_problems and key in required else warnings).append(f"field {key}: {why} (rule: declared shapes fit the file and the episode)")
     if problems:
         raise EpisodeError(ref.source_id, problems, file=str(h5_path))
     obs_dir = _obs_dir(root, ref)

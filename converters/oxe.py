@@ -55,9 +55,10 @@ import numpy as np
 from converters.registry import Invocation
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.contract.lazy import lazy_import
-from rhinovla_data.contract.mapping import RobotMapping, get_robot_mapping
+from rhinovla_data.contract.mapping import RobotMapping, get_robot_mapping, layout_problems
+from rhinovla_data.contract.problems import check_selection
 from rhinovla_data.sources.frames import FrameSourceError, Probe
-from rhinovla_data.sources.tfrecord import TFRecordError, load_features_json, masked_crc32c, oversized, parse_example, rlds_episode
+from rhinovla_data.sources.tfrecord import TFRecordError, flatten_features_json, load_features_json, masked_crc32c, oversized, parse_example, rlds_episode
 from rhinovla_data.write.assemble import assemble
 from rhinovla_data.write.episode import SlotEpisode, View
 from rhinovla_data.write.shards import RunOptions, convert_sharded
@@ -486,8 +487,11 @@ def is_lerobot(src: str | Path) -> bool:
 # -- conversion ---------------------------------------------------------------------------
 
 
-def _select(refs: list, episodes: list[int] | None, max_episodes: int | None) -> list:
+def _select(refs: list, episodes: list[int] | None, max_episodes: int | None, where: str) -> list:
+    if max_episodes is not None and (isinstance(max_episodes, bool) or max_episodes < 1):
+        raise RhinoVLAError(f"--max-episodes: expected a whole number >= 1, got {max_episodes!r}")
     if episodes:
+        check_selection(where, "--episodes", episodes, range(len(refs)))
         wanted = set(episodes)
         refs = [r for i, r in enumerate(refs) if i in wanted]
     if max_episodes is not None:
@@ -519,8 +523,13 @@ def convert(
     source = find_rlds(src, split)
     if source.features is None:
         log.warning("%s: no features.json next to the shard; shapes and dtypes are inferred", source.shards[0])
+    else:
+        declared = {k: int(np.prod(f["shape"])) for k, f in flatten_features_json(_features(source.features)).items() if f["shape"] is not None}
+        unfit = layout_problems(robot_mapping, declared)
+        if unfit:
+            raise RhinoVLAError(f"{Path(robot_mapping.path).name} does not fit {source.features}, so nothing was written: " + "; ".join(unfit))
     refs, errors = discover_rlds(source)
-    refs = _select(refs, episodes, max_episodes)
+    refs = _select(refs, episodes, max_episodes, str(src))
     load = functools.partial(_load_rlds, source.features, blank_views)
     return convert_sharded(refs, load, robot_mapping, out_dir, options, describe=_describe, pre_quarantined=errors)
 
@@ -546,7 +555,7 @@ def _convert_lerobot(src, out_dir, mapping: RobotMapping, episodes, max_episodes
             warnings = (f"{source.info_path}: fps {fps:g} used; the mapping {Path(mapping.path).name} declares {mapping.fps}",)
             run_mapping = dataclasses.replace(mapping, fps=int(round(fps)))
         refs = [LeRobotRef(e.index, f"{source.name}/episode_{e.index:06d}") for e in source.episodes]
-        refs = _select(refs, episodes, max_episodes)
+        refs = _select(refs, episodes, max_episodes, str(src))
         return convert_sharded(
             refs, lambda ref, _m: load_lerobot_episode(source, run_mapping, ref, warnings), run_mapping, out_dir, options,
             describe=_describe,

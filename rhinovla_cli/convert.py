@@ -19,6 +19,7 @@ from rhinovla_data.contract.mapping import get_robot_mapping, robot_mappings
 from rhinovla_data.contract.schema import slot_space
 from rhinovla_data.contract.scratch import scratch_dir
 from rhinovla_data.tools.hub import check_repo_id, default_root, push_to_hub
+from rhinovla_data.write.output import check_output
 from rhinovla_data.write.shards import EXECUTORS, RunOptions
 from rhinovla_data.write.summary import WriteSummary, describe_checks
 from rhinovla_data.write.workers import prestart
@@ -82,6 +83,7 @@ def run(conv: Converter, args: argparse.Namespace) -> int:
             print(f"demo: generated {inv.label}")
         elif not inv.src:
             raise RhinoVLAError(f"give {conv.src_help} or --demo")
+        check_output(out_dir(args), inv.src, overwrite=args.overwrite)
         summary = conv.convert(inv.src, out_dir(args), inv.robot, options, **inv.params)
     table = conv.report(summary, inv) if conv.report else None
     if table:

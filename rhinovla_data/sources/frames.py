@@ -32,6 +32,7 @@ class Probe:
     width: int
     channels: int
     dtype: str  # "uint8" (rgb) or "uint16" (depth, mm)
+    fps: float | None = None  # the stream's frame rate where the container states one (None: untimed frames)
 
 
 class FrameSource(Protocol):
@@ -59,7 +60,8 @@ class VideoFile:
                 n = stream.frames
                 if not n:  # container without a frame count: count packets (no decoding)
                     n = sum(1 for p in container.demux(stream) if p.size)
-                return Probe(int(n), stream.codec_context.height, stream.codec_context.width, 3, "uint8")
+                rate = stream.average_rate or stream.guessed_rate
+                return Probe(int(n), stream.codec_context.height, stream.codec_context.width, 3, "uint8", float(rate) if rate else None)
         except FrameSourceError:
             raise
         except FileNotFoundError as err:
@@ -73,7 +75,15 @@ class VideoFile:
                 stream = container.streams.video[0]
                 stream.thread_type = "AUTO"
                 with settled(stream):
-                    for frame in container.decode(stream):
+                    size = None
+                    for i, frame in enumerate(container.decode(stream)):
+                        if size is None:
+                            size = (frame.height, frame.width)
+                        elif (frame.height, frame.width) != size:
+                            raise FrameSourceError(
+                                f"{self.path}: frame {i} is {frame.height}x{frame.width}, the stream began at {size[0]}x{size[1]} "
+                                "(rule: one frame size per video; a mid-file change is never rescaled silently)"
+                            )
                         yield frame.to_ndarray(format="rgb24")
         except (av.error.FFmpegError, OSError, ValueError) as err:
             raise FrameSourceError(f"{self.path}: corrupt video, decoding failed ({err})") from err

@@ -55,6 +55,7 @@ at those positions (None when neither names them).
 from __future__ import annotations
 
 import json
+import shutil
 import tarfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -94,13 +95,24 @@ def archive_stem(path: str | Path) -> str:
     return name
 
 
+DATASET_SUFFIXES = (".json", ".jsonl", ".parquet", ".mp4")  # the files a LeRobot dataset reads; other members stay packed
+MAX_EXPANSION = 100  # extracted bytes per archive byte: media and parquet barely compress, a zero-filled bomb does ~1000x
+MIN_EXTRACT_CAP = 256 << 20
+
+
 def safe_extract(archive: str | Path, dest: str | Path) -> None:
-    """Extract a tar archive after checking every member; raises LeRobotSourceError on a bad one."""
+    """Extract the dataset files of a tar archive after checking every member; raises LeRobotSourceError.
+
+    Refused before anything is written: absolute paths, `..`, links and device files, a file
+    given twice (which copy is meant is ambiguous), and more bytes than the dataset can need
+    (MAX_EXPANSION x the archive's size, at least MIN_EXTRACT_CAP) or than the disk has free.
+    Only DATASET_SUFFIXES files (and directories) are extracted.
+    """
     archive, dest = Path(archive), Path(dest)
     try:
         with tarfile.open(archive, "r:*") as tar:
-            members = tar.getmembers()
-            for m in members:
+            members, seen = [], {}
+            for m in tar.getmembers():
                 name = m.name
                 parts = Path(name).parts
                 if name.startswith(("/", "\\")) or Path(name).is_absolute() or ".." in parts:
@@ -110,6 +122,28 @@ def safe_extract(archive: str | Path, dest: str | Path) -> None:
                 target = (dest / name).resolve()
                 if not target.is_relative_to(dest.resolve()):
                     raise LeRobotSourceError(f"{archive}: unsafe member {name!r} (escapes the extraction directory)")
+                if m.isdir():
+                    members.append(m)
+                    continue
+                key = Path(name).as_posix()
+                if key in seen:
+                    raise LeRobotSourceError(
+                        f"{archive}: member {key!r} appears twice (rule: one copy of each file; which one is the dataset's is ambiguous)"
+                    )
+                seen[key] = m
+                if name.lower().endswith(DATASET_SUFFIXES):
+                    members.append(m)
+            need = sum(m.size for m in members if m.isfile())
+            cap = max(MIN_EXTRACT_CAP, MAX_EXPANSION * archive.stat().st_size)
+            if need > cap:
+                raise LeRobotSourceError(
+                    f"{archive}: members declare {need / 2**20:.0f} MiB, over the cap of {cap / 2**20:.0f} MiB "
+                    f"({MAX_EXPANSION}x the {archive.stat().st_size / 2**20:.1f} MiB archive; rule: no archive bombs). "
+                    "If it is genuine, unpack it yourself and pass the folder"
+                )
+            free = shutil.disk_usage(dest).free
+            if need > free:
+                raise LeRobotSourceError(f"{archive}: extracting needs {need / 2**20:.0f} MiB, {dest} has {free / 2**20:.0f} MiB free")
             tar.extractall(dest, members=members, filter="data")
     except LeRobotSourceError:
         raise
@@ -433,6 +467,13 @@ class LeRobotSource:
         table = self._table(path)
         if self.version == "v3.0" and "episode_index" in table.column_names:
             table = table.filter(pc.equal(table["episode_index"], ep.index))
+        elif "episode_index" in table.column_names:  # v2.1: one file per episode, named by its index
+            held = pc.unique(table["episode_index"]).to_pylist()
+            if held != [ep.index]:
+                raise LeRobotSourceError(
+                    f"{self.describe(path)}: episode_index column holds {', '.join(map(str, held[:5])) or 'nothing'}, the file is "
+                    f"episode {ep.index}'s (rule: a data file holds its own episode's rows; a copy of another episode's file?)"
+                )
         out = {}
         for name in table.column_names:
             try:

@@ -16,6 +16,7 @@ messages with their own reader and hand this module plain arrays:
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -36,21 +37,54 @@ DEPTH_MAX_MM = 65535  # uint16 range; 32FC1 depths beyond it (or NaN / inf / <= 
 # -- time alignment -------------------------------------------------------------------------
 
 
-def time_grid(stamps: Mapping[str, np.ndarray], fps: float) -> np.ndarray:
-    """(N,) int64 ns: frames at `fps` from the latest first stamp to the earliest last stamp.
-
-    Empty when the topics do not overlap in time (or a topic has no message).
-    """
+def _grid_span(stamps: Mapping[str, np.ndarray], fps: float) -> tuple[int, int]:
+    """(start ns, frame count) of the grid at `fps` from the latest first to the earliest last stamp."""
     if fps <= 0:
         raise ValueError(f"fps must be > 0, got {fps!r}")
     if not stamps or any(len(s) == 0 for s in stamps.values()):
-        return np.zeros(0, np.int64)
+        return 0, 0
     start = max(int(np.min(s)) for s in stamps.values())
     end = min(int(np.max(s)) for s in stamps.values())
     if end < start:
+        return start, 0
+    return start, int(np.floor((end - start) * fps / NS + 1e-9)) + 1
+
+
+def _at(start: int, fps: float, k: np.ndarray) -> np.ndarray:
+    return start + np.round(k * (NS / fps)).astype(np.int64)
+
+
+def time_grid(stamps: Mapping[str, np.ndarray], fps: float) -> np.ndarray:
+    """(N,) int64 ns: frames at `fps` from the latest first stamp to the earliest last stamp.
+
+    Empty when the topics do not overlap in time (or a topic has no message). Its size follows
+    the time span; `align` never builds it whole (a clock jump would make it GBs).
+    """
+    start, n = _grid_span(stamps, fps)
+    return _at(start, fps, np.arange(n))
+
+
+def _near_frames(s: np.ndarray, start: int, n: int, fps: float, policy: AlignPolicy, tolerance_ns: int) -> np.ndarray:
+    """Sorted grid frame indices within tolerance of a message of `s` (a superset by one frame each side).
+
+    Bounded by the messages (each covers 2 * tolerance * fps + 3 frames), not by the time span.
+    """
+    if n == 0 or len(s) == 0:
         return np.zeros(0, np.int64)
-    n = int(np.floor((end - start) * fps / NS + 1e-9)) + 1
-    return start + np.round(np.arange(n) * (NS / fps)).astype(np.int64)
+    s = np.unique(np.asarray(s, np.int64))
+    lo = s - (0 if policy == "hold" else tolerance_ns)
+    first = np.maximum(np.floor((lo - start) * fps / NS).astype(np.int64) - 1, 0)
+    last = np.minimum(np.ceil((s + tolerance_ns - start) * fps / NS).astype(np.int64) + 1, n - 1)
+    ok = last >= first
+    first, last = first[ok], last[ok]
+    if first.size == 0:
+        return np.zeros(0, np.int64)
+    counts = last - first + 1
+    steps = np.ones(int(counts.sum()), np.int64)  # expand the ranges [first, last] without a Python loop
+    heads = np.cumsum(counts)[:-1]
+    steps[0] = first[0]
+    steps[heads] = first[1:] - last[:-1]
+    return np.unique(np.cumsum(steps))
 
 
 def match(stamps: np.ndarray, grid: np.ndarray, policy: AlignPolicy, tolerance_ns: int) -> tuple[np.ndarray, np.ndarray]:
@@ -132,17 +166,22 @@ def align(
     missing = [t for t in required if t not in stamps]
     if missing:
         raise KeyError(f"no stamps for required topic(s) {', '.join(missing)}")
-    grid = time_grid({t: stamps[t] for t in required}, fps)
+    start, n = _grid_span({t: stamps[t] for t in required}, fps)
+    # Only grid frames near a message of every required topic can be kept: build those, never
+    # the whole span (memory follows the messages even across a 20-day clock jump).
+    near = {t: _near_frames(stamps[t], start, n, fps, policy, tolerance_ns) for t in required}
+    frames = np.arange(n) if not required else functools.reduce(np.intersect1d, near.values())
+    grid = _at(start, fps, frames)
     matched = {t: match(s, grid, policy, tolerance_ns) for t, s in stamps.items()}
     keep = np.ones(grid.shape[0], bool)
     dropped_by = {}
     for t in required:
-        ok = matched[t][1]
-        dropped_by[t] = int((~ok).sum())
-        keep &= ok
+        keep &= matched[t][1]
+        covered = int(match(stamps[t], _at(start, fps, near[t]), policy, tolerance_ns)[1].sum())
+        dropped_by[t] = n - covered
     return Alignment(
         grid_ns=grid[keep],
-        n_grid=int(grid.shape[0]),
+        n_grid=n,
         index={t: idx[keep] for t, (idx, _) in matched.items()},
         valid={t: ok[keep] for t, (_, ok) in matched.items()},
         dropped_by=dropped_by,

@@ -30,6 +30,8 @@ import numpy as np
 from lerobot.datasets.compute_stats import DEFAULT_QUANTILES, RunningQuantileStats, auto_downsample_height_width
 from lerobot.datasets.video_utils import StreamingVideoEncoder
 
+from rhinovla_data.sources.frames import settled
+
 # Codecs lerobot's decoders (PyAV / torchcodec) read; a stream in one of these can be copied.
 REMUXABLE_CODECS = frozenset({"av1", "h264", "hevc", "vp9", "mpeg4"})
 # info.json video keys that describe an encoder run, not the stream; wrong for copied streams.
@@ -155,10 +157,11 @@ class CopiedStreamCheck(threading.Thread):
             with av.open(self.path) as c:
                 stream = c.streams.video[0]
                 stream.thread_type = "AUTO"
-                for frame in c.decode(stream):
-                    img = frame.to_ndarray(format="rgb24").transpose(2, 0, 1)  # (3, H, W) uint8, as lerobot decodes
-                    tracker.update(auto_downsample_height_width(img))  # lerobot's streaming-stats downsampling
-                    n += 1
+                with settled(stream):  # a corrupt packet stops the loop: drain the frame threads before the free (deadlock)
+                    for frame in c.decode(stream):
+                        img = frame.to_ndarray(format="rgb24").transpose(2, 0, 1)  # (3, H, W) uint8, as lerobot decodes
+                        tracker.update(auto_downsample_height_width(img))  # lerobot's streaming-stats downsampling
+                        n += 1
         except (av.error.FFmpegError, OSError, ValueError) as err:
             self.error = f"{self.path}: corrupt video, decoding frame {n} failed ({err})"
             return

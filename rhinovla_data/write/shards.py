@@ -60,6 +60,7 @@ from rhinovla_data.contract.sidecar import (
 from rhinovla_data.write.episode import SlotEpisode
 from rhinovla_data.write.faults import disk_failure, tree_size
 from rhinovla_data.write.lock import output_lock
+from rhinovla_data.write.output import check_output
 from rhinovla_data.write.summary import WriteSummary, summarize_checks
 from rhinovla_data.write.workers import LocalPool, RayPool, module_of
 
@@ -297,6 +298,7 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
         log.warning("%s: %s", out, note)
     if out.exists() and not overwrite:
         raise RhinoVLAError(f"{out}: output exists; refusing to write over it (pass --overwrite to replace it)")
+    check_output(out, overwrite=overwrite)
     work = out.parent / f".{out.name}.work"
     shards_dir = work / "shards"
     # Shards are the unit of resume and of parallelism: ~4 per worker to balance load, at most 16

@@ -44,13 +44,16 @@ def _decode_times(path: Path) -> tuple[np.ndarray, str | None]:
     """Presentation times (s) of every frame that decodes, and the error that stopped decoding (or None)."""
     import av
 
+    from rhinovla_data.sources.frames import settled
+
     times: list[float] = []
     try:
         with av.open(str(path)) as c:
             stream = c.streams.video[0]
             stream.thread_type = "AUTO"
-            for frame in c.decode(stream):
-                times.append(float(frame.time) if frame.time is not None else float("nan"))
+            with settled(stream):  # a decode error mid-file must not leave frame threads running into the free (deadlock)
+                for frame in c.decode(stream):
+                    times.append(float(frame.time) if frame.time is not None else float("nan"))
     except (av.error.FFmpegError, OSError, ValueError, IndexError) as err:
         return np.sort(np.asarray(times)), f"decoding stopped after {len(times)} frames ({type(err).__name__}: {err})"
     return np.sort(np.asarray(times)), None

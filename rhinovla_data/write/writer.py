@@ -303,6 +303,11 @@ class SlotDatasetWriter:
                 reasons.append(
                     f"{view.source.path}: frame count mismatch: video has {p.n_frames} frames, proprio has {ep.n_frames}"
                 )
+            if p.fps is not None and abs(p.fps - self.mapping.fps) > 0.01 * self.mapping.fps:
+                reasons.append(
+                    f"{view.source.path}: video runs at {p.fps:g} fps, the dataset is {self.mapping.fps} fps (rule: a view's frames "
+                    "are the episode's frames; re-encoding would re-time them)"
+                )
             target = self._view_size(view.spec, p)
             if (p.height, p.width) != target:
                 ep.views[k] = View(view.spec, Resized(view.source, *target))
@@ -464,6 +469,12 @@ class SlotDatasetWriter:
     # -- finish ----------------------------------------------------------------------------
     def _finish(self) -> None:
         s = self.summary
+        if self._ds is not None and not self._episodes:  # it began episodes and quarantined every one
+            if hasattr(self._ds, "abort"):
+                self._ds.abort()
+            self._ds = None
+            shutil.rmtree(self._tmp, ignore_errors=True)  # a dataset of no episode is not written
+            self._tmp.mkdir(parents=True)
         if self._ds is not None:
             self._ds.finalize()
             if self._copied_views:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -229,5 +231,9 @@ def test_tasks_and_episodes_select_what_is_converted(tmp_path):
     summary = convert_tree(raw, tmp_path / "a", options=RunOptions(progress=False), tasks=["327"], episodes=["6002"])
     side = read_sidecar(tmp_path / "a", episodes=True)
     assert summary.episodes == 1 and [e["source"] for e in side["episodes"]] == ["task_327/episode_6002"]
-    with pytest.raises(RhinoVLAError, match="unknown task id\\(s\\) 999; known: 327, 351"):
+    with pytest.raises(RhinoVLAError, match=re.escape("--tasks 999: not in the source (it holds 327, 351)")):
         convert_tree(raw, tmp_path / "b", tasks=["999"])
+    # issue 17 item 5: an unknown id is refused while planning, before anything is written
+    with pytest.raises(RhinoVLAError, match=re.escape("--episodes 6004: not in the source (it holds 6001, 6002, 6003)")):
+        convert_tree(raw, tmp_path / "b", episodes=["6001", "6004"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "raw"]

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import tracemalloc
+from pathlib import Path
 
+import h5py
 import pytest
 
 from converters.agibot import convert as convert_tree
@@ -11,6 +14,7 @@ from converters.fixtures.agibot import small_episode as small
 from converters.fixtures.agibot import write_raw_tree
 from rhinovla_cli.convert import main as convert_main
 from rhinovla_data.contract.schema import schema_dir
+from rhinovla_data.contract.sidecar import read_sidecar
 from rhinovla_data.tools.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions
 
@@ -99,9 +103,10 @@ def test_a_mapping_error_stops_before_any_writing(tmp_path, capsys):
     assert not (tmp_path / "out").exists() and not list(tmp_path.glob(".out*"))
 
 
-def test_overwrite_never_replaces_a_dataset_with_an_empty_one(tmp_path):
+@pytest.mark.parametrize("case", ["missing_key", "flipped_packet"])  # refused before / after the episode began writing
+def test_overwrite_never_replaces_a_dataset_with_an_empty_one(tmp_path, case):
     good = write_raw_tree(tmp_path / "good", [small(4400)])
-    bad = write_raw_tree(tmp_path / "bad", [BAD["missing_key"]])
+    bad = write_raw_tree(tmp_path / "bad", [BAD[case]])
     convert_tree(good, tmp_path / "out", options=RunOptions(progress=False))
     summary = convert_tree(bad, tmp_path / "out", options=RunOptions(overwrite=True, progress=False))
     assert summary.episodes == 0 and len(summary.quarantined) == 1
@@ -119,3 +124,35 @@ def test_an_image_that_fails_mid_episode_quarantines_only_that_episode(tmp_path)
     assert "head_depth_000005.png: image missing or fails to decode" in q.reasons[0]
     report = validate_dataset(tmp_path / "out")
     assert report.ok, report.format()
+
+
+def _declare_huge(h5: Path, key: str, rows: int = 10**8) -> None:
+    """Replace `key` by a chunked dataset declaring `rows` rows that the file never stores (fill values)."""
+    with h5py.File(h5, "a") as f:
+        width = f[key].shape[1] if f[key].ndim > 1 else None
+        del f[key]
+        f.create_dataset(key, shape=(rows, width) if width else (rows,), dtype="float64", chunks=True)
+
+
+def test_hdf5_datasets_declaring_more_than_the_file_holds_are_not_read(tmp_path):
+    """Issue 17 item 8: a 38 KB file declaring 10^8 rows peaked at 3.3 GB. Declared sizes are checked
+    against the file before reading: a required field quarantines, an optional one is masked."""
+    raw = write_raw_tree(tmp_path / "raw", [small(4600), small(4601), small(4602)])
+    h5 = lambda e: raw / f"proprio_stats/327/{e}/proprio_stats.h5"  # noqa: E731
+    _declare_huge(h5(4600), "state/joint/position")
+    _declare_huge(h5(4601), "state/head/position")
+    assert h5(4600).stat().st_size < 200_000
+    tracemalloc.start()
+    try:
+        summary = convert_tree(raw, tmp_path / "out", options=RunOptions(progress=False))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 300 << 20, f"peak traced memory {peak / 2**20:.0f} MiB"
+    assert summary.episodes == 2
+    [q] = summary.quarantined
+    assert q.episode == "task_327/episode_4600"
+    assert "field state/joint/position: declares shape (100000000, 14) (10681 MiB), more than the" in " ".join(q.reasons)
+    side = read_sidecar(tmp_path / "out", episodes=True)
+    [ep] = [e for e in side["episodes"] if e["source"] == "task_327/episode_4601"]
+    assert any("field state/head/position: declares shape (100000000, 2)" in w for w in ep["warnings"]), ep["warnings"]

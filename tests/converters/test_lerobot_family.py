@@ -66,18 +66,31 @@ def test_unitree_nested_names_map_by_name_whatever_the_column_order(tmp_path):
     assert side["active_state_slots"] == list(range(14))
 
 
-def test_a_column_the_mapping_names_but_the_dataset_lacks_quarantines_the_dataset(tmp_path):
+def test_a_mapping_that_fits_no_dataset_is_refused_before_writing(tmp_path, capsys):
+    """Issue 17 item 5: a column the mapping names (or an index past the declared width) that the
+    only dataset lacks fails every episode alike: exit 2, nothing written, not N quarantines."""
     fx.write_unitree_dataset(tmp_path / "src", [fx.unitree_episode(0)])
     info_path = tmp_path / "src" / "meta" / "info.json"
     info = json.loads(info_path.read_text())
     info["features"]["observation.state"]["names"] = [[n.replace("Elbow", "ElbowPitch") for n in fx.UNITREE_G1_DEX1_MOTORS]]
     info_path.write_text(json.dumps(info))
     out = tmp_path / "out"
-    assert convert_main(["lerobot", str(tmp_path / "src"), "--robot", "unitree_g1_dex1", "--out", str(out), "--quiet"]) == 1
-    report = json.loads((tmp_path / "out.quarantine.json").read_text())
-    reason = report["episodes"][0]["reasons"][0]
-    assert "meta/info.json: observation.state has no column named 'kLeftElbow' (has: kLeftShoulderPitch" in reason
-    assert "(required by state[left_arm])" in reason and not out.exists()
+    assert convert_main(["lerobot", str(tmp_path / "src"), "--robot", "unitree_g1_dex1", "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "unitree_g1_dex1.yaml does not fit the dataset at" in err and "nothing was written" in err
+    assert "meta/info.json: observation.state has no column named 'kLeftElbow' (has: kLeftShoulderPitch" in err
+    assert "(required by state[left_arm])" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["src"]
+
+
+def test_an_index_past_the_declared_width_is_refused_before_writing(tmp_path, capsys, real_data):
+    mapping = (Path(__file__).parent / "data" / "so101_ros.yaml").read_text()
+    bad = tmp_path / "so101_bad.yaml"
+    bad.write_text(mapping.replace("field: observation.state, names: [j0, j1, j2, j3, j4]", "field: observation.state, index: [0, 1, 2, 3, 72]"))
+    out = tmp_path / "out"
+    assert convert_main(["lerobot", str(real_data / "lerobot_v30_so101"), "--robot", str(bad), "--out", str(out), "--quiet"]) == 2
+    assert "observation.state is declared 6 wide in info.json, the mapping reads column 72 (required by state[arm])" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["so101_bad.yaml"]
 
 
 def test_robot_is_required_and_checked_before_writing(tmp_path, capsys):

@@ -235,6 +235,52 @@ def test_unsafe_archive_members_are_refused(tmp_path):
         LeRobotSource(tmp_path / "c.tar.gz")
 
 
+def test_a_file_given_twice_in_an_archive_is_refused(tmp_path):
+    """Issue 17 item 7: tar keeps both copies and extraction silently uses the second."""
+    root, _ = _robocoin_like(tmp_path)
+    archive = tmp_path / "dup.tar.gz"
+    with tarfile.open(archive, "w:gz") as tar:
+        tar.add(root, arcname="robocoin")
+        tar.add(root / "data/chunk-000/episode_000001.parquet", arcname="robocoin/data/chunk-000/episode_000000.parquet")
+    with pytest.raises(LeRobotSourceError, match=r"dup.tar.gz: member 'robocoin/data/chunk-000/episode_000000.parquet' appears twice"):
+        LeRobotSource(archive)
+
+
+def test_archive_extraction_is_capped_and_only_takes_dataset_files(tmp_path, monkeypatch):
+    """Issue 17 item 8: a small tar.gz declaring a huge member is refused before a byte is written;
+    members a dataset never reads stay packed."""
+    import rhinovla_data.sources.lerobot as lr
+
+    root, _ = _robocoin_like(tmp_path)
+    (root / "README.txt").write_text("not read")
+    ok = pack_tar_gz(root, tmp_path / "ok.tar.gz")
+    with LeRobotSource(ok) as src:
+        assert not (src.root / "README.txt").exists() and (src.root / "meta/info.json").is_file()
+    bomb = tmp_path / "bomb.tar.gz"
+    with tarfile.open(bomb, "w:gz") as tar:
+        tar.add(root, arcname="robocoin")
+        zeros = tarfile.TarInfo("robocoin/data/chunk-000/episode_000009.parquet")
+        zeros.size = 8 << 20
+        tar.addfile(zeros, io.BytesIO(bytes(zeros.size)))
+    monkeypatch.setattr(lr, "MIN_EXTRACT_CAP", 1 << 20)  # the real floor is 256 MiB; the rule is the same
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    with pytest.raises(LeRobotSourceError, match=r"bomb.tar.gz: members declare 8 MiB, over the cap of \d+ MiB \(100x the 0.\d MiB archive"):
+        lr.safe_extract(bomb, scratch)
+    assert not any(scratch.iterdir())
+
+
+def test_a_v21_data_file_holding_another_episode_is_refused(tmp_path):
+    """Issue 17 item 7: a copy of episode 0's parquet under episode 1's name would hold episode 0 twice."""
+    root, _ = _robocoin_like(tmp_path)
+    data = root / "data/chunk-000"
+    (data / "episode_000001.parquet").write_bytes((data / "episode_000000.parquet").read_bytes())
+    with LeRobotSource(root) as src:
+        src.episode_columns(0)
+        with pytest.raises(LeRobotSourceError, match=r"episode_000001.parquet: episode_index column holds 0, the file is episode 1's"):
+            src.episode_columns(1)
+
+
 def test_unsupported_version_is_refused(tmp_path):
     (tmp_path / "ds/meta").mkdir(parents=True)
     (tmp_path / "ds/meta/info.json").write_text(json.dumps({"codebase_version": "v2.0", "fps": 30, "features": {}, "data_path": "x"}))

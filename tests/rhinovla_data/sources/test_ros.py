@@ -83,6 +83,48 @@ def test_hold_versus_nearest_on_the_same_streams():
     assert strict.grid_ns.tolist() == ms(0, 100, 200).tolist() and strict.dropped_by == {"/a": 2, "/b": 2}
 
 
+def _align_on_the_whole_grid(stamps, fps, policy, tol, required):
+    """The definition: match every topic on every grid frame of the span, keep where all required match."""
+    grid = ros.time_grid({t: stamps[t] for t in required}, fps)
+    ok = {t: ros.match(stamps[t], grid, policy, tol)[1] for t in required}
+    keep = np.logical_and.reduce([ok[t] for t in required]) if required else np.ones(grid.shape, bool)
+    return grid[keep], grid.shape[0], {t: int((~v).sum()) for t, v in ok.items()}
+
+
+@pytest.mark.parametrize("policy", ["nearest", "hold"])
+@pytest.mark.parametrize("seed", range(6))
+def test_alignment_built_from_messages_equals_the_whole_grid(policy, seed):
+    rng = np.random.default_rng(seed)
+    def topic(hz, n):  # jittered stamps with random gaps
+        t = np.cumsum(rng.exponential(1e9 / hz, n)) + rng.integers(0, 5e8)
+        return np.sort(t[rng.random(n) > 0.1]).astype(np.int64)
+    stamps = {"/a": topic(100, 400), "/b": topic(15, 80), "/c": topic(5, 20)}
+    for fps, tol in ((30, 20 * MS), (10, 60 * MS), (15, 0)):
+        al = ros.align(stamps, fps, policy, tol, ["/a", "/b"])
+        grid, n, dropped = _align_on_the_whole_grid(stamps, fps, policy, tol, ["/a", "/b"])
+        assert al.n_grid == n and al.grid_ns.tolist() == grid.tolist() and al.dropped_by == dropped
+        assert al.valid["/a"].all() and al.valid["/b"].all()
+
+
+def test_a_clock_jump_does_not_grow_the_grid():
+    """Issue 17 item 8: a 20-day jump in a bag made a 3.2 GB grid; memory now follows the messages."""
+    import tracemalloc
+
+    jump = 20 * 24 * 3600 * 1_000_000_000
+    before, after = ms(*range(0, 10_000, 10)), ms(*range(0, 10_000, 10)) + jump
+    stamps = {"/joints": np.concatenate([before, after]), "/camera": np.concatenate([before[::3], after[::3]])}
+    tracemalloc.start()
+    try:
+        al = ros.align(stamps, 30, "nearest", 20 * MS, ["/joints", "/camera"])
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 20 << 20, f"{peak / 2**20:.0f} MiB"
+    assert al.n_grid == 20 * 24 * 3600 * 30 + 300  # the span is still reported as it is
+    assert 590 <= al.n_frames <= 602  # only the frames near messages survive: 10 s on each side of the jump
+    assert al.dropped_by["/camera"] == al.n_grid - al.n_frames
+
+
 def test_unknown_policy_is_rejected():
     with pytest.raises(ValueError, match="align policy 'linear'; known: nearest, hold"):
         ros.match(ms(0), ms(0), "linear", 0)
