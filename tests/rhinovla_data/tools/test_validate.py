@@ -264,6 +264,19 @@ def test_full_decode_catches_a_corrupt_frame_mid_gop_that_first_last_decoding_mi
     assert "per 1000 frames" in capsys.readouterr().out
 
 
+@pytest.mark.timeout(120)
+def test_full_decode_of_a_garbled_hevc_depth_packet_reports_instead_of_hanging(copy):
+    """A whole garbled packet of the lossless-HEVC depth view made the frame-threaded decoder stop with
+    an error; freeing it while its threads still ran deadlocked against PyAV's log callback (found
+    by bench/attacks.py: `rhinovla-validate --full` never returned). Decoders are drained first."""
+    from converters.fixtures.lerobot import damage_mp4
+
+    damage_mp4(next((copy / "videos" / "observation.images.head_depth").glob("chunk-*/file-*.mp4")), "flip_packet")
+    report = validate_dataset(copy, full=True)
+    assert "every video frame decodes" in rules(report)
+    assert any("observation.images.head_depth" in v.where for v in report.violations)
+
+
 def test_a_clean_dataset_passes_full_decoding(clean):
     report = validate_dataset(clean, full=True)
     assert report.ok, report.format()
