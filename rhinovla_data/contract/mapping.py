@@ -448,8 +448,8 @@ def robot_mappings(directory: str | None = None) -> dict[str, RobotMapping]:
 
 def get_robot_mapping(name_or_path: str) -> RobotMapping:
     """A shipped robot by name, or a mapping YAML by path. Unknown names list the known ones."""
-    if name_or_path.endswith((".yaml", ".yml")):
-        mapping = load_robot_mapping(name_or_path)
+    if name_or_path.endswith((".yaml", ".yml")) or "/" in name_or_path or Path(name_or_path).exists():
+        mapping = load_robot_mapping(name_or_path)  # a path (a directory or a typo'd file is named as such)
         shipped = robot_mappings()
         taken = {m.instance_id: m.robot for m in shipped.values()}
         rule = "one instance_id routes one robot's adapter"

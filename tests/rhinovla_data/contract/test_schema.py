@@ -207,3 +207,6 @@ def test_broken_robot_files_are_schema_errors_naming_the_file(tmp_path, case, ex
     with pytest.raises(SchemaError, match=re.escape(expect)) as err:
         get_robot_mapping(str(path)) if case.startswith("instance_id") else load_robot_mapping(path)
     assert str(path) in str(err.value)
+    with pytest.raises(SchemaError, match=re.escape(expect)) as err:  # as --robot gives it, a directory with its slash too
+        get_robot_mapping(str(path) + ("/" if case == "directory" else ""))
+    assert str(path) in str(err.value)

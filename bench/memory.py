@@ -1,0 +1,130 @@
+"""Peak memory of conversion and validation at 8 and 64 episodes: it must not grow with the dataset.
+
+    uv run python bench/memory.py                      # writes bench/results/memory.md
+    uv run python bench/memory.py --sizes 8 64 256 --frames 150
+
+Each measurement runs in a fresh process and reports its peak resident set (`ru_maxrss`, the
+kernel's high-water mark of the whole process). In the same run, the floor: a process that only
+imports what conversion and validation import (torch, lerobot, PyAV, pyarrow) and does nothing.
+Conversion is `converters.agibot.convert` (1 worker, in process) of a generated raw AgiBot tree
+(3 rgb cameras + head depth, `--frames` frames of 96x128 per episode); validation is
+`validate_dataset` on its output, in the default mode (first/last frames through
+LeRobotDataset; what the --overwrite gate runs) and with `full=True` (every frame decoded).
+Also reported: the size of meta/rhinovla.json (constant: the per-episode entries live in
+meta/rhinovla_episodes.jsonl, read line by line).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def _peak_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+
+
+def child(what: str, raw: str, out: str) -> dict:
+    t0 = time.perf_counter()
+    import av  # noqa: F401  (the floor imports what the others import)
+    import lerobot.datasets.lerobot_dataset  # noqa: F401
+    import pyarrow.parquet  # noqa: F401
+    import torch  # noqa: F401
+
+    from converters.agibot import convert
+    from rhinovla_data.tools.validate import validate_dataset
+    from rhinovla_data.write.shards import RunOptions
+
+    result: dict = {}
+    if what == "convert":
+        s = convert(raw, out, options=RunOptions(progress=False))
+        result = {"episodes": s.episodes, "frames": s.frames}
+    elif what in ("validate", "validate_full", "validate_nodecode"):
+        r = validate_dataset(out, full=what == "validate_full", decode_frames=what != "validate_nodecode")
+        assert r.ok, r.format()
+        result = {"episodes": r.episodes, "frames": r.frames}
+    return {**result, "peak_mib": _peak_mib(), "seconds": time.perf_counter() - t0}
+
+
+def run_child(what: str, raw: Path, out: Path) -> dict:
+    r = subprocess.run([sys.executable, __file__, "--child", what, str(raw), str(out)], capture_output=True, text=True, cwd=ROOT)
+    if r.returncode != 0:
+        raise SystemExit(f"{what} failed:\n{r.stderr[-3000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--sizes", type=int, nargs="+", default=[8, 64])
+    p.add_argument("--frames", type=int, default=150)
+    p.add_argument("--child", nargs=3, metavar=("WHAT", "RAW", "OUT"), help=argparse.SUPPRESS)
+    p.add_argument("--results", default=str(ROOT / "bench" / "results" / "memory.md"))
+    args = p.parse_args()
+    if args.child:
+        print(json.dumps(child(*args.child)))
+        return
+
+    from converters.fixtures.agibot import RawEpisode, write_raw_tree
+    from rhinovla_data.contract.sidecar import EPISODES, SIDECAR
+
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="rhinovla-bench-memory-") as tmp:
+        tmp = Path(tmp)
+        floor = run_child("floor", tmp, tmp)
+        for n in args.sizes:
+            raw = write_raw_tree(tmp / f"raw{n}", [RawEpisode(7000 + i, n_frames=args.frames, height=96, width=128) for i in range(n)])
+            out = tmp / f"out{n}"
+            conv = run_child("convert", raw, out)
+            val = run_child("validate", raw, out)
+            nodecode = run_child("validate_nodecode", raw, out)
+            full = run_child("validate_full", raw, out)
+            rows.append({"episodes": n, "frames": conv["frames"], "convert": conv, "validate": val, "validate_nodecode": nodecode, "validate_full": full,
+                         "sidecar_bytes": (out / SIDECAR).stat().st_size, "episodes_file_bytes": (out / EPISODES).stat().st_size})
+            print(f"{n} episodes: convert {conv['peak_mib']:.0f} MiB, validate {val['peak_mib']:.0f} MiB, full {full['peak_mib']:.0f} MiB", flush=True)
+
+    first, last = rows[0], rows[-1]
+    lines = [
+        "# Peak memory of conversion and validation vs dataset size",
+        "",
+        f"`uv run python bench/memory.py --sizes {' '.join(map(str, args.sizes))} --frames {args.frames}` on "
+        f"{platform.machine()} / {platform.python_version()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
+        "Peak RSS (`ru_maxrss`) of one fresh process per cell. Floor: the same imports, no work: "
+        f"**{floor['peak_mib']:.0f} MiB**.",
+        "",
+        "| episodes | frames | convert peak MiB | validate peak MiB | validate --no-decode peak MiB | validate --full peak MiB | meta/rhinovla.json bytes | meta/rhinovla_episodes.jsonl bytes |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(f"| {r['episodes']} | {r['frames']} | {r['convert']['peak_mib']:.0f} | {r['validate']['peak_mib']:.0f} | "
+                     f"{r['validate_nodecode']['peak_mib']:.0f} | {r['validate_full']['peak_mib']:.0f} | {r['sidecar_bytes']} | {r['episodes_file_bytes']} |")
+    lines += [
+        "",
+        f"Growth from {first['episodes']} to {last['episodes']} episodes ({last['episodes'] / first['episodes']:.0f}x the data): "
+        f"convert {last['convert']['peak_mib'] - first['convert']['peak_mib']:+.0f} MiB, "
+        f"validate {last['validate']['peak_mib'] - first['validate']['peak_mib']:+.0f} MiB, "
+        f"validate --no-decode {last['validate_nodecode']['peak_mib'] - first['validate_nodecode']['peak_mib']:+.0f} MiB, "
+        f"validate --full {last['validate_full']['peak_mib'] - first['validate_full']['peak_mib']:+.0f} MiB; "
+        f"above the import floor at {last['episodes']} episodes: convert {last['convert']['peak_mib'] - floor['peak_mib']:+.0f} MiB, "
+        f"validate {last['validate']['peak_mib'] - floor['peak_mib']:+.0f} MiB.",
+        f"The sidecar stays {first['sidecar_bytes']} -> {last['sidecar_bytes']} bytes; the per-episode entries "
+        "(a few hundred bytes each) are on disk in the episodes file and streamed line by line.",
+        "Seconds per cell (imports included): " + "; ".join(
+            f"{r['episodes']} ep: convert {r['convert']['seconds']:.1f}, validate {r['validate']['seconds']:.1f}, full {r['validate_full']['seconds']:.1f}"
+            for r in rows) + ".",
+    ]
+    Path(args.results).write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
