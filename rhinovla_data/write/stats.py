@@ -106,10 +106,10 @@ class EmptyStatsError(StatsError):
 
 
 Batches = Callable[[], Iterator[tuple[Any, int, dict[str, tuple[np.ndarray, np.ndarray]]]]]
-# Rows per record batch: what a pass holds at once (4096 x 72 float64 = 2.4 MB per array), so
-# memory stops growing with the dataset past a few thousand frames; more rows per batch buy
-# little speed (the per-batch work is vectorized over rows).
-BATCH_ROWS = 4096
+# Rows per record batch: what a pass holds at once (1024 x 72 float64 = 0.6 MB per array), so
+# memory stops growing with the dataset past about one episode; more rows per batch buy little
+# speed (the per-batch work is vectorized over rows; bench/results/memory.md measures the memory).
+BATCH_ROWS = 1024
 
 
 def dataset_batches(roots: Path | list[Path], batch_rows: int = BATCH_ROWS) -> Batches:
