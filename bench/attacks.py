@@ -58,6 +58,7 @@ class Attempt:
     keep: Path | None = None  # a file that must survive
     command: str = "convert"
     during: Callable[[subprocess.Popen], str | None] | None = None  # runs alongside (faults); returns a problem or None
+    ok: str = "as expected"  # what a passing `during` check showed
 
 
 @dataclass
@@ -167,7 +168,7 @@ def _(t):
     out = converted(t, "ds")
     video = sorted((out / "videos").rglob("*.mp4"))[0]
     damage_mp4(video, "flip_packet")
-    return Attempt([str(out), "--full"], phrase="frame", command="validate")
+    return Attempt([str(out), "--full"], phrase="FAIL  every video frame decodes", command="validate")
 
 
 @attempt("1-frame episode in a shard with longer ones", "3")
@@ -220,7 +221,7 @@ for _name, (_old, _new, _phrase) in {
 @attempt("--robot is a directory", "5")
 def _(t):
     (t / "robots").mkdir()
-    return Attempt(["agibot", str(agibot(t)), "--robot", str(t / "robots") + "/", "--out", str(t / "out")], phrase="robots")
+    return Attempt(["agibot", str(agibot(t)), "--robot", str(t / "robots") + "/", "--out", str(t / "out")], phrase="is a directory, not a YAML file")
 
 
 @attempt("--robot with non-UTF-8 bytes", "5")
@@ -285,12 +286,12 @@ def _bump_mean(doc: dict) -> None:
 
 
 for _name, (_rel, _change, _phrase) in {
-    "edited sidecar mean": ("meta/rhinovla.json", _bump_mean, "mean"),
-    "info.json fps 29 on 30 fps data": ("meta/info.json", lambda d: d.update(fps=29), "fps"),
-    "info.json fps 30.4": ("meta/info.json", lambda d: d.update(fps=30.4), "fps"),
-    "info.json fps true": ("meta/info.json", lambda d: d.update(fps=True), "fps"),
-    "sidecar fps differs from the data": ("meta/rhinovla.json", lambda d: d.update(fps=15), "fps"),
-    "quarantine.json not a report": ("meta/quarantine.json", lambda d: d.update(count="many"), "quarantine"),
+    "edited sidecar mean": ("meta/rhinovla.json", _bump_mean, "FAIL  norm stats match the data"),
+    "info.json fps 29 on 30 fps data": ("meta/info.json", lambda d: d.update(fps=29), "FAIL  fps matches timestamps and videos"),
+    "info.json fps 30.4": ("meta/info.json", lambda d: d.update(fps=30.4), "FAIL  fps is a positive integer"),
+    "info.json fps true": ("meta/info.json", lambda d: d.update(fps=True), "FAIL  fps is a positive integer"),
+    "sidecar fps differs from the data": ("meta/rhinovla.json", lambda d: d.update(fps=15), "meta/rhinovla.json.fps: 15 != meta/info.json fps 30"),
+    "quarantine.json not a report": ("meta/quarantine.json", lambda d: d.update(count="many"), "FAIL  quarantine list well-formed"),
 }.items():
     attempt(_name, "6")(lambda t, _rel=_rel, _change=_change, _phrase=_phrase: _edited(t, _edit_json(_rel, _change), _phrase))
 
@@ -301,7 +302,7 @@ def _(t):
         p = sorted((out / "data").rglob("*.parquet"))[0]
         p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
 
-    return _edited(t, cut, "parquet")
+    return _edited(t, cut, "FAIL  data files readable")
 
 
 def _v21(t: Path):
@@ -398,6 +399,29 @@ def _(t):
     return Attempt(["agibot", str(raw), "--robot", str(p), "--out", str(t / "out")], oracle=quarantined(t / "out", "no active slot"))
 
 
+@attempt("a second run (and a --resume) on the same OUT while one writes", "2")
+def _(t):
+    raw = agibot(t, *range(9001, 9009))
+    code = f"import sys; from {ENTRY['convert']} import main; sys.exit(main(sys.argv[1:]))"
+
+    def second(proc: subprocess.Popen) -> str | None:
+        deadline = time.time() + 120
+        while time.time() < deadline and proc.poll() is None and not (t / ".out.work").exists():
+            time.sleep(0.1)
+        if proc.poll() is not None:
+            return "the first run ended before a second could start"
+        for extra in ([], ["--resume"]):
+            r = subprocess.run([sys.executable, "-c", code, "agibot", str(raw), "--out", str(t / "out"), "--quiet", *extra],
+                               capture_output=True, text=True, cwd=ROOT)
+            if r.returncode != 2 or "another conversion is writing this output" not in r.stderr:
+                return f"second run {' '.join(extra) or '(plain)'}: exit {r.returncode}: {r.stderr.strip()[-200:]}"
+        proc.wait(TIME_LIMIT)
+        return validates(t / "out")()
+
+    return Attempt(["agibot", str(raw), "--out", str(t / "out"), "--shard-size", "2"], during=second,
+                   ok="both refused with exit 2 naming the holder; the first run's output validates")
+
+
 @attempt("kill -9 of the main process with --workers 2", "9")
 def _(t):
     raw = agibot(t, *range(9001, 9013))
@@ -418,7 +442,8 @@ def _(t):
         alive = [p for p in seen if psutil.pid_exists(p) and psutil.Process(p).status() != psutil.STATUS_ZOMBIE]
         return f"{len(alive)} worker(s) still running 5 s after the parent was killed" if alive else None
 
-    return Attempt(["agibot", str(raw), "--out", str(t / "out"), "--workers", "2", "--shard-size", "2"], during=kill)
+    return Attempt(["agibot", str(raw), "--out", str(t / "out"), "--workers", "2", "--shard-size", "2"], during=kill,
+                   ok="every worker exited with its parent")
 
 
 @attempt("--demo leaves nothing in the temp dir", "9")
@@ -487,7 +512,7 @@ def run_attempt(name: str, item: str, make: Callable[[Path], Attempt], tmp: Path
         last = [ln for ln in text.strip().splitlines() if ln.strip()][-1:] or ["signal"]
         return Result(name, item, "crash", last[0][:200], seconds, mb)
     if a.during is not None:
-        return Result(name, item, "correct" if fault is None else "silent", fault or "workers exited with their parent", seconds, mb)
+        return Result(name, item, "correct" if fault is None else "silent", fault or a.ok, seconds, mb)
     if a.phrase is not None:
         if proc.returncode in (1, 2) and a.phrase in text:
             line = next((ln for ln in text.splitlines() if a.phrase in ln), "")
