@@ -8,10 +8,13 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-from collections.abc import Iterator
+import os
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Protocol, TypeVar
 
 import numpy as np
 
@@ -19,6 +22,11 @@ from rhinovla_data.contract.lazy import lazy_import
 
 av = lazy_import("av")  # imported on first use: `--help` stays fast
 cv2 = lazy_import("cv2")
+
+T = TypeVar("T")
+# Image files are decoded this many at a time, ahead of the consumer: OpenCV's imread releases the
+# GIL, so a 16-bit depth PNG sequence decodes on every core while the encoder threads work.
+DECODE_THREADS = max(1, min(4, os.cpu_count() or 1))
 
 
 class FrameSourceError(Exception):
@@ -140,8 +148,41 @@ class PngSequence:
         return Probe(present, first.shape[0], first.shape[1], first.shape[2], str(first.dtype))
 
     def frames(self) -> Iterator[np.ndarray]:
-        for i in range(self.n):
-            yield self._read(i)
+        """Frames in order, `DECODE_THREADS` files decoded in parallel ahead of the consumer."""
+        return decoded_ahead(self._read, range(self.n), DECODE_THREADS)
+
+
+def decoded_ahead(read: Callable[[int], T], items: Iterable[int], threads: int, ahead: int | None = None) -> Iterator[T]:
+    """`read(i)` for each item, in order, computed by `threads` threads up to `ahead` items early.
+
+    The same values and the same errors as `(read(i) for i in items)`: an item's exception is
+    raised when that item is reached, after every earlier one was yielded. When the consumer
+    stops early (a cut, a failed episode), the reads still queued are cancelled.
+    """
+    if threads <= 1:
+        yield from (read(i) for i in items)
+        return
+    ahead = ahead or 2 * threads
+    it = iter(items)
+    with ThreadPoolExecutor(threads, thread_name_prefix="decode") as pool:
+        pending = deque(pool.submit(read, i) for i in _take(it, ahead))
+        try:
+            while pending:
+                value = pending.popleft().result()
+                pending.extend(pool.submit(read, i) for i in _take(it, 1))
+                yield value
+        finally:
+            for f in pending:
+                f.cancel()
+
+
+def _take(it: Iterator[int], n: int) -> list[int]:
+    out = []
+    for x in it:
+        out.append(x)
+        if len(out) == n:
+            break
+    return out
 
 
 @dataclass(frozen=True)

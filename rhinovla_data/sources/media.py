@@ -32,16 +32,23 @@ def quiet_media_logs(verbose: bool | None = None) -> None:
     logging.getLogger("lerobot.utils.import_utils").setLevel(logging.DEBUG if _verbose else logging.ERROR)
 
 
+DEPTH_PRESET = "ultrafast"  # x265 preset of depth views (lossless: the decoded codes do not depend on it)
+
+
 def depth_encoder():
     """lerobot's lossless 12-bit HEVC depth encoder, with x265's banner silenced.
 
     No B-frames: episodes are concatenated into shared mp4s, and a stream whose decode order
     runs ahead of its display order (dts < pts) cannot follow an episode shorter than that
     delay (a 1- or 2-frame episode) without non-increasing timestamps (issue 17 item 3).
+
+    Preset ultrafast: lossless means every preset decodes to the same 12-bit codes, so the
+    slower presets only buy ~10-30% smaller files for ~3x the encoder time, and x265 is almost
+    all of a depth conversion (bench/depth.py; issue 14 item 2).
     """
     from lerobot.configs.video import DepthEncoderConfig
 
-    return DepthEncoderConfig(extra_options={"x265-params": "lossless=1:log-level=error:bframes=0"})
+    return DepthEncoderConfig(preset=DEPTH_PRESET, extra_options={"x265-params": "lossless=1:log-level=error:bframes=0"})
 
 
 def video_backend() -> str:
