@@ -1,16 +1,23 @@
-"""Conversion throughput: the usual lerobot loops vs ours, on one generated raw AgiBot tree.
+"""Conversion throughput: the usual lerobot loops vs ours vs the floor, on one generated raw AgiBot tree.
 
-    uv run python bench/convert.py                       # default size, writes bench/results/convert.md
+    uv run python bench/convert.py --episodes 8 --frames 150    # writes bench/results/convert.md
     uv run python bench/convert.py --episodes 20 --frames 600 --height 480 --width 640
 
 Methods (each runs in its own process, on the same raw tree, in the same run):
-  a  baseline lerobot loop: decode every source frame, add_frame per frame (PNG staging),
-     save_episode (re-encode, lerobot's default libsvtav1), finalize
-  b  any4lerobot-style: source mp4s copied unchanged, add_frame per frame for the numeric columns
-  c1 ours, 1 worker: whole-episode columnar writes + stream copy (rhinovla-convert)
-  c2 ours, 2 workers: the same, two shard processes, merged with lerobot's aggregate_datasets
-All methods write the same slot arrays (the same mapping code) and every output is validated.
-Peak RSS is the largest resident set of the method's processes (the process or a worker).
+  a     baseline lerobot loop: decode every source frame, add_frame per frame (PNG staging),
+        save_episode (re-encode, lerobot's default libsvtav1), finalize
+  b     any4lerobot-style: source mp4s copied unchanged, add_frame per frame for the numeric columns
+  l1    ours with --writer lerobot, 1 worker: stream copy, every episode through lerobot's save_episode
+  f1    ours (file-level writer, the default), 1 worker: every dataset file written once
+  f2    ours (file-level writer), 2 workers: two shard processes, merged with lerobot's aggregate_datasets
+  floor HDF5 read of every proprio dataset + PyAV remux of every camera mp4 into one mp4 per
+        camera, nothing else (no mapping, no checks, no decode, no parquet)
+All converting methods write the same slot arrays (the same mapping code) and every output is
+validated. Ours also decodes every copied frame to verify it (issue 17 item 1); a, b and the
+floor do not. Peak RSS is the largest resident set of the method's processes (the process or a
+worker). Bytes written are /proc/self/io write_bytes of the bench process around each method's
+process (Linux adds a reaped child's I/O, workers included, to its parent's).
+The README demo (`rhinovla-convert agibot --demo`) is timed as a whole command, start-up included.
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ import json
 import os
 import platform
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -34,7 +42,14 @@ from rhinovla_data.write.shards import RunOptions
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-METHODS = {"a": "lerobot loop (decode, add_frame, re-encode)", "b": "any4lerobot-style (copy mp4, add_frame numeric)", "c1": "ours, 1 worker", "c2": "ours, 2 workers"}
+METHODS = {
+    "a": "lerobot loop (decode, add_frame, re-encode)",
+    "b": "any4lerobot-style (copy mp4, add_frame numeric)",
+    "l1": "ours, --writer lerobot, 1 worker",
+    "f1": "ours, file-level writer, 1 worker",
+    "f2": "ours, file-level writer, 2 workers",
+    "floor": "floor: HDF5 read + remux",
+}
 
 
 def bench_mapping(tmp: Path) -> Path:
@@ -120,11 +135,40 @@ def _add_numeric_frame(ds, frame: dict) -> None:
     buf["size"] += 1
 
 
-def _ours(raw: Path, out: Path, mapping_path: Path, workers: int) -> int:
+def _ours(raw: Path, out: Path, mapping_path: Path, workers: int, writer: str) -> int:
     from converters.agibot import convert
 
-    summary = convert(raw, out, str(mapping_path), options=RunOptions(workers=workers, progress=False))
+    summary = convert(raw, out, str(mapping_path), options=RunOptions(workers=workers, progress=False, writer=writer))
     return summary.frames
+
+
+def _floor(raw: Path, out: Path) -> int:
+    """Read every HDF5 dataset of every episode, remux every camera's mp4s into one file per camera."""
+    import h5py
+
+    from rhinovla_data.write.file_writer import concat_mp4
+
+    frames, videos = 0, {}
+    for h5 in sorted((raw / "proprio_stats").glob("*/*/proprio_stats.h5")):
+        with h5py.File(h5, "r") as f:
+            arrays = []
+            f.visititems(lambda _n, obj: arrays.append(obj[()]) if isinstance(obj, h5py.Dataset) else None)
+        task, ep = h5.parent.parent.name, h5.parent.name
+        mp4s = sorted((raw / "observations" / task / ep / "videos").glob("*.mp4"))
+        for m in mp4s:
+            videos.setdefault(m.stem, []).append(m)
+        frames += _frames(mp4s[0])
+    out.mkdir(parents=True)
+    for cam, paths in videos.items():
+        concat_mp4(paths, out / f"{cam}.mp4")
+    return frames
+
+
+def _frames(mp4: Path) -> int:
+    import av
+
+    with av.open(str(mp4)) as c:
+        return c.streams.video[0].frames
 
 
 def child(args: argparse.Namespace) -> None:
@@ -138,20 +182,43 @@ def child(args: argparse.Namespace) -> None:
         frames = _lerobot_loop(raw, out, mapping, copy_videos=False)
     elif args.child == "b":
         frames = _lerobot_loop(raw, out, mapping, copy_videos=True)
+    elif args.child == "floor":
+        frames = _floor(raw, out)
     else:
-        frames = _ours(raw, out, mapping, workers=int(args.child[1:]))
+        frames = _ours(raw, out, mapping, workers=int(args.child[1:]), writer={"l": "lerobot", "f": "file"}[args.child[0]])
     seconds = time.perf_counter() - t0
     rss = max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
     print(json.dumps({"frames": frames, "seconds": seconds, "peak_rss_mb": rss / 1024}))
 
 
+def io_bytes() -> dict[str, int]:
+    """This process's /proc/self/io counters (reaped children, and theirs, included)."""
+    with open("/proc/self/io") as f:
+        return {k: int(v) for k, v in (line.split(": ") for line in f)}
+
+
+def tree_bytes(root: Path) -> int:
+    return sum(p.stat().st_size for p in Path(root).rglob("*") if p.is_file())
+
+
+def demo_wall(tmp: Path) -> tuple[list[str], float, int]:
+    """The README demo as a newcomer runs it: the whole command, interpreter start included."""
+    uv = shutil.which("uv")
+    cmd = [uv, "run", "rhinovla-convert", "agibot", "--demo", "--out", str(tmp / "agibot_demo"), "--quiet"] if uv else [
+        sys.executable, "-m", "rhinovla_cli.convert", "agibot", "--demo", "--out", str(tmp / "agibot_demo"), "--quiet"]
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    return cmd, time.perf_counter() - t0, r.returncode
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--episodes", type=int, default=6)
+    p.add_argument("--episodes", type=int, default=8)
     p.add_argument("--frames", type=int, default=150)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--width", type=int, default=640)
-    p.add_argument("--methods", default="a,b,c1,c2")
+    p.add_argument("--methods", default="a,b,l1,f1,f2,floor")
+    p.add_argument("--no-demo", action="store_true", help="do not time the README demo command")
     p.add_argument("--results", default=str(ROOT / "bench" / "results" / "convert.md"))
     p.add_argument("--child", help=argparse.SUPPRESS)
     p.add_argument("--raw", help=argparse.SUPPRESS)
@@ -164,6 +231,8 @@ def main() -> None:
     from converters.fixtures.agibot import RawEpisode, write_raw_tree
     from rhinovla_data.tools.validate import validate_dataset
 
+    started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    loads = [os.getloadavg()]
     with tempfile.TemporaryDirectory(prefix="rhinovla-bench-") as tmp:
         tmp = Path(tmp)
         t0 = time.perf_counter()
@@ -174,40 +243,77 @@ def main() -> None:
         rows = {}
         for m in args.methods.split(","):
             out = tmp / f"out_{m}"
+            io0 = io_bytes()
             r = subprocess.run(
                 [sys.executable, __file__, "--child", m, "--raw", str(raw), "--out", str(out), "--mapping", str(mapping)],
                 capture_output=True, text=True, env={**os.environ, "SVT_LOG": "1"},
             )
+            io1 = io_bytes()
             if r.returncode != 0:
                 raise SystemExit(f"method {m} failed:\n{r.stderr[-3000:]}")
             res = json.loads(r.stdout.strip().splitlines()[-1])
-            report = validate_dataset(out)
-            res["valid"] = report.ok
-            if not report.ok:
-                print(report.format())
+            res["written"] = io1["write_bytes"] - io0["write_bytes"]
+            res["cancelled"] = io1["cancelled_write_bytes"] - io0["cancelled_write_bytes"]
+            res["output"] = tree_bytes(out)
+            if m == "floor":
+                res["valid"] = None
+            else:
+                report = validate_dataset(out)
+                res["valid"] = report.ok
+                if not report.ok:
+                    print(report.format())
             rows[m] = res
+            loads.append(os.getloadavg())
             print(m, res, flush=True)
-    base = rows.get("a")
-    any4 = rows.get("b")
+        demo = None if args.no_demo else demo_wall(tmp)
+        loads.append(os.getloadavg())
+    base, any4, floor = rows.get("a"), rows.get("b"), rows.get("floor")
     total_frames = args.episodes * args.frames
+    extra = "" if (args.height, args.width) == (480, 640) else f" --height {args.height} --width {args.width}"
     lines = [
         "# Conversion benchmark",
         "",
-        f"Command: `uv run python bench/convert.py --episodes {args.episodes} --frames {args.frames} --height {args.height} --width {args.width}`",
+        f"Command: `uv run python bench/convert.py --episodes {args.episodes} --frames {args.frames}{extra}` (run {started}).",
         "",
         f"Raw tree: {args.episodes} AgiBot episodes x {args.frames} frames x 3 colour cameras {args.height}x{args.width} AV1 "
         f"({total_frames} frames per camera, {3 * total_frames} images); generated in {gen_s:.1f} s.",
-        f"Machine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}, Python {platform.python_version()}; "
-        "other processes may have shared the cores. Times exclude interpreter start and imports (the same for all methods); c2 includes its worker processes' start.",
+        f"Machine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}, Python {platform.python_version()}; the cores are shared "
+        f"with other work: load average (1 min) {', '.join(f'{x[0]:.1f}' for x in loads)} (start, after each method, after the demo). "
+        "Times exclude interpreter start and imports (the same for all methods); f2 includes its worker processes' start. "
+        "frames/s counts time steps (each with 3 camera frames).",
         "",
-        "| method | seconds | frames/s | vs (a) lerobot loop | vs (b) any4lerobot-style | peak RSS (MB) | validates |",
-        "|---|---|---|---|---|---|---|",
+        "| method | seconds | frames/s | vs (a) lerobot loop | vs (b) any4lerobot-style | x floor time | written MB (net) | output MB | written / output | peak RSS (MB) | validates |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for m, res in rows.items():
         fps = res["frames"] / res["seconds"]
         ra = f"{base['seconds'] / res['seconds']:.1f}x" if base else "-"
         rb = f"{any4['seconds'] / res['seconds']:.1f}x" if any4 else "-"
-        lines.append(f"| {m}: {METHODS[m]} | {res['seconds']:.1f} | {fps:.0f} | {ra} | {rb} | {res['peak_rss_mb']:.0f} | {'yes' if res['valid'] else 'NO'} |")
+        rf = f"{res['seconds'] / floor['seconds']:.1f}" if floor else "-"
+        net = res["written"] - res["cancelled"]
+        valid = "-" if res["valid"] is None else ("yes" if res["valid"] else "NO")
+        lines.append(
+            f"| {m}: {METHODS[m]} | {res['seconds']:.2f} | {fps:.0f} | {ra} | {rb} | {rf} | {res['written'] / 1e6:.1f} ({net / 1e6:.1f}) | "
+            f"{res['output'] / 1e6:.1f} | {res['written'] / max(res['output'], 1):.2f} | {res['peak_rss_mb']:.0f} | {valid} |"
+        )
+    f1 = rows.get("f1")
+    if f1:
+        lines += ["", "Targets (issue 14) for f1, the file-level writer at 1 worker:", ""]
+        checks = []
+        if base:
+            checks.append((">= 100x the lerobot loop", base["seconds"] / f1["seconds"], 100, True))
+        if any4:
+            checks.append((">= 5x the any4lerobot-style loop", any4["seconds"] / f1["seconds"], 5, True))
+        if floor:
+            checks.append(("within 3x of the floor (time / floor time)", f1["seconds"] / floor["seconds"], 3, False))
+        checks.append(("bytes written <= 1.5x the output size", f1["written"] / max(f1["output"], 1), 1.5, False))
+        for what, got, want, higher in checks:
+            ok = got >= want if higher else got <= want
+            lines.append(f"- {what}: {got:.2f} -> {'met' if ok else 'MISSED'}")
+    if demo:
+        cmd, secs, rc = demo
+        shown = "uv run rhinovla-convert agibot --demo --out DIR --quiet" if cmd[0].endswith("uv") else " ".join(cmd)
+        lines += ["", f"README demo, whole command (`{shown}`, start-up, demo generation, conversion and validation): {secs:.1f} s, exit {rc}."]
     Path(args.results).write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
