@@ -214,8 +214,14 @@ def test_refuses_to_write_over_an_existing_output(tmp_path):
     with pytest.raises(RhinoVLAError, match="refusing to write over it"):
         convert_tree(raw, tmp_path / "out")
     assert (tmp_path / "out" / "keep.txt").read_text() == "precious"
-    summary = convert_tree(raw, tmp_path / "out", options=RunOptions(overwrite=True))
-    assert summary.episodes == 1 and not (tmp_path / "out" / "keep.txt").exists()
+    # issue 17 item 10: --overwrite replaces a dataset only, never a folder of other files
+    with pytest.raises(RhinoVLAError, match="not a LeRobot dataset .* --overwrite replaces only a dataset"):
+        convert_tree(raw, tmp_path / "out", options=RunOptions(overwrite=True))
+    assert (tmp_path / "out" / "keep.txt").read_text() == "precious"
+    (tmp_path / "out" / "keep.txt").unlink()
+    convert_tree(raw, tmp_path / "out", options=RunOptions(overwrite=True))  # an empty folder may be written over
+    summary = convert_tree(raw, tmp_path / "out", options=RunOptions(overwrite=True))  # and a dataset replaced
+    assert summary.episodes == 1
     assert not list(tmp_path.glob(".out.*"))  # no partial or old directories left behind
 
 
