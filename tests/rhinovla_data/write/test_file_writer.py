@@ -167,3 +167,33 @@ def test_copied_view_image_stats_are_exact_and_agree_with_lerobots_running_estim
         key = f"q{int(q * 100):02d}"
         np.testing.assert_array_equal(got[key], np.quantile(pixels, q, axis=0, method="inverted_cdf"), err_msg=key)
         np.testing.assert_allclose(got[key], approx[key], atol=1.0, err_msg=key)
+
+
+def test_small_file_limits_roll_over_to_new_files_and_chunks_as_lerobot_does(pair, tmp_path, monkeypatch):
+    import lerobot.datasets.feature_utils as feature_utils
+
+    raw, _, ours = pair
+    monkeypatch.setattr(feature_utils, "DEFAULT_CHUNK_SIZE", 2)
+    monkeypatch.setattr(feature_utils, "DEFAULT_DATA_FILE_SIZE_IN_MB", 0.01)
+    monkeypatch.setattr(feature_utils, "DEFAULT_VIDEO_FILE_SIZE_IN_MB", 0.001)
+    out = tmp_path / "small_files"
+    convert(raw, out, options=RunOptions(progress=False, shard_size=100))
+    info = json.loads((out / "meta/info.json").read_text())
+    assert (info["chunks_size"], info["data_files_size_in_mb"], info["video_files_size_in_mb"]) == (2, 0.01, 0.001)
+    key = "observation.images.head_rgb"
+    videos = sorted((out / "videos" / key).glob("chunk-*/file-*.mp4"))
+    data = sorted((out / "data").glob("chunk-*/file-*.parquet"))
+    assert len(videos) > 2 and len(data) > 1 and (out / f"videos/{key}/chunk-001").is_dir()  # files rolled over, chunks too
+    eps = pq.read_table(out / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    for e in eps:  # an mp4 holds more than one episode only while under the size limit
+        same = [x for x in eps if (x[f"videos/{key}/chunk_index"], x[f"videos/{key}/file_index"]) == (e[f"videos/{key}/chunk_index"], e[f"videos/{key}/file_index"])]
+        path = out / f"videos/{key}/chunk-{e[f'videos/{key}/chunk_index']:03d}/file-{e[f'videos/{key}/file_index']:03d}.mp4"
+        assert len(same) == 1 or path.stat().st_size < 0.001 * 1024**2
+    a, b = (LeRobotDataset(f"rhinovla/{r.name}", root=r, video_backend="pyav") for r in (ours, out))
+    assert b.num_frames == a.num_frames
+    for i in range(a.num_frames):
+        x, y = a[i], b[i]
+        for k in x:
+            if hasattr(x[k], "shape"):
+                assert (x[k] == y[k]).all(), f"frame {i} {k}"
+    assert validate_dataset(out).ok
