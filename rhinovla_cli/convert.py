@@ -115,7 +115,9 @@ def finish_conversion(summary: WriteSummary, args: argparse.Namespace) -> int:
     for line in describe_checks(summary.checks):
         print(f"check: {line}")
     valid = "skipped"
-    if summary.episodes and not args.no_validate:
+    if summary.validation is not None:  # the gate that let it replace the old dataset already validated it
+        valid = "VALID"
+    elif summary.episodes and not args.no_validate:
         from rhinovla_data.tools.validate import validate_dataset  # pyarrow: imported only to validate
 
         report = validate_dataset(summary.out_dir)
@@ -178,9 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--out", metavar="OUT_DIR", help="output dataset directory (must not exist unless --overwrite); default $HF_LEROBOT_HOME/REPO_ID")
         sp.add_argument("--repo-id", metavar="USER/NAME", help="the dataset's name, as lerobot names datasets (sets the default --out)")
         sp.add_argument("--push-to-hub", action="store_true", help="after a successful conversion, upload with lerobot's own push_to_hub (needs network and a token)")
-        sp.add_argument("--overwrite", action="store_true", help="replace an existing OUT_DIR (only once the new output is complete)")
+        sp.add_argument("--overwrite", action="store_true", help="replace an existing OUT_DIR, only once the new output is complete and validates (else it is kept as OUT_DIR.rejected and OUT_DIR stays)")
         sp.add_argument("--strict", action="store_true", help="exit non-zero if any episode was quarantined")
-        sp.add_argument("--no-validate", action="store_true", help="skip validating the output at the end")
+        sp.add_argument("--no-validate", action="store_true", help="skip validating the output at the end (an output that replaces an existing OUT_DIR is always validated first)")
         sp.add_argument("--quiet", action="store_true", help="no progress bar")
         sp.add_argument("--workers", type=int, default=1, metavar="N", help="worker processes, each writing its own shard (default 1)")
         sp.add_argument("--executor", choices=EXECUTORS, default="local", help="run shards on a local process pool or on Ray (RAY_ADDRESS, else local Ray)")

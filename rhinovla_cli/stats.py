@@ -19,7 +19,7 @@ from rhinovla_cli.common import add_log_level, setup_logging
 from rhinovla_cli.table import format_table
 from rhinovla_data.contract.atomic import write_text_atomic
 from rhinovla_data.contract.errors import RhinoVLAError
-from rhinovla_data.contract.sidecar import SIDECAR, read_sidecar
+from rhinovla_data.contract.sidecar import EPISODES, SIDECAR, migrate_episodes, read_sidecar
 
 EPILOG = """examples:
   rhinovla-stats out/g1
@@ -44,6 +44,7 @@ def recompute(root: Path, *, export_reference: bool = False, horizon: int = 30, 
     root = Path(root)
     path = root / SIDECAR
     migrated = migrate_mask_names(root) if migrate else []
+    moved = migrate and (root / SIDECAR).is_file() and migrate_episodes(root)  # rhinovla-sidecar/1: episodes out of the sidecar
     if rebuild:
         rebuild_sidecar(root, robot)
     sidecar = read_sidecar(root, rule="rhinovla-stats updates the sidecar of a converted dataset; convert it first")
@@ -61,7 +62,7 @@ def recompute(root: Path, *, export_reference: bool = False, horizon: int = 30, 
     sidecar["active_state_slots"] = [d for d, n in enumerate(stats["state"]["count"]) if n]
     sidecar["active_action_slots"] = [d for d, n in enumerate(stats["action"]["count"]) if n]
     write_text_atomic(path, json.dumps(sidecar, indent=1))
-    written = [SIDECAR, "meta/stats.json"] + ([f"{len(migrated)} files with renamed masks"] if migrated else [])
+    written = [SIDECAR, "meta/stats.json"] + ([f"{len(migrated)} files with renamed masks"] if migrated else []) + ([EPISODES] if moved else [])
     if export_reference:
         written += export_dataset(root, sidecar, stats, horizon=horizon, image_size=image_size)
     return {
@@ -104,7 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", metavar="DIR", default="out/reference", help="with --mix: where the export goes (default out/reference)")
     p.add_argument("--data-dir", default=None, help="with --mix: root of the mixture's relative dataset paths")
     p.add_argument("--migrate", action="store_true", help="rename the masks of a dataset written before SPEC 3's rename "
-                   "(observation.state_mask / action_mask -> mask.state / mask.action) in every file, then recompute")
+                   "(observation.state_mask / action_mask -> mask.state / mask.action) in every file, move a rhinovla-sidecar/1 "
+                   "episode list into meta/rhinovla_episodes.jsonl, then recompute")
     p.add_argument("--rebuild", action="store_true", help="rebuild meta/rhinovla.json of a dataset edited by lerobot's tools "
                    "(delete episodes, split, merge drop it) from the data and the mapping recorded in meta/info.json")
     p.add_argument("--robot", metavar="NAME|FILE.yaml", help="with --rebuild: the mapping, when info.json records none")
