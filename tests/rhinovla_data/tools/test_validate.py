@@ -313,9 +313,9 @@ def test_overwrite_with_an_invalid_new_output_keeps_the_old_dataset(tmp_path, mo
 
     monkeypatch.setattr(writer, "sidecar_stats", real)  # a valid new output replaces it, validated once
     calls = []
-    import rhinovla_cli.convert as cli
+    import rhinovla_data.tools.validate as tools_validate  # what rhinovla-convert imports when it validates
 
-    monkeypatch.setattr(cli, "validate_dataset", lambda *a, **k: calls.append(a))
+    monkeypatch.setattr(tools_validate, "validate_dataset", lambda *a, **k: calls.append(a))
     assert convert_main(["agibot", str(raw), "--out", str(out), "--overwrite", "--resume", "--quiet"]) == 0  # the run's work dir is kept
     assert calls == []  # the gate's report was used, not a second validation
 
