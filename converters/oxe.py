@@ -58,7 +58,15 @@ from rhinovla_data.contract.lazy import lazy_import
 from rhinovla_data.contract.mapping import RobotMapping, get_robot_mapping, layout_problems
 from rhinovla_data.contract.problems import check_selection
 from rhinovla_data.sources.frames import FrameSourceError, Probe
-from rhinovla_data.sources.tfrecord import TFRecordError, flatten_features_json, load_features_json, masked_crc32c, oversized, parse_example, rlds_episode
+from rhinovla_data.sources.tfrecord import (
+    TFRecordError,
+    flatten_features_json,
+    load_features_json,
+    masked_crc32c,
+    oversized,
+    parse_example,
+    rlds_episode,
+)
 from rhinovla_data.write.assemble import assemble
 from rhinovla_data.write.episode import SlotEpisode, View
 from rhinovla_data.write.shards import RunOptions, convert_sharded

@@ -40,7 +40,8 @@ def test_console_scripts_have_help_with_examples():
 
 
 def test_raw_root_that_is_not_an_agibot_tree(tmp_path, capsys):
-    assert convert_main(["agibot", str(tmp_path), "--out", str(tmp_path / "out")]) == 2
+    (tmp_path / "raw").mkdir()
+    assert convert_main(["agibot", str(tmp_path / "raw"), "--out", str(tmp_path / "out")]) == 2
     assert "not an AgiBot raw tree (expected task_info/ and proprio_stats/ of AgiBot World Beta, or A2D episode folders" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
 
