@@ -363,6 +363,13 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
     except BaseException as err:
         for note in recover_swap(out):  # a half-built OUT must not hold the disk space a --resume needs
             log.info("%s: %s", out, note)
+        from rhinovla_data.write.validation import ValidationError  # (already imported by _merge)
+
+        if isinstance(err, ValidationError):  # the gate kept the old dataset; say what happens to the work
+            raise ValidationError(
+                f"{err} The finished shards stay in {work}: fix the cause, then re-run the same command with --resume "
+                f"(it merges them again), or delete {work} to convert from scratch.", err.report,
+            ) from err
         named = disk_failure(err, f"merging the finished shards into {out.name}", out.parent, keep=work, need=tree_size(shards_dir)) if isinstance(err, OSError) else None
         if named is None:
             raise

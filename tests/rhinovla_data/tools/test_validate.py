@@ -308,6 +308,7 @@ def test_overwrite_with_an_invalid_new_output_keeps_the_old_dataset(tmp_path, mo
     assert code != 0
     assert "norm stats match the data" in err and "NOT replaced, the old dataset is kept" in err
     assert f"{out}.rejected" in err and (tmp_path / "out.rejected" / "meta" / "info.json").is_file()
+    assert f"The finished shards stay in {tmp_path / '.out.work'}: fix the cause, then re-run the same command with --resume" in err
     assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
     assert validate_dataset(out).ok
 
