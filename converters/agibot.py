@@ -253,14 +253,16 @@ def _h5_getter(f: h5py.File, refused: dict[str, str]):
     optional one is masked and a required one quarantines the episode, never an allocation of GBs.
     """
     frames = sorted((k for k in f if k.isdigit() and isinstance(f[k], h5py.Group)), key=int)
-    cap = max(H5_MIN_CAP, H5_EXPANSION * Path(f.filename).stat().st_size)
+    size = Path(f.filename).stat().st_size
+    cap = max(H5_MIN_CAP, H5_EXPANSION * size)
     limit_rows: list[int] = []  # [n] once the episode length is known
 
-    def fits(key: str, node: h5py.Dataset) -> bool:
-        declared = int(np.prod(node.shape, dtype=np.int64)) * node.dtype.itemsize
-        rows = node.shape[0] if node.shape else 1
+    def fits(key: str, nodes: list[h5py.Dataset], rows: int) -> bool:
+        """May these datasets (one whole array, or one per frame group) be read as `rows` rows?"""
+        declared = sum(int(np.prod(n.shape, dtype=np.int64)) * n.dtype.itemsize for n in nodes)
         if declared > cap:
-            refused[key] = f"declares shape {node.shape} ({declared / 2**20:.0f} MiB), more than the {Path(f.filename).stat().st_size / 2**10:.0f} KiB file can hold; not read"
+            shape = nodes[0].shape if len(nodes) == 1 else f"{len(nodes)} x {nodes[0].shape}"
+            refused[key] = f"declares shape {shape} ({declared / 2**20:.0f} MiB), more than the {size / 2**10:.0f} KiB file can hold; not read"
         elif limit_rows and rows > 2 * limit_rows[0] + 16:
             refused[key] = f"declares {rows} rows, the episode has {limit_rows[0]} frames; not read"
         else:
@@ -270,13 +272,11 @@ def _h5_getter(f: h5py.File, refused: dict[str, str]):
     def get(key: str) -> np.ndarray | None:
         node = f.get(key)
         if isinstance(node, h5py.Dataset):
-            return node[()] if fits(key, node) else None
+            return node[()] if fits(key, [node], node.shape[0] if node.shape else 1) else None
         if not frames or key not in f[frames[0]]:
             return None
         rows = [f[k].get(key) for k in frames]
-        if not all(isinstance(r, h5py.Dataset) for r in rows):
-            return None
-        if not all(fits(key, r) for r in rows[:1]):
+        if not all(isinstance(r, h5py.Dataset) for r in rows) or not fits(key, rows, len(rows)):
             return None
         return np.stack([r[()] for r in rows])
 
