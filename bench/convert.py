@@ -191,6 +191,33 @@ def child(args: argparse.Namespace) -> None:
     print(json.dumps({"frames": frames, "seconds": seconds, "peak_rss_mb": rss / 1024}))
 
 
+ONCE = {"a"}  # the lerobot loop takes ~100 s; one run of it is enough for a 100x comparison
+
+
+def run_method(m: str, raw: Path, out: Path, mapping: Path) -> dict:
+    """One method in its own process: seconds, frames, peak RSS, bytes written (workers included), output bytes."""
+    io0 = io_bytes()
+    r = subprocess.run(
+        [sys.executable, __file__, "--child", m, "--raw", str(raw), "--out", str(out), "--mapping", str(mapping)],
+        capture_output=True, text=True, env={**os.environ, "SVT_LOG": "1"},
+    )
+    io1 = io_bytes()
+    if r.returncode != 0:
+        raise SystemExit(f"method {m} failed:\n{r.stderr[-3000:]}")
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    res["written"] = io1["write_bytes"] - io0["write_bytes"]
+    res["cancelled"] = io1["cancelled_write_bytes"] - io0["cancelled_write_bytes"]
+    res["output"] = tree_bytes(out)
+    return res
+
+
+def _valid(out: Path, validate_dataset) -> bool:
+    report = validate_dataset(out)
+    if not report.ok:
+        print(report.format())
+    return report.ok
+
+
 def io_bytes() -> dict[str, int]:
     """This process's /proc/self/io counters (reaped children, and theirs, included)."""
     with open("/proc/self/io") as f:
@@ -219,6 +246,7 @@ def main() -> None:
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--methods", default="a,b,l1,f1,f2,floor")
     p.add_argument("--no-demo", action="store_true", help="do not time the README demo command")
+    p.add_argument("--repeat", type=int, default=3, help="rounds of every method but the lerobot loop (its time: the best round)")
     p.add_argument("--results", default=str(ROOT / "bench" / "results" / "convert.md"))
     p.add_argument("--child", help=argparse.SUPPRESS)
     p.add_argument("--raw", help=argparse.SUPPRESS)
@@ -240,31 +268,23 @@ def main() -> None:
         raw = write_raw_tree(tmp / "raw", eps)
         gen_s = time.perf_counter() - t0
         mapping = bench_mapping(tmp)
-        rows = {}
-        for m in args.methods.split(","):
-            out = tmp / f"out_{m}"
-            io0 = io_bytes()
-            r = subprocess.run(
-                [sys.executable, __file__, "--child", m, "--raw", str(raw), "--out", str(out), "--mapping", str(mapping)],
-                capture_output=True, text=True, env={**os.environ, "SVT_LOG": "1"},
-            )
-            io1 = io_bytes()
-            if r.returncode != 0:
-                raise SystemExit(f"method {m} failed:\n{r.stderr[-3000:]}")
-            res = json.loads(r.stdout.strip().splitlines()[-1])
-            res["written"] = io1["write_bytes"] - io0["write_bytes"]
-            res["cancelled"] = io1["cancelled_write_bytes"] - io0["cancelled_write_bytes"]
-            res["output"] = tree_bytes(out)
-            if m == "floor":
-                res["valid"] = None
-            else:
-                report = validate_dataset(out)
-                res["valid"] = report.ok
-                if not report.ok:
-                    print(report.format())
-            rows[m] = res
-            loads.append(os.getloadavg())
-            print(m, res, flush=True)
+        rows: dict[str, dict] = {}
+        methods = args.methods.split(",")
+        for rnd in range(args.repeat):  # rounds interleave the methods, so a slow spell of the machine hits them alike
+            for m in methods:
+                if rnd and m in ONCE:
+                    continue
+                res = run_method(m, raw, tmp / f"out_{m}_{rnd}", mapping)
+                res["valid"] = None if m == "floor" else _valid(tmp / f"out_{m}_{rnd}", validate_dataset)
+                shutil.rmtree(tmp / f"out_{m}_{rnd}", ignore_errors=True)
+                if m in rows:
+                    rows[m]["runs"].append(res["seconds"])
+                    rows[m]["valid"] = rows[m]["valid"] and res["valid"]
+                else:
+                    rows[m] = {**res, "runs": [res["seconds"]]}
+                rows[m]["seconds"] = min(rows[m]["runs"])
+                loads.append(os.getloadavg())
+                print(m, rnd, res, flush=True)
         demo = None if args.no_demo else demo_wall(tmp)
         loads.append(os.getloadavg())
     base, any4, floor = rows.get("a"), rows.get("b"), rows.get("floor")
@@ -273,17 +293,19 @@ def main() -> None:
     lines = [
         "# Conversion benchmark",
         "",
-        f"Command: `uv run python bench/convert.py --episodes {args.episodes} --frames {args.frames}{extra}` (run {started}).",
+        f"Command: `uv run python bench/convert.py --episodes {args.episodes} --frames {args.frames}{extra}"
+        f"{'' if args.repeat == 3 else f' --repeat {args.repeat}'}` (run {started}).",
         "",
         f"Raw tree: {args.episodes} AgiBot episodes x {args.frames} frames x 3 colour cameras {args.height}x{args.width} AV1 "
         f"({total_frames} frames per camera, {3 * total_frames} images); generated in {gen_s:.1f} s.",
         f"Machine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}, Python {platform.python_version()}; the cores are shared "
         f"with other work: load average (1 min) {', '.join(f'{x[0]:.1f}' for x in loads)} (start, after each method, after the demo). "
         "Times exclude interpreter start and imports (the same for all methods); f2 includes its worker processes' start. "
-        "frames/s counts time steps (each with 3 camera frames).",
+        f"Each method but the lerobot loop ran {args.repeat} times, in interleaved rounds; seconds are the best round (all rounds listed), "
+        "bytes and memory are from the first. frames/s counts time steps (each with 3 camera frames).",
         "",
-        "| method | seconds | frames/s | vs (a) lerobot loop | vs (b) any4lerobot-style | x floor time | written MB (net) | output MB | written / output | peak RSS (MB) | validates |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| method | seconds (best) | rounds (s) | frames/s | vs (a) lerobot loop | vs (b) any4lerobot-style | x floor time | written MB (net) | output MB | written / output | peak RSS (MB) | validates |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for m, res in rows.items():
         fps = res["frames"] / res["seconds"]
@@ -293,8 +315,9 @@ def main() -> None:
         net = res["written"] - res["cancelled"]
         valid = "-" if res["valid"] is None else ("yes" if res["valid"] else "NO")
         lines.append(
-            f"| {m}: {METHODS[m]} | {res['seconds']:.2f} | {fps:.0f} | {ra} | {rb} | {rf} | {res['written'] / 1e6:.1f} ({net / 1e6:.1f}) | "
-            f"{res['output'] / 1e6:.1f} | {res['written'] / max(res['output'], 1):.2f} | {res['peak_rss_mb']:.0f} | {valid} |"
+            f"| {m}: {METHODS[m]} | {res['seconds']:.2f} | {' / '.join(f'{x:.2f}' for x in res['runs'])} | {fps:.0f} | {ra} | {rb} | {rf} | "
+            f"{res['written'] / 1e6:.2f} ({net / 1e6:.2f}) | "
+            f"{res['output'] / 1e6:.2f} | {res['written'] / max(res['output'], 1):.2f} | {res['peak_rss_mb']:.0f} | {valid} |"
         )
     f1 = rows.get("f1")
     if f1:

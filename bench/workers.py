@@ -5,12 +5,13 @@
 
 Measured in ONE run, each configuration in its own process on the same generated raw AgiBot tree
 (3 colour cameras 480x640, the fixture generator of converters.fixtures.agibot):
-  start   time until both of 2 workers can run a shard (their imports done): `spawn` (the pool
-          this replaced: every worker imports torch + lerobot + the converter) vs `forkserver`
-          with those modules preloaded once (rhinovla_data.write.workers)
+  start   time until both of 2 workers can run a shard (their imports done): `spawn` (every
+          worker imports torch + lerobot + the converter), `forkserver` with those modules
+          preloaded once in the server, and `auto` (the default: forks of this process, which has
+          imported them; rhinovla_data.write.workers)
   convert whole-conversion wall time (convert() call, worker start and merge included;
           interpreter start and the main process's imports excluded) for 1 worker (in process),
-          2 workers spawned, 2 workers from the preloaded fork server, at each size
+          2 workers from the preloaded fork server, 2 workers forked from this process, at each size
   rates   CPU seconds of the 1-worker run (all its threads): frames per core-second for rgb and
           for rgb + head depth (PNG frames -> lerobot's depth encoder), the merge's share, peak
           RSS, output bytes per frame; they feed the AgiBot World Beta projection.
@@ -195,11 +196,11 @@ def main() -> None:
         depth_tree = write_tree(tmp / "raw_depth", args.depth_episodes, args.frames, args.height, args.width, True, 920000)
         gen_s = time.perf_counter() - t0
         print(f"generated in {gen_s:.0f} s", flush=True)
-        start = {m: run_child("start", m) for m in ("spawn", "forkserver")}
+        start = {m: run_child("start", m) for m in ("spawn", "forkserver", "auto")}
         print("start", start, flush=True)
         rgb, dep = bench_mapping(tmp, False), bench_mapping(tmp, True)
         for n in sizes:
-            for label, workers, method in (("1 worker", 1, "forkserver"), ("2 workers, spawn", 2, "spawn"), ("2 workers, forkserver", 2, "forkserver")):
+            for label, workers, method in (("1 worker", 1, "auto"), ("2 workers, forkserver", 2, "forkserver"), ("2 workers, forks of this process", 2, "auto")):
                 out = tmp / f"out_{n}_{workers}_{method}"
                 res = run_child("convert", str(trees[n]), str(out), str(rgb), str(workers), method, str(n))
                 res["valid"] = validate_dataset(out).ok and res["episodes"] == n
@@ -209,7 +210,7 @@ def main() -> None:
                 rows.append((label, n, res))
                 print(label, n, res, flush=True)
         out = tmp / "out_depth"
-        depth = run_child("convert", str(depth_tree), str(out), str(dep), "1", "forkserver", str(args.depth_episodes))
+        depth = run_child("convert", str(depth_tree), str(out), str(dep), "1", "auto", str(args.depth_episodes))
         depth["valid"] = validate_dataset(out).ok
         print("depth", depth, flush=True)
     Path(args.results).write_text(report(args, gen_s, start, rows, depth))
@@ -233,7 +234,8 @@ def report(args, gen_s: float, start: dict, rows: list, depth: dict) -> str:
         "|---|---|---|",
     ]
     for m, r in start.items():
-        what = "spawn: each worker imports torch + lerobot + converter" if m == "spawn" else "forkserver, heavy modules preloaded once"
+        what = {"spawn": "spawn: each worker imports torch + lerobot + converter", "forkserver": "forkserver, heavy modules preloaded once in the server",
+                "auto": "auto (the default): forks of this process, which has imported them"}[m]
         L.append(f"| {what} | {r['first_s']:.1f} | {r['all_s']:.1f} |")
     L += [
         "",
@@ -241,7 +243,7 @@ def report(args, gen_s: float, start: dict, rows: list, depth: dict) -> str:
         "",
         "convert(): wall time of the call in a process that has imported everything (worker start and merge included).",
         "Whole command: `python -m rhinovla_cli.convert agibot RAW --robot MAPPING --out OUT --workers N --quiet --no-validate`,",
-        "interpreter start and imports included (what a user waits for; with --workers > 1 the fork server starts first thing).",
+        "interpreter start and imports included (what a user waits for).",
         "",
         "| episodes | workers | shards | convert() s | frames/s | merge (s) | vs 1 worker | whole command s | vs 1 worker | validates |",
         "|---|---|---|---|---|---|---|---|---|---|",
@@ -270,8 +272,8 @@ def report(args, gen_s: float, start: dict, rows: list, depth: dict) -> str:
         f"| rgb, {max(base)} episodes | {big['frames']} | {big['cpu_s']:.1f} | {rgb_rate:.0f} | {big['merge_s']:.1f} | {big['peak_rss_mb']:.0f} | {bytes_rgb:.0f} | {'yes' if big['valid'] else 'NO'} |",
         f"| rgb + head depth, {args.depth_episodes} episodes | {depth['frames']} | {depth['cpu_s']:.1f} | {depth_rate:.1f} | {depth['merge_s']:.1f} | {depth['peak_rss_mb']:.0f} | {bytes_depth:.0f} | {'yes' if depth['valid'] else 'NO'} |",
         "",
-        "A frame is one time step (all cameras of it). The depth rate is today's (lerobot's depth encoder on one",
-        "thread per view); another engineer is speeding it up (issue 14 item 2): rerun this script to update the projection.",
+        "A frame is one time step (all cameras of it). The depth rate is lerobot's depth codec (12-bit codes, lossless HEVC,",
+        "x265 preset ultrafast; bench/results/depth.md): x265 is most of it.",
         "",
         "## Projection: AgiBot World Beta",
         "",
@@ -291,7 +293,10 @@ def report(args, gen_s: float, start: dict, rows: list, depth: dict) -> str:
     L += [
         "",
         f"Merge: serial on the driver at the measured {merge_rate:.0f} frames/s = {merge_h:,.0f} hours for the whole dataset "
-        "(today's merge, lerobot's aggregate_datasets; not parallel, so it adds to every row above).",
+        "(lerobot's aggregate_datasets with shard videos hard-linked; not parallel, so it adds to every row above). At this "
+        "scale it is worse than linear: aggregate_datasets appends each shard's meta/episodes and data rows by reading and "
+        "rewriting the current output file (up to lerobot's 100 MB file size), so each of those files is rewritten once per "
+        "shard that lands in it; a streaming merge that writes each output file once is the fix, not built yet.",
         "",
         f"Output size: NOT projected from this run. The fixture's synthetic video compresses to {bytes_rgb:.0f} bytes per time step "
         f"(rgb) / {bytes_depth:.0f} (with depth), far below real footage (x {frames_total / 1e6:.0f} M steps it would claim "
@@ -308,8 +313,7 @@ def report(args, gen_s: float, start: dict, rows: list, depth: dict) -> str:
         "size: source rgb mp4 bytes + encoded depth) plus, during today's merge, the merged output again: ~2x the output free.",
         "",
         "Reading: the per-shard work scales with cores (no shared state between shards); the merge is serial on the driver and,",
-        "at the measured merge rate, is the wall-clock floor of the whole run: with the file-level writer (issue 14 item 1) it",
-        "places shard files instead of rewriting them, and this projection should be rerun then.",
+        "at the measured merge rate, is the wall-clock floor of the whole run.",
     ]
     return "\n".join(L) + "\n"
 

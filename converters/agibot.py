@@ -385,7 +385,7 @@ def convert(
     mapping = encode_mixed_views(mapping, refs, root)
     return convert_sharded(
         refs, functools.partial(load_episode, root), mapping, out_dir, options, describe=_describe, pre_quarantined=errors,
-        has_view=functools.partial(has_view, root),
+        has_view=functools.partial(has_view, root), prefetch=True,  # every episode reads its own files
     )
 
 

@@ -11,13 +11,14 @@ Every copied stream is still DECODED once, on a thread per view while the episod
 encode: that proves every frame decodes (a corrupt frame quarantines the episode before anything
 is written) and gives the view the image statistics lerobot's streaming encoder computes for
 the frames it encodes (per channel, over every frame downsampled as lerobot does; exact from a
-256-bin count, `Uint8ChannelStats`, where lerobot's running histograms approximate them), so
+256-bin count, `image_stats.Uint8ChannelStats`, where lerobot's running histograms approximate them), so
 meta/stats.json has an entry for every camera, copied or encoded.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import queue
 import tempfile
 import threading
@@ -27,10 +28,11 @@ from pathlib import Path
 
 import av
 import numpy as np
-from lerobot.datasets.compute_stats import DEFAULT_QUANTILES, RunningQuantileStats, auto_downsample_height_width
+from lerobot.datasets.compute_stats import RunningQuantileStats, auto_downsample_height_width
 from lerobot.datasets.video_utils import StreamingVideoEncoder
 
 from rhinovla_data.sources.frames import settled
+from rhinovla_data.write.image_stats import DownsampledRGB, Uint8ChannelStats
 
 # Codecs lerobot's decoders (PyAV / torchcodec) read; a stream in one of these can be copied.
 REMUXABLE_CODECS = frozenset({"av1", "h264", "hevc", "vp9", "mpeg4"})
@@ -101,67 +103,40 @@ def remux(src: str | Path, dst: Path) -> None:
             out.mux(packet)
 
 
-class Uint8ChannelStats:
-    """Exact per-channel statistics of uint8 images, in the format of lerobot's RunningQuantileStats.
-
-    A 256-bin count per channel holds the whole distribution, so min, max, mean, std and the
-    quantiles (lerobot's rule: the first value whose cumulative count reaches q x count) are
-    exact, at a fraction of the cost of lerobot's 5000-bin running histograms, whose quantiles
-    approximate the same values. `count` is the number of pixels, as lerobot counts them.
-    """
-
-    def __init__(self, quantiles=DEFAULT_QUANTILES):
-        self.quantiles = tuple(quantiles)
-        self.hist: np.ndarray | None = None
-
-    def update(self, chw: np.ndarray) -> None:
-        """Add one (C, H, W) uint8 image."""
-        if self.hist is None:
-            self.hist = np.zeros((chw.shape[0], 256), np.int64)
-        for c in range(chw.shape[0]):
-            self.hist[c] += np.bincount(chw[c].ravel(), minlength=256)
-
-    def get_statistics(self) -> dict[str, np.ndarray]:
-        if self.hist is None:
-            raise ValueError("no image seen")
-        values = np.arange(256, dtype=np.float64)
-        n = self.hist.sum(axis=1)
-        mean = self.hist @ values / n
-        var = self.hist @ (values**2) / n - mean**2
-        cum = np.cumsum(self.hist, axis=1)
-        nonzero = self.hist > 0
-        stats = {
-            "min": np.argmax(nonzero, axis=1).astype(np.float64),
-            "max": (255 - np.argmax(nonzero[:, ::-1], axis=1)).astype(np.float64),
-            "mean": mean,
-            "std": np.sqrt(np.maximum(var, 0.0)),
-            "count": np.array([int(n[0])]),
-        }
-        for q in self.quantiles:
-            stats[f"q{int(q * 100):02d}"] = np.array([np.searchsorted(cum[c], q * n[c]) for c in range(len(n))], dtype=np.float64)
-        return stats
-
-
 class CopiedStreamCheck(threading.Thread):
     """Decode every frame of a copied mp4: count them, and accumulate their image statistics."""
 
-    def __init__(self, path: str, n_frames: int):
+    BATCH = 32  # frames counted per histogram call (a few hundred KB of downsampled pixels)
+
+    def __init__(self, path: str, n_frames: int, threads: int = 0):
         super().__init__(daemon=True, name=f"verify {Path(path).name}")
-        self.path, self.n_frames = path, n_frames
+        self.path, self.n_frames, self.threads = path, n_frames, threads
         self.stats: dict[str, np.ndarray] | None = None
         self.error: str | None = None
 
     def run(self) -> None:
-        tracker, n = Uint8ChannelStats(), 0
+        tracker, n, batch, held = Uint8ChannelStats(), 0, None, 0
+        sample = DownsampledRGB()
         try:
             with av.open(self.path) as c:
                 stream = c.streams.video[0]
                 stream.thread_type = "AUTO"
+                stream.codec_context.thread_count = self.threads  # 0: the decoder's own choice
                 with settled(stream):  # a corrupt packet stops the loop: drain the frame threads before the free (deadlock)
                     for frame in c.decode(stream):
-                        img = frame.to_ndarray(format="rgb24").transpose(2, 0, 1)  # (3, H, W) uint8, as lerobot decodes
-                        tracker.update(auto_downsample_height_width(img))  # lerobot's streaming-stats downsampling
+                        small = sample(frame)  # (3, h, w) uint8: lerobot's decoding and streaming-stats downsampling
+                        if batch is None or batch.shape[2:] != small.shape[1:]:
+                            if held:
+                                tracker.update_batch(batch[:, :held])
+                            batch, held = np.empty((small.shape[0], self.BATCH, *small.shape[1:]), np.uint8), 0
+                        batch[:, held] = small
+                        held += 1
+                        if held == self.BATCH:
+                            tracker.update_batch(batch)
+                            held = 0
                         n += 1
+            if held:
+                tracker.update_batch(batch[:, :held])
         except (av.error.FFmpegError, OSError, ValueError) as err:
             self.error = f"{self.path}: corrupt video, decoding frame {n} failed ({err})"
             return
@@ -191,7 +166,10 @@ class ConversionEncoder(StreamingVideoEncoder):
         `n_frames=None` copies unchecked and without image statistics (benchmarks of plain copying).
         """
         self._remux = dict(sources)
-        self._checks = {k: CopiedStreamCheck(src, n_frames) for k, src in self._remux.items()} if n_frames is not None else {}
+        # one decoder thread per view when the views alone fill the cores (decoder threads cost ~2x the
+        # CPU per frame here), else the decoders' own threading
+        threads = 1 if len(self._remux) >= (os.cpu_count() or 1) else 0
+        self._checks = {k: CopiedStreamCheck(src, n_frames, threads) for k, src in self._remux.items()} if n_frames is not None else {}
         for t in self._checks.values():
             t.start()
 

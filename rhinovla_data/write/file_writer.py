@@ -32,6 +32,7 @@ same episodes with both writers and compares everything else.
 
 from __future__ import annotations
 
+import hashlib
 import shutil
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -43,8 +44,20 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from rhinovla_data.contract.errors import RhinoVLAError
+from rhinovla_data.write.episode_stats import episode_stats
 
 MB = 1024**2  # lerobot's get_file_size_in_mb
+
+
+@dataclass
+class PreparedEpisode:
+    """An episode's columns and numeric statistics (FileLevelDataset.prepare), for the position `at`."""
+
+    length: int
+    tasks: list[str]
+    data: dict[str, np.ndarray]
+    stats: dict[str, dict]
+    at: tuple[int, int, int]  # (episodes, frames, tasks) of the dataset when it was prepared
 
 
 @dataclass
@@ -134,9 +147,16 @@ class FileLevelDataset:
     VideoEncoderConfig recorded in info.json per video key (as lerobot's `update_video_info`).
     """
 
-    def __init__(self, root: Path, repo_id: str, fps: int, features: dict, robot_type: str, encoders: dict[str, Any]):
+    def __init__(
+        self, root: Path, repo_id: str, fps: int, features: dict, robot_type: str, encoders: dict[str, Any],
+        frame_columns: dict[str, tuple[dict, pa.DataType]] | None = None,
+    ):
+        """frame_columns: name -> (info.json feature, arrow type) of columns lerobot's features do not
+        type (its language columns), declared after lerobot's own, as set_frame_columns declares them."""
         from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
         from lerobot.datasets.feature_utils import get_hf_features_from_features
+
+        from rhinovla_data.write.frame_columns import hf_metadata
 
         self.root = Path(root)
         self.meta = LeRobotDatasetMetadata.create(repo_id, fps=fps, features=features, robot_type=robot_type, root=self.root, use_videos=True)
@@ -144,6 +164,13 @@ class FileLevelDataset:
         hf = get_hf_features_from_features(self.meta.features)
         self._schema = hf.arrow_schema
         self._columns = list(hf)
+        extra = frame_columns or {}
+        if extra:
+            schema = pa.schema([*self._schema, *(pa.field(n, t) for n, (_, t) in extra.items())])
+            metadata = hf_metadata(self._schema.metadata, schema, list(extra))
+            self._schema = schema.with_metadata(metadata) if metadata else schema
+            self._columns += list(extra)
+            self.meta.info.features.update({n: ft for n, (ft, _) in extra.items()})
         self._stats: dict | None = None
         self._tasks: dict[str, int] = {}
         self._frames = 0
@@ -166,47 +193,65 @@ class FileLevelDataset:
     def total_episodes(self) -> int:
         return self._episodes
 
-    def add_episode(self, length: int, tasks: list[str], columns: dict[str, np.ndarray], videos: dict[str, tuple[Path, dict | None, bool]]) -> None:
-        """Append one episode.
-
-        tasks: the task of every frame; columns: every user feature that is not a video, (length, ...)
-        arrays; videos: key -> (episode mp4, its image statistics from the encoder or the copy
-        check (lerobot's streaming-encoder format), True when the mp4 is a temp file to remove).
-        """
-        from lerobot.utils.utils import flatten_dict
-
+    def prepare(self, length: int, tasks: list[str], columns: dict[str, np.ndarray]) -> PreparedEpisode:
+        """The episode's columns and their statistics, changing nothing: a caller computes them while
+        its videos are still being checked, and hands them to add_episode (or drops them)."""
         meta = self.meta
-        index = self._episodes
+        task_index = dict(self._tasks)
         for t in dict.fromkeys(tasks):
-            self._tasks.setdefault(t, len(self._tasks))
+            task_index.setdefault(t, len(task_index))
         data = dict(columns)
         data.update(
             timestamp=np.arange(length) / meta.fps,  # lerobot: frame_index / fps in float64 (its stats), float32 in the parquet
             frame_index=np.arange(length, dtype=np.int64),
-            episode_index=np.full(length, index, dtype=np.int64),
+            episode_index=np.full(length, self._episodes, dtype=np.int64),
             index=np.arange(self._frames, self._frames + length, dtype=np.int64),
-            task_index=np.array([self._tasks[t] for t in tasks], dtype=np.int64),
+            task_index=np.array([task_index[t] for t in tasks], dtype=np.int64),
         )
+        feats = {k: v for k, v in meta.features.items() if v["dtype"] not in ("video", "language")}  # lerobot gives language none
+        stats = episode_stats({k: _stats_view(data[k], feats[k]) for k in feats if k in data}, feats)
+        return PreparedEpisode(length, tasks, data, stats, at=self._position())
+
+    def _position(self) -> tuple[int, int, int]:
+        return self._episodes, self._frames, len(self._tasks)
+
+    def add_episode(
+        self, length: int, tasks: list[str], columns: dict[str, np.ndarray], videos: dict[str, tuple[Path, dict | None, bool]],
+        prepared: PreparedEpisode | None = None,
+    ) -> None:
+        """Append one episode.
+
+        tasks: the task of every frame; columns: every user feature that is not a video, (length, ...)
+        arrays; videos: key -> (episode mp4, its image statistics from the encoder or the copy
+        check (lerobot's streaming-encoder format), True when the mp4 is a temp file to remove);
+        prepared: `prepare(length, tasks, columns)`, used when nothing was added since.
+        """
+        from lerobot.utils.utils import flatten_dict
+
+        if prepared is None or prepared.at != self._position() or prepared.length != length or prepared.tasks != tasks:
+            prepared = self.prepare(length, tasks, columns)
+        meta = self.meta
+        index = self._episodes
+        for t in dict.fromkeys(tasks):
+            self._tasks.setdefault(t, len(self._tasks))
         row: dict[str, Any] = {"episode_index": index, "tasks": list(set(tasks)), "length": length}
-        row.update(self._write_data(data, length))
+        row.update(self._write_data(prepared.data, length))
         for key in meta.video_keys:
             path, _, temporary = videos[key]
             row.update(self._place_video(key, Path(path), temporary))
-        row.update(flatten_dict({"stats": self._episode_stats(data, videos)}))
+        row.update(flatten_dict({"stats": self._episode_stats(prepared.stats, videos)}))
         self._add_meta_row(row, length)
         self._frames += length
         self._episodes += 1
         meta.info.total_episodes = self._episodes
         meta.info.total_frames = self._frames
 
-    def _episode_stats(self, data: dict[str, np.ndarray], videos) -> dict[str, dict]:
-        """lerobot's episode statistics: compute_episode_stats on the non-video columns (in the
-        features' order, as lerobot's episode buffer holds them), then the views' image stats."""
-        from lerobot.datasets.compute_stats import aggregate_stats, compute_episode_stats
+    def _episode_stats(self, numeric: dict[str, dict], videos) -> dict[str, dict]:
+        """lerobot's episode statistics: compute_episode_stats' numbers on the non-video columns (in
+        the features' order, as lerobot's episode buffer holds them; `prepare`), then the views' image stats."""
+        from lerobot.datasets.compute_stats import aggregate_stats
 
-        feats = {k: v for k, v in self.meta.features.items() if v["dtype"] != "video"}
-        ordered = {k: _stats_view(data[k], feats[k]) for k in feats if k in data}
-        stats = compute_episode_stats(ordered, feats)
+        stats = dict(numeric)
         for key in self.meta.video_keys:
             vs = videos[key][1]
             if vs is not None:
@@ -339,11 +384,19 @@ def place_shards(roots: list[Path], repo_ids: list[str], dst: Path, repo_id: str
     and the copy lerobot makes of it is a hard link here (a copy only across file systems), so
     no video byte is muxed or written again. The sources must not change afterwards (they are
     the work directory's finished shards, removed once the merge is in place).
+
+    Two names inside lerobot are replaced for the call: `shutil.copy` (the hard link above) and
+    `load_episodes`, which aggregate_datasets calls once per shard through LeRobotDatasetMetadata.
+    lerobot's loads every column of meta/episodes into a `datasets` cache (hundreds of stats
+    columns, ~0.7 s a shard) and then drops the stats columns; `episodes_without_stats` reads only
+    the columns it keeps, into the same `datasets.Dataset` (tests/rhinovla_data/write/test_shards.py
+    compares the two loaders and the merged datasets).
     """
     import os
     import types
 
     import lerobot.datasets.aggregate as aggregate
+    import lerobot.datasets.dataset_metadata as dataset_metadata
 
     def link(src, dst_path, *, follow_symlinks=True):
         try:
@@ -352,12 +405,30 @@ def place_shards(roots: list[Path], repo_ids: list[str], dst: Path, repo_id: str
             shutil.copy(src, dst_path)
         return dst_path
 
-    original = aggregate.shutil
+    originals = aggregate.shutil, dataset_metadata.load_episodes
     aggregate.shutil = types.SimpleNamespace(**{**vars(shutil), "copy": link})  # this module's name only
+    dataset_metadata.load_episodes = episodes_without_stats
     try:
         aggregate.aggregate_datasets(repo_ids, repo_id, roots=roots, aggr_root=dst, concatenate_videos=False)
     finally:
-        aggregate.shutil = original
+        aggregate.shutil, dataset_metadata.load_episodes = originals
+
+
+def episodes_without_stats(local_dir: Path):
+    """lerobot's `io_utils.load_episodes(local_dir)` (meta/episodes without its stats/ columns), read by pyarrow."""
+    import datasets
+    from datasets.table import InMemoryTable
+
+    paths = sorted((Path(local_dir) / "meta" / "episodes").glob("*/*.parquet"))
+    if not paths:
+        raise FileNotFoundError(f"Provided directory does not contain any parquet file: {Path(local_dir) / 'meta' / 'episodes'}")
+    schema = pq.read_schema(paths[0])
+    keep = [n for n in schema.names if not n.startswith("stats/")]
+    tables = [pq.read_table(p, columns=keep) for p in paths]
+    table = pa.concat_tables(tables).replace_schema_metadata(schema.metadata)
+    # `datasets` would otherwise fingerprint the table by pickling all of it; the files name it as well
+    files = hashlib.sha256(repr([(str(p), p.stat().st_size, p.stat().st_mtime_ns) for p in paths]).encode()).hexdigest()
+    return datasets.Dataset(InMemoryTable(table), fingerprint=files[:16])
 
 
 def _stats_view(values: np.ndarray, ft: dict) -> np.ndarray:
@@ -365,8 +436,10 @@ def _stats_view(values: np.ndarray, ft: dict) -> np.ndarray:
     return values.reshape(len(values)) if tuple(ft["shape"]) == (1,) and ft["dtype"] != "string" else values
 
 
-def _arrow(values: np.ndarray, typ: pa.DataType) -> pa.Array:
-    """A (N, ...) numpy column as the arrow type `datasets` gives its feature."""
+def _arrow(values: np.ndarray | pa.Array, typ: pa.DataType) -> pa.Array:
+    """A (N, ...) numpy column as the arrow type `datasets` gives its feature (an arrow column as is)."""
+    if isinstance(values, pa.Array):
+        return values if values.type == typ else values.cast(typ)
     values = np.asarray(values)
     if pa.types.is_fixed_size_list(typ) or pa.types.is_list(typ):
         n = len(values)

@@ -30,14 +30,14 @@ def set_frame_columns(root: str | Path, columns, features: dict[str, dict]) -> N
         new = columns(table)
         keep = [n for n in table.column_names if n not in new]
         out = pa.Table.from_arrays([table.column(n) for n in keep] + list(new.values()), names=keep + list(new))
-        _write_by_episode(out.replace_schema_metadata(_hf_metadata(table.schema.metadata, out.schema, list(new))), f)
+        _write_by_episode(out.replace_schema_metadata(hf_metadata(table.schema.metadata, out.schema, list(new))), f)
     info_path = root / "meta" / "info.json"
     info = json.loads(info_path.read_text(encoding="utf-8"))
     info["features"].update(features)
     write_json_atomic(info_path, info)
 
 
-def _hf_metadata(meta: dict | None, schema: pa.Schema, new: list[str]) -> dict | None:
+def hf_metadata(meta: dict | None, schema: pa.Schema, new: list[str]) -> dict | None:
     """The file's `huggingface` schema metadata (written by datasets) with the new columns' features added."""
     import datasets
 

@@ -8,8 +8,9 @@ second at which it becomes active; `language_events` holds rows firing at that f
 i of an episode becomes the row `{role: assistant, content: text, style: subtask, timestamp:
 start_frame / fps}` (as lerobot's own annotation pipeline writes them, snapped to a frame).
 
-The columns are added to the finished dataset (as `lerobot-annotate` does), one row group per
-episode, each file rewritten to a temp file and renamed. They survive lerobot's edit tools,
+The file-level writer puts the columns in each data file as it writes it (`episode_columns`);
+otherwise (lerobot's writer, merged shards) they are added to the finished dataset (as
+`lerobot-annotate` does), one row group per episode, each file rewritten to a temp file and renamed. They survive lerobot's edit tools,
 so `read_subtasks` recovers the annotations when the sidecar is rebuilt.
 """
 
@@ -39,16 +40,37 @@ def subtask_rows(subtasks: list[dict[str, Any]], fps: int) -> list[dict[str, Any
 
 def write_language_columns(root: str | Path, episodes: list[dict[str, Any]], fps: int) -> None:
     """Add (or replace) both language columns in every data file; `episodes` are sidecar entries."""
-    per_episode = {int(e["episode_index"]): subtask_rows(e.get("subtasks") or [], fps) for e in episodes}
-    persistent_type = pa.list_(_row_type(with_timestamp=True))
-    events_type = pa.list_(_row_type(with_timestamp=False))
+    per_episode = {int(e["episode_index"]): e.get("subtasks") or [] for e in episodes}
 
     def columns(table: pa.Table) -> dict[str, pa.Array]:
         ep = table.column("episode_index").to_pylist()
-        return {PERSISTENT: pa.array([per_episode.get(e, []) for e in ep], type=persistent_type),
-                EVENTS: pa.array([[] for _ in ep], type=events_type)}
+        rows = {e: subtask_rows(per_episode.get(e, []), fps) for e in dict.fromkeys(ep)}
+        return _columns([rows[e] for e in ep])
 
     set_frame_columns(root, columns, FEATURES)
+
+
+def episode_columns(subtasks: list[dict[str, Any]], length: int, fps: int) -> dict[str, pa.Array]:
+    """Both language columns of one episode of `length` frames (what write_language_columns gives it),
+    for a writer that puts them in the data file as it writes it."""
+    rows = subtask_rows(subtasks, fps)
+    return _columns([rows] * length)
+
+
+def arrow_types() -> dict[str, pa.DataType]:
+    """The arrow type of each language column."""
+    return {PERSISTENT: pa.list_(_row_type(with_timestamp=True)), EVENTS: pa.list_(_row_type(with_timestamp=False))}
+
+
+def has_language_columns(root: str | Path) -> bool:
+    """True when every data file already holds both language columns (written with the data)."""
+    files = sorted((Path(root) / "data").glob("chunk-*/file-*.parquet"))
+    return bool(files) and all({PERSISTENT, EVENTS} <= set(pq.ParquetFile(f).schema_arrow.names) for f in files)
+
+
+def _columns(per_frame: list[list[dict[str, Any]]]) -> dict[str, pa.Array]:
+    types = arrow_types()
+    return {PERSISTENT: pa.array(per_frame, type=types[PERSISTENT]), EVENTS: pa.array([[] for _ in per_frame], type=types[EVENTS])}
 
 
 def read_subtasks(root: str | Path, fps: int, lengths: dict[int, int]) -> dict[int, list[dict[str, Any]]]:

@@ -32,6 +32,7 @@ recording the episode it is on, so a second crash names the episode.
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import dataclasses
 import hashlib
 import json
@@ -151,6 +152,7 @@ class ShardTask:
     reencode: bool = False
     writer: str = "file"  # SlotDatasetWriter engine
     exclude: dict[str, str] = field(default_factory=dict)  # source id -> quarantine reason
+    prefetch: bool = False  # load the next episode on a thread while this one is written (see convert_sharded)
 
     @property
     def marker(self) -> Path:
@@ -178,16 +180,48 @@ def _run_shard(task: ShardTask) -> WriteSummary:
     from rhinovla_data.write.writer import SlotDatasetWriter  # datasets and lerobot: imported only to write
 
     mapping = task.mapping
-    with SlotDatasetWriter(task.shard_dir, mapping, reencode=task.reencode, engine=task.writer) as writer:
-        for ref in task.refs:
-            sid = task.describe(ref)
+    wanted = [(ref, task.describe(ref)) for ref in task.refs]
+    loads = [i for i, (_, sid) in enumerate(wanted) if sid not in task.exclude]
+    with SlotDatasetWriter(task.shard_dir, mapping, reencode=task.reencode, engine=task.writer) as writer, \
+            _Loader(task, [wanted[i][0] for i in loads]) as ahead:
+        for ref, sid in wanted:
             if sid in task.exclude:
                 writer.quarantine(EpisodeError(sid, [task.exclude[sid]]))
                 continue
             task.marker.write_text(sid)  # read by the parent if this process dies
-            convert_one(writer, lambda r=ref: task.load(r, mapping), sid)
+            convert_one(writer, ahead.next, sid)
     task.marker.unlink(missing_ok=True)
     return writer.summary
+
+
+class _Loader:
+    """`next()` loads the shard's episodes in order; with `task.prefetch`, the one after it is
+    loaded on a thread meanwhile (HDF5 and media reads overlap the writing and the copy checks).
+    One load runs at a time, so a loader never runs concurrently with itself."""
+
+    def __init__(self, task: ShardTask, refs: list[Any]):
+        self.task, self.refs, self.at = task, refs, 0
+        self._pool = cf.ThreadPoolExecutor(1, thread_name_prefix="rhinovla-load") if task.prefetch and len(refs) > 1 else None
+        self._ahead: cf.Future | None = None
+
+    def __enter__(self) -> _Loader:
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def _load(self, ref: Any) -> SlotEpisode:
+        return self.task.load(ref, self.task.mapping)
+
+    def next(self) -> SlotEpisode:
+        ref, self.at = self.refs[self.at], self.at + 1
+        current, self._ahead = self._ahead, None
+        if self._pool is not None and self.at < len(self.refs):
+            if current is None:
+                current = self._pool.submit(self._load, ref)
+            self._ahead = self._pool.submit(self._load, self.refs[self.at])
+        return current.result() if current is not None else self._load(ref)
 
 
 def run_views(
@@ -266,8 +300,12 @@ def convert_sharded(
     describe: Callable[[Any], str] = str,
     pre_quarantined: Sequence[EpisodeError] = (),
     has_view: Callable[[Any, ViewSpec], bool] | None = None,
+    prefetch: bool = False,
 ) -> WriteSummary:
     """Convert `refs` into one dataset at `out_dir`; see the module doc.
+
+    `prefetch`: `load` may run on a thread while the previous episode is written (its episodes
+    share no open reader); the next episode's reads then overlap this one's writing.
 
     With `options.sharded`, `load(ref, mapping)` and `describe(ref)` must be picklable
     (module-level functions or functools.partial of them) because they run in worker processes.
@@ -275,7 +313,7 @@ def convert_sharded(
     optional views absent from every episode, found with `has_view`, are left out of it).
     """
     with output_lock(out_dir), _pool(options, load) as pool:  # local workers start now, while the run is planned
-        return _convert_locked(pool, refs, load, mapping, out_dir, options, describe, pre_quarantined, has_view)
+        return _convert_locked(pool, refs, load, mapping, out_dir, options, describe, pre_quarantined, has_view, prefetch)
 
 
 def _pool(options: RunOptions, load) -> LocalPool | RayPool:
@@ -286,7 +324,7 @@ def _pool(options: RunOptions, load) -> LocalPool | RayPool:
     return LocalPool(options.workers, preload=[m for m in (module_of(load),) if m])
 
 
-def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: RunOptions, describe, pre_quarantined, has_view) -> WriteSummary:
+def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: RunOptions, describe, pre_quarantined, has_view, prefetch) -> WriteSummary:
     from tqdm import tqdm
 
     t0 = time.perf_counter()
@@ -301,9 +339,10 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
     check_output(out, overwrite=overwrite)
     work = out.parent / f".{out.name}.work"
     shards_dir = work / "shards"
-    # Shards are the unit of resume and of parallelism: ~4 per worker to balance load, at most 16
-    # episodes so a killed run loses little; one worker needs no balancing.
-    shard_size = shard_size or (16 if workers <= 1 else max(1, min(16, -(-len(refs) // (4 * workers)))))
+    # Shards are the unit of resume and of parallelism: ~2 per worker to balance load (workers are
+    # ready at once; every shard adds ~0.3 s of merge), at most 16 episodes so a killed run loses
+    # little; one worker needs no balancing.
+    shard_size = shard_size or (16 if workers <= 1 else max(1, min(16, -(-len(refs) // (2 * workers)))))
     plan = _plan_doc(refs, describe, mapping, shard_size, reencode)
     if work.exists():
         if not resume:
@@ -326,7 +365,7 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
     if len(refs) > shard_size:  # several shards: each must give every view the same frame size
         mapping = pin_view_sizes(mapping, refs, load, describe)
     tasks = [
-        ShardTask(i, list(refs[s : s + shard_size]), str(shards_dir / f"shard-{i:05d}"), load, mapping, describe, reencode, writer=options.writer)
+        ShardTask(i, list(refs[s : s + shard_size]), str(shards_dir / f"shard-{i:05d}"), load, mapping, describe, reencode, writer=options.writer, prefetch=prefetch)
         for i, s in enumerate(range(0, len(refs), shard_size))
     ]
     results: dict[int, WriteSummary] = {}
@@ -346,6 +385,7 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
 
     crashed = pool.run(todo, run_shard, done)
     for t in crashed:  # retry alone; a crash now names its episode through the marker file
+        t.prefetch = False  # so the episode being loaded is the one the marker names
         while True:
             t.marker.unlink(missing_ok=True)
             again = pool.run([t], run_shard, done, isolate=True)
@@ -414,7 +454,7 @@ def _copied_views(shards: list[Path], mapping: RobotMapping) -> list[str]:
 def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Path], mapping: RobotMapping, pre: Sequence[EpisodeError], overwrite: bool) -> WriteSummary:
     from rhinovla_data.write.encoding import mark_stream_copied
     from rhinovla_data.write.file_writer import place_shards
-    from rhinovla_data.write.language import write_language_columns
+    from rhinovla_data.write.language import has_language_columns, write_language_columns
     from rhinovla_data.write.validation import require_valid
 
     with_data = [p for p in shards if (p / SIDECAR).exists()]
@@ -437,7 +477,8 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
         e["episode_index"] = i
     if copied:
         mark_stream_copied(tmp / "meta" / "info.json", copied)
-    write_language_columns(tmp, episodes, mapping.fps)  # sub-tasks where lerobot's language tooling sees them
+    if len(with_data) > 1 or not has_language_columns(tmp):  # the file-level writer wrote them with the data
+        write_language_columns(tmp, episodes, mapping.fps)  # sub-tasks where lerobot's language tooling sees them
     side = write_sidecar(tmp, mapping, episodes, len(total.quarantined))
     total.episodes = len(episodes)
     total.frames = sum(e["length"] for e in episodes)

@@ -7,18 +7,20 @@
     with RayPool(2) as pool:                                      # RAY_ADDRESS, else a local Ray of 2 CPUs
         crashed = pool.run(tasks, fn, on_done)
 
-Local workers come from a `forkserver` that imports the heavy modules (torch, lerobot, PyAV, the
-converter) once: each worker is a fork of it, ready in milliseconds once the server is up, and
-lives for the whole run (shards are handed to it one after another). The fork happens in the
-server, which runs no conversion threads (encoders, tqdm), so forking stays safe; `spawn` would
-import everything again in every worker (~7-12 s each, N imports competing for the cores). The
-server's own import still takes that long once: `rhinovla-convert` starts it (`prestart`) before
-it reads the input, and until the first worker is up this process converts shards itself, so a
-small run with `--workers 2` costs about what one worker costs (see bench/results/workers.md).
+Local workers are forks of a process that has imported the heavy modules (torch, lerobot, PyAV,
+the converter) once: each is ready in milliseconds and lives for the whole run (shards are handed
+to it one after another). On Linux, when this process runs no other thread (no encoder, tqdm or
+verification thread yet: checked when the pool starts), the workers are forks of this process
+itself, after it has imported those modules (it needs them to run a shard anyway). Otherwise, and
+on other systems, they come from a `forkserver` that imports them in its own process, which runs
+no conversion threads, so forking stays safe; its import takes ~7-12 s once: `rhinovla-convert`
+starts it (`prestart`) before it reads the input, and until the first worker is up this process
+converts shards itself. `spawn` would import everything again in every worker (~7-12 s each, N
+imports competing for the cores). bench/results/workers.md measures the three.
 
 A worker never outlives the process that started it: it watches its parent's sentinel pipe (EOF
 when the parent dies, SIGKILL included) and exits at once; on Linux it also asks the kernel for
-SIGKILL when its own parent (the fork server) dies (`PR_SET_PDEATHSIG`). A failing shard (disk
+SIGKILL when its own parent (this process or the fork server) dies (`PR_SET_PDEATHSIG`). A failing shard (disk
 full, ...) stops the run at once: queued shards are cancelled and running workers killed (their
 unfinished shards are redone by `--resume`).
 """
@@ -46,7 +48,10 @@ log = logging.getLogger(__name__)
 # Imported by the fork server once, so no worker pays for them; missing ones are skipped.
 HEAVY_MODULES = ("torch", "av", "datasets", "lerobot.datasets.lerobot_dataset", "rhinovla_data.write.shards")
 PR_SET_PDEATHSIG = 1
-START_METHOD = "forkserver"  # bench/workers.py sets "spawn" to measure the pool this replaced
+# "auto": fork this process when that is safe (Linux, no other thread running; the heavy modules
+# are imported here first, as running a shard here needs them anyway), else the fork server.
+# bench/workers.py sets "spawn" or "forkserver" to measure the pools this replaced.
+START_METHOD = "auto"
 
 
 def module_of(fn: Any) -> str | None:
@@ -79,12 +84,26 @@ def _watch_parent(sentinel: int) -> None:
 def prestart(preload: Iterable[str] = ()) -> None:
     """Start the fork server now, so its imports overlap with the caller's own work (a command
     line calls this first thing with --workers > 1). Returns at once; a no-op when running."""
-    if START_METHOD != "forkserver":
-        return
+    if START_METHOD == "spawn" or (START_METHOD == "auto" and can_fork_here()):
+        return  # spawn has no server; auto forks this process instead
     import multiprocessing.forkserver as fs
 
     multiprocessing.get_context("forkserver").set_forkserver_preload(list(dict.fromkeys([*HEAVY_MODULES, *preload])))
     fs.ensure_running()
+
+
+def can_fork_here() -> bool:
+    """Forking this process is safe: Linux, and no thread but this one (a forked child inherits
+    only the calling thread, with every lock another thread held locked forever)."""
+    return sys.platform.startswith("linux") and threading.active_count() == 1
+
+
+def _import_all(modules: Iterable[str]) -> None:
+    import importlib
+
+    for name in modules:
+        with contextlib.suppress(ImportError):
+            importlib.import_module(name)
 
 
 def _ready(_task: Any = None) -> int:
@@ -99,6 +118,7 @@ class LocalPool:
         self.preload = tuple(dict.fromkeys([*HEAVY_MODULES, *preload]))
         self._pool: cf.ProcessPoolExecutor | None = None
         self._warm: list[cf.Future] = []  # one start-up task per worker: done when it is up
+        self.start_method: str | None = None  # how the workers were started (fork, forkserver, spawn)
 
     def __enter__(self) -> LocalPool:
         if self.workers > 1:
@@ -110,8 +130,15 @@ class LocalPool:
 
     def _start(self) -> cf.ProcessPoolExecutor:
         if self._pool is None:
-            ctx = multiprocessing.get_context(START_METHOD)
-            prestart(self.preload)  # the preload takes effect when the server starts (once per process; later runs reuse it)
+            method = START_METHOD
+            if method == "auto":
+                if can_fork_here():
+                    _import_all(self.preload)  # once, here; every fork shares them
+                method = "fork" if can_fork_here() else "forkserver"
+            self.start_method = method
+            ctx = multiprocessing.get_context(method)
+            if method == "forkserver":
+                prestart(self.preload)  # the preload takes effect when the server starts (once per process; later runs reuse it)
             self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=die_with_parent)
             # start every worker now, while the caller plans the run
             self._warm = [self._pool.submit(_ready) for _ in range(self.workers)]
@@ -143,6 +170,9 @@ class LocalPool:
         inflight: dict[cf.Future, Any] = {}
         crashed: list[Any] = []
         try:
+            self._start()
+            if self.start_method == "fork":  # forks are up in milliseconds: hand them the work rather than run it here
+                cf.wait(self._warm, timeout=10)
             while todo or inflight:
                 pool = self._start()
                 up = self.ready_workers()

@@ -51,6 +51,7 @@ from rhinovla_data.contract.sidecar import (
 )
 from rhinovla_data.sources.frames import FrameSourceError, Probe, Resized, VideoFile
 from rhinovla_data.sources.media import depth_encoder, quiet_media_logs, video_backend
+from rhinovla_data.write import language
 from rhinovla_data.write.encoding import ConversionEncoder, RemuxError, StreamSignature, check_remuxable, mark_stream_copied
 from rhinovla_data.write.episode import SlotEpisode, View
 from rhinovla_data.write.language import read_subtasks
@@ -339,7 +340,11 @@ class SlotDatasetWriter:
             self._features = contract_features(self.mapping, probes)
             encoders = {k: depth_encoder() if ft.get("info", {}).get("is_depth_map") else rgb_encoder_defaults()
                         for k, ft in self._features.items() if ft["dtype"] == "video"}
-            self._ds = FileLevelDataset(self._tmp, self.repo_id, self.mapping.fps, self._features, self.mapping.robot, encoders)
+            types = language.arrow_types()
+            self._ds = FileLevelDataset(
+                self._tmp, self.repo_id, self.mapping.fps, self._features, self.mapping.robot, encoders,
+                frame_columns={n: (ft, types[n]) for n, ft in language.FEATURES.items()},  # written with the data, not after
+            )
             self._encoder = ConversionEncoder(self.mapping.fps, depth_encoder=depth_encoder())
             self._encoder.copy_in_place = True  # copied views are muxed from their source, once per dataset file
         if self._ds is None:
@@ -434,6 +439,10 @@ class SlotDatasetWriter:
             for key, it in iters.items():
                 if next(it, None) is not None:
                     raise FrameSourceError(f"view {key}: source has more than {n} frames")
+            columns = {k: buf[k] for k in (STATE, STATE_MASK, ACTION, ACTION_MASK, INSTANCE_ID)}
+            if self.engine != "lerobot":
+                columns.update(language.episode_columns([s.as_dict() for s in ep.subtasks], n, ds.meta.fps))
+            prepared = ds.prepare(n, buf["task"], columns) if self.engine != "lerobot" else None  # while the copies are checked
             problems = self._encoder.verify_copies()  # every copied frame decodes, before anything is saved
             if problems:
                 raise FrameSourceError("; ".join(problems))
@@ -442,7 +451,7 @@ class SlotDatasetWriter:
                     ds.save_episode(episode_data=buf)
             else:
                 videos = {k: (path, stats, k not in copies) for k, (path, stats) in self._encoder.finish_episode().items()}
-                ds.add_episode(n, buf["task"], {k: buf[k] for k in (STATE, STATE_MASK, ACTION, ACTION_MASK, INSTANCE_ID)}, videos)
+                ds.add_episode(n, buf["task"], columns, videos, prepared=prepared)
         except FrameSourceError as err:
             self._encoder.cancel_episode()
             raise EpisodeError(ep.source_id, [str(err)], file=ep.source_file) from err

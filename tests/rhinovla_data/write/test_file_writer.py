@@ -148,7 +148,7 @@ def test_shards_merge_with_their_videos_placed_not_rewritten(pair, tmp_path, mon
 def test_copied_view_image_stats_are_exact_and_agree_with_lerobots_running_estimate():
     from lerobot.datasets.compute_stats import RunningQuantileStats
 
-    from rhinovla_data.write.encoding import Uint8ChannelStats
+    from rhinovla_data.write.image_stats import Uint8ChannelStats
 
     rng = np.random.default_rng(0)
     frames = [np.clip(rng.normal([40, 120, 200], [3, 50, 20], (30, 40, 3)), 0, 255).astype(np.uint8) for _ in range(6)]
@@ -197,3 +197,27 @@ def test_small_file_limits_roll_over_to_new_files_and_chunks_as_lerobot_does(pai
             if hasattr(x[k], "shape"):
                 assert (x[k] == y[k]).all(), f"frame {i} {k}"
     assert validate_dataset(out).ok
+
+
+@pytest.mark.parametrize("size", [(480, 640), (481, 646), (320, 240), (96, 128)])
+def test_the_row_sampled_conversion_equals_lerobots_full_decode_pixel_for_pixel(tmp_path, size):
+    """DownsampledRGB converts only the rows lerobot keeps; every kept pixel equals PyAV's full rgb24 conversion."""
+    from rhinovla_data.write.image_stats import DownsampledRGB
+
+    height, width = size
+    path = tmp_path / "v.mp4"
+    rng = np.random.default_rng(1)
+    with av.open(str(path), "w") as out:
+        s = out.add_stream("libx264", rate=30)
+        s.width, s.height, s.pix_fmt = width - width % 2, height - height % 2, "yuv420p"
+        for i in range(6):
+            img = np.clip(rng.normal(128, 60, (s.height, s.width, 3)) + i * 10, 0, 255).astype(np.uint8)
+            for p in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                out.mux(p)
+        for p in s.encode():
+            out.mux(p)
+    sample = DownsampledRGB()
+    with av.open(str(path)) as c:
+        for k, frame in enumerate(c.decode(c.streams.video[0])):
+            np.testing.assert_array_equal(sample(frame), DownsampledRGB.full(frame), err_msg=f"frame {k}")
+    assert sample._exact is True  # the row-sampled path was taken after frame 0

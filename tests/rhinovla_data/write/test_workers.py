@@ -103,6 +103,7 @@ def test_this_process_converts_until_a_worker_is_up_but_never_an_isolated_task(t
     r = run_script(f"""
         import sys
         sys.path.insert(0, {str(tmp_path)!r})
+        w.START_METHOD = "forkserver"  # the server imports slow_start; "auto" would import it here, then fork
         me, calls = os.getpid(), []
         with w.LocalPool(2, preload=["slow_start"]) as pool:
             pool.run(list(range(4)), w._ready, lambda t, pid: calls.append(pid))
@@ -114,6 +115,41 @@ def test_this_process_converts_until_a_worker_is_up_but_never_an_isolated_task(t
     doc = json.loads(r.stdout)
     assert doc["early"] == [doc["me"]] * 4  # all done here before the workers' 3 s start
     assert doc["isolated"] != doc["me"]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="forks this process only on Linux")
+def test_workers_are_forks_of_this_process_when_no_other_thread_runs(tmp_path):
+    """auto: the preload is imported here once and the workers are forks of this process, at once;
+    with another thread running, forking this process is unsafe and the fork server is used."""
+    (tmp_path / "marked_module.py").write_text("import os\nIMPORTED_IN = os.getpid()\n")
+    r = run_script(f"""
+        import sys, threading
+        sys.path.insert(0, {str(tmp_path)!r})
+        def parent_of(_t):
+            import marked_module
+            return os.getppid(), marked_module.IMPORTED_IN
+        out = {{}}
+        with w.LocalPool(2, preload=["marked_module"]) as pool:
+            t0 = time.perf_counter()
+            got = []
+            pool.run(list(range(4)), parent_of, lambda t, r: got.append(r))
+            out["fork"] = [pool.start_method, got, time.perf_counter() - t0]
+        stop = threading.Event()
+        threading.Thread(target=stop.wait, daemon=True).start()
+        with w.LocalPool(2, preload=["marked_module"]) as pool:
+            got = []
+            pool.run(list(range(2)), parent_of, lambda t, r: got.append(r))
+            out["busy"] = [pool.start_method, got]
+        stop.set()
+        print(json.dumps({{"me": os.getpid(), **out}}))
+    """)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    method, results, seconds = doc["fork"]
+    assert method == "fork" and results == [[doc["me"], doc["me"]]] * 4  # forked from here, module imported here
+    assert seconds < 5
+    method, results = doc["busy"]
+    assert method == "forkserver" and all(parent != doc["me"] for parent, _ in results)
 
 
 def test_a_failing_task_stops_the_run_at_once(tmp_path):

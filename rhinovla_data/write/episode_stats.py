@@ -1,0 +1,119 @@
+"""lerobot's per-episode statistics, with the numeric columns computed in a few array passes.
+
+lerobot's `compute_episode_stats` builds, for every dimension of every numeric column, a
+5000-bin histogram (`RunningQuantileStats`) and reads its quantiles by a cumulative sum per
+quantile: ~700 histograms and ~3500 cumulative sums for one 72-D episode, half of a
+stream-copy conversion's time. For one episode the histogram is only ever read at the bin
+that holds the q x n-th smallest value, so sorting each column once gives the same numbers:
+
+    edges  = linspace(min - 1e-10, max + 1e-10, 5001)     lerobot's, in the column's dtype
+    m      = ceil(q x n)                                   the rank the cumulative count reaches
+    idx    = the bin of the m-th smallest value            (the last bin closed, as numpy's)
+    before = count of values < edges[idx]; in_bin = count in bin idx
+    q      = edges[idx] + (q x n - before) / in_bin x (edges[idx+1] - edges[idx])
+
+min, max, mean and std use lerobot's own expressions on the same dtype. The result is
+equal, to the bit, to `compute_episode_stats` (tests/rhinovla_data/write/test_episode_stats.py
+compares the two on random, constant, integer, boolean, tied and 1-frame columns). Anything
+that is not a (N, D) numeric column with N >= 2 (images, strings, 1-D columns) goes to
+lerobot's own function.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rhinovla_data.contract.lazy import lazy_import
+
+compute_stats = lazy_import("lerobot.datasets.compute_stats")
+
+BINS = 5000  # RunningQuantileStats' num_quantile_bins
+
+
+def episode_stats(episode_data: dict[str, np.ndarray], features: dict) -> dict[str, dict]:
+    """`compute_episode_stats(episode_data, features)`, keys in the same order, values equal.
+
+    (lerobot's RunningQuantileStats always uses DEFAULT_QUANTILES, whatever quantile_list
+    compute_episode_stats is given, so this takes none.)"""
+    quantiles = list(compute_stats.DEFAULT_QUANTILES)
+    fast = {k for k, v in episode_data.items() if _vectorizable(v, features[k])}
+    rest = compute_stats.compute_episode_stats({k: v for k, v in episode_data.items() if k not in fast}, features)
+    out = {}
+    for key, values in episode_data.items():
+        if key in fast:
+            out[key] = column_stats(values, quantiles)
+        elif key in rest:
+            out[key] = rest[key]
+    return out
+
+
+def _vectorizable(values, feature: dict) -> bool:
+    return (
+        feature["dtype"] not in {"string", "language", "image", "video"}
+        and isinstance(values, np.ndarray)
+        and values.ndim == 2
+        and values.shape[0] >= 2
+        and values.shape[1] >= 1
+        and (values.dtype.kind in "biuf")
+    )
+
+
+def column_stats(values: np.ndarray, quantiles: list[float]) -> dict[str, np.ndarray]:
+    """RunningQuantileStats().update(values); get_statistics() for one (N, D) batch."""
+    batch = values.astype(np.result_type(values.dtype, np.float32), copy=False)  # lerobot's promotion
+    n, d = batch.shape
+    lo, hi = np.min(batch, axis=0), np.max(batch, axis=0)  # (D,)
+    mean = np.mean(batch, axis=0)  # (D,)
+    mean_sq = np.mean(batch**2, axis=0)  # (D,)
+    mean += (mean - mean) * (n / n)  # lerobot's running update on its first batch (keeps inf / nan as it does)
+    mean_sq += (mean_sq - mean_sq) * (n / n)
+    stats = {
+        "min": lo.copy(),
+        "max": hi.copy(),
+        "mean": mean.copy(),
+        "std": np.sqrt(np.maximum(0, mean_sq - mean**2)),
+        "count": np.array([n]),
+    }
+    ordered = np.sort(batch, axis=0)  # (N, D)
+    edges = _edges(lo, hi)  # (BINS+1, D)
+    cols = np.arange(d)
+    targets = [q * n for q in quantiles]
+    kth = ordered[[min(max(math.ceil(t), 1), n) - 1 for t in targets]]  # (Q, D) the first value whose cumulative count reaches q x n
+    reach = np.stack([np.searchsorted(edges[:, i], kth[:, i], side="right") for i in range(d)], axis=1)  # (Q, D) edges <= kth
+    for q, target, count_le in zip(quantiles, targets, reach, strict=True):
+        idx = np.clip(count_le - 1, 0, BINS - 1)  # (D,) the bin holding the kth value; the last bin is closed
+        if target <= 0:
+            idx = np.zeros(d, np.int64)
+        left, right = edges[idx, cols], edges[np.minimum(idx + 1, BINS), cols]  # (D,) in the edges' dtype
+        before = _count_lt(ordered, left).astype(np.float64)  # (D,) cumsum[idx - 1]
+        upto = np.where(idx == BINS - 1, n, _count_lt(ordered, right)).astype(np.float64)  # (D,) cumsum[idx]
+        in_bin = upto - before
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inside = left + (target - before) / in_bin * (right - left)  # (D,) float64, as lerobot's scalar arithmetic
+        on_edge = (idx == 0) | (in_bin == 0)  # lerobot returns the edge itself (its dtype) there
+        value = np.where(idx == 0, edges[0], np.where(in_bin == 0, left, inside))
+        # np.array() of lerobot's per-dimension scalars is float64 unless every one was an edge
+        stats[f"q{int(q * 100):02d}"] = value.astype(edges.dtype if on_edge.all() else np.float64)
+    return stats
+
+
+def _edges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(BINS+1, D): column d is `np.linspace(lo[d] - 1e-10, hi[d] + 1e-10, BINS + 1)`, to the bit.
+
+    One linspace call per group of columns: numpy computes a zero step (a constant column, or a
+    step lost to underflow) by another formula, applied to every column of a call that has one,
+    so columns with and without a zero step go to separate calls."""
+    start, stop = lo - 1e-10, hi + 1e-10  # (D,) in lo's dtype, as lerobot's scalar expressions
+    zero = (np.subtract(stop, start, dtype=start.dtype) / BINS) == 0  # (D,) numpy's any_step_zero, per column
+    edges = np.empty((BINS + 1, len(lo)), start.dtype)
+    for group in (zero, ~zero):
+        if group.any():
+            edges[:, group] = np.linspace(start[group], stop[group], BINS + 1)
+    return edges
+
+
+def _count_lt(ordered: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Per column d: how many ordered[:, d] are < values[d] (searchsorted side='left')."""
+    return (ordered < values[None, :]).sum(axis=0)

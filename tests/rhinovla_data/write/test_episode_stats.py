@@ -1,0 +1,76 @@
+"""episode_stats equals lerobot's compute_episode_stats to the bit (values, dtypes, shapes, key order)."""
+
+import numpy as np
+import pytest
+from lerobot.datasets.compute_stats import RunningQuantileStats, compute_episode_stats
+
+from rhinovla_data.write.episode_stats import column_stats, episode_stats
+
+
+def _features(data: dict) -> dict:
+    return {k: {"dtype": str(v.dtype) if v.dtype != bool else "bool", "shape": v.shape[1:] or (1,)} for k, v in data.items()}
+
+
+def _assert_same(data: dict):
+    feats = _features(data)
+    want = compute_episode_stats(data, feats)
+    got = episode_stats(data, feats)
+    assert list(got) == list(want)
+    for key in want:
+        _assert_equal(got[key], want[key], key)
+
+
+def _assert_equal(got: dict, want: dict, key: str):
+    assert list(got) == list(want), key
+    for stat, w in want.items():
+        g = got[stat]
+        assert g.dtype == w.dtype and g.shape == w.shape, (key, stat, g.dtype, w.dtype, g.shape, w.shape)
+        assert np.array_equal(g, w, equal_nan=True), (key, stat, g, w)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_columns(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 400))
+    data = {
+        "observation.state": rng.normal(0, 3, (n, 72)).astype(np.float32),
+        "action": (rng.normal(0, 1, (n, 72)) * rng.choice([1e-6, 1, 1e4], 72)).astype(np.float32),
+        "wide": rng.normal(0, 1, (n, 7)),  # float64
+        "ticks": rng.integers(-50, 50, (n, 5)),  # int64 -> float64
+        "timestamp": np.arange(n, dtype=np.float32) / 30,
+    }
+    _assert_same(data)
+
+
+def test_masks_ties_constants_and_offsets():
+    rng = np.random.default_rng(7)
+    n = 150
+    mask = rng.random((n, 72)) < 0.3
+    mask[:, :10] = True  # all ones
+    mask[:, 10:20] = False  # all zeros
+    data = {
+        "observation.state.mask": mask,
+        "constant": np.full((n, 4), 5.0, np.float32),
+        "zeros": np.zeros((n, 3), np.float32),
+        "big": (1e6 + rng.integers(0, 3, (n, 6))).astype(np.float32),  # padding lost in float32, heavy ties
+        "steps": np.repeat(np.arange(15, dtype=np.float32), 10)[:, None] * np.ones((1, 3), np.float32),
+    }
+    _assert_same(data)
+    quantiles = [0.0, 0.25, 0.5, 0.75, 1.0]  # the rank-0 and rank-n ends, through RunningQuantileStats directly
+    for key, values in data.items():
+        running = RunningQuantileStats(quantile_list=quantiles)
+        running.update(values)
+        _assert_equal(column_stats(values, quantiles), running.get_statistics(), key)
+
+
+def test_rare_values_keep_edge_dtype():
+    """Every dimension's q01 falls in bin 0: lerobot's quantile array is then float32, not float64."""
+    n = 200
+    m = np.zeros((n, 8), np.float32)
+    m[-3:] = 1.0
+    _assert_same({"m": m})
+
+
+def test_short_and_one_frame_episodes_go_to_lerobot():
+    _assert_same({"s": np.array([[1.0, 2.0]], np.float32)})
+    _assert_same({"s": np.array([[1.0, 2.0], [3.0, -1.0]], np.float32)})
