@@ -187,7 +187,10 @@ def child(args: argparse.Namespace) -> None:
     else:
         frames = _ours(raw, out, mapping, workers=int(args.child[1:]), writer={"l": "lerobot", "f": "file"}[args.child[0]])
     seconds = time.perf_counter() - t0
-    rss = max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
+    # VmHWM: ru_maxrss of this process would carry the bench process's own peak across the exec;
+    # workers' (forks or fork-server children) peaks come from RUSAGE_CHILDREN
+    hwm = next(int(line.split()[1]) for line in Path("/proc/self/status").read_text().splitlines() if line.startswith("VmHWM:"))
+    rss = max(hwm, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
     print(json.dumps({"frames": frames, "seconds": seconds, "peak_rss_mb": rss / 1024}))
 
 

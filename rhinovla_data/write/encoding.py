@@ -235,14 +235,19 @@ def single_frame_stats(frame: np.ndarray) -> dict[str, np.ndarray]:
     return tracker.get_statistics()
 
 
-def mark_stream_copied(info_path: Path, keys: list[str]) -> None:
-    """Record in info.json that these video features hold copied source streams."""
-    info = json.loads(info_path.read_text())
+def mark_copied_features(features: dict, keys: list[str]) -> None:
+    """Mark these video features (an info.json `features` dict, changed in place) as copied source streams."""
     for key in keys:
-        vi = info["features"][key].setdefault("info", {})
+        vi = features[key].setdefault("info", {})
         for k in ENCODER_ONLY_INFO:
             vi.pop(k, None)
         vi["rhinovla.stream_copied"] = True
+
+
+def mark_stream_copied(info_path: Path, keys: list[str]) -> None:
+    """Record in info.json that these video features hold copied source streams."""
+    info = json.loads(info_path.read_text())
+    mark_copied_features(info["features"], keys)
     tmp = info_path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(info, indent=4))
     tmp.replace(info_path)

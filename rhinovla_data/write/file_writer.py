@@ -348,10 +348,17 @@ class FileLevelDataset:
         self._meta_rows, self._meta_bytes = [], 0
 
     # -- finish ----------------------------------------------------------------------------
-    def finalize(self) -> None:
-        """Write what is still buffered: the last mp4 of every view, meta/episodes, tasks, info, stats."""
+    def finalize(self, copied: list[str] = (), write_stats: bool = True) -> None:
+        """Write what is still buffered: the last mp4 of every view, meta/episodes, tasks, info, stats.
+
+        copied: video keys marked as stream-copied in info.json (encoding.mark_copied_features) as
+        it is written; write_stats=False leaves meta/stats.json to a caller that rewrites it anyway
+        (it gets lerobot's document from `stats_document()`)."""
         import pandas as pd
-        from lerobot.datasets.io_utils import write_info, write_stats, write_tasks
+        from lerobot.datasets.io_utils import write_info, write_tasks
+        from lerobot.datasets.io_utils import write_stats as write_lerobot_stats
+
+        from rhinovla_data.write.encoding import mark_copied_features
 
         if self._finalized:
             return
@@ -366,10 +373,17 @@ class FileLevelDataset:
         meta.info.splits = {"train": f"0:{self._episodes}"}
         for key in meta.video_keys:
             meta.update_video_info(key, video_encoder=self.encoders.get(key))
+        mark_copied_features(meta.info.features, list(copied))
         write_info(meta.info, self.root)
-        if self._stats is not None:
-            write_stats(self._stats, self.root)
+        if self._stats is not None and write_stats:
+            write_lerobot_stats(self._stats, self.root)
         self._finalized = True
+
+    def stats_document(self) -> dict | None:
+        """meta/stats.json as lerobot's write_stats would write it (None before any episode)."""
+        from lerobot.datasets.utils import serialize_dict
+
+        return None if self._stats is None else serialize_dict(self._stats)
 
     def abort(self) -> None:
         """Release the open data file (the caller removes the directory)."""

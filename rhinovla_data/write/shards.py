@@ -57,6 +57,7 @@ from rhinovla_data.contract.sidecar import (
     read_quarantine,
     write_quarantine,
     write_quarantine_file,
+    write_sidecar_doc,
 )
 from rhinovla_data.write.episode import SlotEpisode
 from rhinovla_data.write.faults import disk_failure, tree_size
@@ -475,11 +476,19 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
     episodes = [e for p in with_data for e in iter_episodes(tmp if len(with_data) == 1 else p)]
     for i, e in enumerate(episodes):
         e["episode_index"] = i
-    if copied:
-        mark_stream_copied(tmp / "meta" / "info.json", copied)
-    if len(with_data) > 1 or not has_language_columns(tmp):  # the file-level writer wrote them with the data
+    if len(with_data) == 1 and has_language_columns(tmp):
+        # one shard of the file-level writer is the dataset already: its info.json marks the copied views,
+        # its data holds the language columns, its sidecar the same episodes; only the quarantine count
+        # can differ (episodes refused before any shard ran)
+        side = json.loads((tmp / SIDECAR).read_text(encoding="utf-8"))
+        if side.get("quarantined") != len(total.quarantined):
+            side["quarantined"] = len(total.quarantined)
+            write_sidecar_doc(tmp, side)
+    else:
+        if copied:
+            mark_stream_copied(tmp / "meta" / "info.json", copied)
         write_language_columns(tmp, episodes, mapping.fps)  # sub-tasks where lerobot's language tooling sees them
-    side = write_sidecar(tmp, mapping, episodes, len(total.quarantined))
+        side = write_sidecar(tmp, mapping, episodes, len(total.quarantined))
     total.episodes = len(episodes)
     total.frames = sum(e["length"] for e in episodes)
     total.active_state_slots = side["active_state_slots"]

@@ -284,10 +284,15 @@ def lerobot_entry(block: dict[str, Any], frames: int) -> dict[str, list]:
     return {**out, "count": [int(frames)]}
 
 
-def write_masked_lerobot_stats(root: Path, stats: dict[str, Any]) -> None:
-    """Rewrite the state and action entries of lerobot's meta/stats.json as masked statistics."""
+def write_masked_lerobot_stats(root: Path, stats: dict[str, Any], base: dict | None = None) -> None:
+    """Rewrite the state and action entries of lerobot's meta/stats.json as masked statistics.
+
+    base: lerobot's stats document when the caller holds it (not written yet); else the file's."""
     path = Path(root) / "meta" / "stats.json"
-    doc = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
+    if base is not None:
+        doc = dict(base)
+    else:
+        doc = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
     info = json.loads((Path(root) / "meta" / "info.json").read_text(encoding="utf-8"))
     for kind, (values, _mask) in KINDS.items():
         doc[values] = lerobot_entry(stats[kind], info["total_frames"])

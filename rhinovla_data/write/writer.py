@@ -128,18 +128,21 @@ def contract_features(mapping: RobotMapping, probes: dict[str, Probe]) -> dict[s
     return feats
 
 
-def write_sidecar(root: Path, mapping: RobotMapping, episodes: Iterable[dict[str, Any]], quarantined: int) -> dict[str, Any]:
+def write_sidecar(
+    root: Path, mapping: RobotMapping, episodes: Iterable[dict[str, Any]], quarantined: int, lerobot_stats: dict | None = None,
+) -> dict[str, Any]:
     """Write `meta/rhinovla.json` and its episodes file (streamed from `episodes`, in episode order)
     for a finalized dataset at `root`; returns the sidecar document.
 
     Active slots and the masked statistics are computed from the written data, so the sidecar
     always describes exactly what is on disk; the same pass makes lerobot's own meta/stats.json
-    mask-aware for state and action (SPEC section 3).
+    mask-aware for state and action (SPEC section 3). `lerobot_stats`: lerobot's stats.json
+    document when the writer has not written it (it is written once, here).
     """
     space, registry = slot_space(), view_registry()
     info = json.loads((Path(root) / "meta" / "info.json").read_text())
     full = dataset_norm_stats(Path(root))
-    write_masked_lerobot_stats(Path(root), full)
+    write_masked_lerobot_stats(Path(root), full, base=lerobot_stats)
     stats = sidecar_stats(full)
     n_episodes = write_episodes(root, episodes)
     doc = {
@@ -485,10 +488,15 @@ class SlotDatasetWriter:
             shutil.rmtree(self._tmp, ignore_errors=True)  # a dataset of no episode is not written
             self._tmp.mkdir(parents=True)
         if self._ds is not None:
-            self._ds.finalize()
-            if self._copied_views:
-                mark_stream_copied(self._tmp / "meta" / "info.json", sorted(self._copied_views))
-            sidecar = write_sidecar(self._tmp, self.mapping, self._episodes, len(s.quarantined))
+            base = None
+            if self.engine == "lerobot":
+                self._ds.finalize()
+                if self._copied_views:
+                    mark_stream_copied(self._tmp / "meta" / "info.json", sorted(self._copied_views))
+            else:  # info.json and stats.json written once
+                self._ds.finalize(copied=sorted(self._copied_views), write_stats=False)
+                base = self._ds.stats_document()
+            sidecar = write_sidecar(self._tmp, self.mapping, self._episodes, len(s.quarantined), lerobot_stats=base)
             s.active_state_slots = sidecar["active_state_slots"]
             s.active_action_slots = sidecar["active_action_slots"]
         write_quarantine(self._tmp, s.quarantined)
