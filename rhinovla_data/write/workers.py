@@ -46,7 +46,11 @@ from rhinovla_data.contract.errors import RhinoVLAError
 log = logging.getLogger(__name__)
 
 # Imported by the fork server once, so no worker pays for them; missing ones are skipped.
-HEAVY_MODULES = ("torch", "av", "datasets", "lerobot.datasets.lerobot_dataset", "rhinovla_data.write.shards")
+HEAVY_MODULES = (
+    "torch", "av", "datasets", "lerobot.datasets.lerobot_dataset", "rhinovla_data.write.shards",
+    "rhinovla_data.write.writer",  # every shard writes through it
+    "lerobot.datasets.aggregate",  # the merge (this process)
+)
 PR_SET_PDEATHSIG = 1
 # "auto": fork this process when that is safe (Linux, no other thread running; the heavy modules
 # are imported here first, as running a shard here needs them anyway), else the fork server.
