@@ -83,7 +83,9 @@ class DownsampledRGB:
 
     def __init__(self):
         self._reformatter = VideoReformatter()
-        self._rows: av.VideoFrame | None = None
+        self._key: tuple | None = None  # (height, width, pixel format) the buffers below are for
+        self._step, self._kept = 1, np.arange(0)  # lerobot's downsampling step; the rows it keeps
+        self._rows: av.VideoFrame | None = None  # the kept rows as a 4:2:2 frame
         self._planes: list[np.ndarray] = []
         self._exact: bool | None = None  # None until the first frame was compared with the full conversion
 
@@ -102,26 +104,26 @@ class DownsampledRGB:
 
     def _kept_rows(self, frame: av.VideoFrame) -> np.ndarray:
         y, u, v = (_plane(p) for p in frame.planes)
-        height, width = y.shape
-        f = _factor(height, width)
-        rows = np.arange(0, height, f)
-        if self._rows is None or (self._rows.width, self._rows.height) != (width, len(rows)):
-            fmt = "yuvj422p" if frame.format.name == "yuvj420p" else "yuv422p"
-            self._rows = av.VideoFrame(width, len(rows), fmt)
+        key = (*y.shape, frame.format.name)
+        if self._key != key:  # a new frame size: lerobot's step, the kept rows, a 4:2:2 frame of them
+            self._key = key
+            height, width = y.shape
+            self._step = _lerobot_step(height, width)
+            self._kept = np.arange(0, height, self._step)
+            self._rows = av.VideoFrame(width, len(self._kept), "yuvj422p" if frame.format.name == "yuvj420p" else "yuv422p")
             self._planes = [_plane(p) for p in self._rows.planes]
-        self._planes[0][:] = y[::f]
-        self._planes[1][:] = u[rows // 2]
-        self._planes[2][:] = v[rows // 2]
+        self._planes[0][:] = y[self._kept]
+        self._planes[1][:] = u[self._kept // 2]
+        self._planes[2][:] = v[self._kept // 2]
         self._rows.color_range, self._rows.colorspace = frame.color_range, frame.colorspace
         rgb = self._reformatter.reformat(self._rows, format="rgb24").to_ndarray()  # (h, W, 3)
-        return np.ascontiguousarray(rgb[:, ::f].transpose(2, 0, 1))
+        return np.ascontiguousarray(rgb[:, :: self._step].transpose(2, 0, 1))
 
 
-def _factor(height: int, width: int) -> int:
-    """lerobot's auto_downsample_height_width step for a (height, width) frame."""
-    if max(width, height) < 300:
-        return 1
-    return int(width / 150) if width > height else int(height / 150)
+def _lerobot_step(height: int, width: int) -> int:
+    """The row / column step `auto_downsample_height_width` takes for a (height, width) frame: the
+    column stride, in bytes, of its view of a uint8 image (so lerobot's own rule decides it)."""
+    return auto_downsample_height_width(np.empty((1, height, width), np.uint8)).strides[2]
 
 
 def _plane(p) -> np.ndarray:

@@ -443,9 +443,10 @@ class SlotDatasetWriter:
                 if next(it, None) is not None:
                     raise FrameSourceError(f"view {key}: source has more than {n} frames")
             columns = {k: buf[k] for k in (STATE, STATE_MASK, ACTION, ACTION_MASK, INSTANCE_ID)}
-            if self.engine != "lerobot":
+            prepared = None
+            if self.engine != "lerobot":  # the file-level writer: its columns and their stats, while the copies are checked
                 columns.update(language.episode_columns([s.as_dict() for s in ep.subtasks], n, ds.meta.fps))
-            prepared = ds.prepare(n, buf["task"], columns) if self.engine != "lerobot" else None  # while the copies are checked
+                prepared = ds.prepare(n, buf["task"], columns)
             problems = self._encoder.verify_copies()  # every copied frame decodes, before anything is saved
             if problems:
                 raise FrameSourceError("; ".join(problems))
