@@ -9,7 +9,7 @@ Methods (each runs in its own process, on the same raw tree, in the same run):
   b     any4lerobot-style: source mp4s copied unchanged, add_frame per frame for the numeric columns
   l1    ours with --writer lerobot, 1 worker: stream copy, every episode through lerobot's save_episode
   f1    ours (file-level writer, the default), 1 worker: every dataset file written once
-  f2    ours (file-level writer), 2 workers: two shard processes, merged with lerobot's aggregate_datasets
+  f2    ours (file-level writer), 2 workers: two shard processes, merged in one streaming pass (write/merge.py)
   floor HDF5 read of every proprio dataset + PyAV remux of every camera mp4 into one mp4 per
         camera, nothing else (no mapping, no checks, no decode, no parquet)
 All converting methods write the same slot arrays (the same mapping code) and every output is

@@ -32,7 +32,6 @@ same episodes with both writers and compares everything else.
 
 from __future__ import annotations
 
-import hashlib
 import shutil
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -388,61 +387,6 @@ class FileLevelDataset:
     def abort(self) -> None:
         """Release the open data file (the caller removes the directory)."""
         self._close_data()
-
-
-def place_shards(roots: list[Path], repo_ids: list[str], dst: Path, repo_id: str) -> None:
-    """Merge finished datasets into `dst` with lerobot's `aggregate_datasets`, videos placed, not rewritten.
-
-    lerobot re-indexes data, episodes metadata, tasks and stats; with `concatenate_videos=False`
-    every source mp4 becomes its own file of the merged dataset (from/to timestamps unchanged),
-    and the copy lerobot makes of it is a hard link here (a copy only across file systems), so
-    no video byte is muxed or written again. The sources must not change afterwards (they are
-    the work directory's finished shards, removed once the merge is in place).
-
-    Two names inside lerobot are replaced for the call: `shutil.copy` (the hard link above) and
-    `load_episodes`, which aggregate_datasets calls once per shard through LeRobotDatasetMetadata.
-    lerobot's loads every column of meta/episodes into a `datasets` cache (hundreds of stats
-    columns, ~0.7 s a shard) and then drops the stats columns; `episodes_without_stats` reads only
-    the columns it keeps, into the same `datasets.Dataset` (tests/rhinovla_data/write/test_shards.py
-    compares the two loaders and the merged datasets).
-    """
-    import os
-    import types
-
-    import lerobot.datasets.aggregate as aggregate
-    import lerobot.datasets.dataset_metadata as dataset_metadata
-
-    def link(src, dst_path, *, follow_symlinks=True):
-        try:
-            os.link(src, dst_path)
-        except OSError:
-            shutil.copy(src, dst_path)
-        return dst_path
-
-    originals = aggregate.shutil, dataset_metadata.load_episodes
-    aggregate.shutil = types.SimpleNamespace(**{**vars(shutil), "copy": link})  # this module's name only
-    dataset_metadata.load_episodes = episodes_without_stats
-    try:
-        aggregate.aggregate_datasets(repo_ids, repo_id, roots=roots, aggr_root=dst, concatenate_videos=False)
-    finally:
-        aggregate.shutil, dataset_metadata.load_episodes = originals
-
-
-def episodes_without_stats(local_dir: Path):
-    """lerobot's `io_utils.load_episodes(local_dir)` (meta/episodes without its stats/ columns), read by pyarrow."""
-    import datasets
-    from datasets.table import InMemoryTable
-
-    paths = sorted((Path(local_dir) / "meta" / "episodes").glob("*/*.parquet"))
-    if not paths:
-        raise FileNotFoundError(f"Provided directory does not contain any parquet file: {Path(local_dir) / 'meta' / 'episodes'}")
-    schema = pq.read_schema(paths[0])
-    keep = [n for n in schema.names if not n.startswith("stats/")]
-    tables = [pq.read_table(p, columns=keep) for p in paths]
-    table = pa.concat_tables(tables).replace_schema_metadata(schema.metadata)
-    # `datasets` would otherwise fingerprint the table by pickling all of it; the files name it as well
-    files = hashlib.sha256(repr([(str(p), p.stat().st_size, p.stat().st_mtime_ns) for p in paths]).encode()).hexdigest()
-    return datasets.Dataset(InMemoryTable(table), fingerprint=files[:16])
 
 
 def _stats_view(values: np.ndarray, ft: dict) -> np.ndarray:

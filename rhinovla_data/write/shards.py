@@ -11,10 +11,11 @@ One bad episode never stops the run: it is quarantined with its reasons and the 
 Episodes are split into shards (in source order). Each shard is an ordinary dataset written by
 SlotDatasetWriter into `.<out>.work/shards/shard-NNNNN` (atomically: a finished shard is a
 renamed, finalized dataset, an unfinished one a hidden `.partial` directory). When every shard
-is done they are merged with lerobot's `aggregate_datasets` (every shard's mp4s placed as files of
-the result, hard-linked, never muxed again: write/file_writer.place_shards), the sidecar is merged (episode
-list in source order, masked statistics recomputed over the merged data, quarantine lists
-joined) and the result renamed onto OUT_DIR.
+is done they are merged in one streaming pass (write/merge.py: the dataset lerobot's
+`aggregate_datasets` gives, each file written once, every shard's mp4s placed as files of the
+result, hard-linked, never muxed again), the sidecar is merged (episode list in source order,
+streamed; masked statistics recomputed over the merged data; quarantine lists joined) and the
+result renamed onto OUT_DIR.
 
 One run per output: an exclusive lock beside OUT_DIR (rhinovla_data.write.lock) is held for the
 whole run, `--resume` included; a second run exits 2 naming the holder's pid.
@@ -41,7 +42,7 @@ import os
 import shutil
 import socket
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -454,8 +455,8 @@ def _copied_views(shards: list[Path], mapping: RobotMapping) -> list[str]:
 
 def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Path], mapping: RobotMapping, pre: Sequence[EpisodeError], overwrite: bool) -> WriteSummary:
     from rhinovla_data.write.encoding import mark_stream_copied
-    from rhinovla_data.write.file_writer import place_shards
     from rhinovla_data.write.language import has_language_columns, write_language_columns
+    from rhinovla_data.write.merge import merge_shards
     from rhinovla_data.write.validation import require_valid
 
     with_data = [p for p in shards if (p / SIDECAR).exists()]
@@ -469,31 +470,37 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
     quarantine_beside(out).unlink(missing_ok=True)  # the report of an earlier run that wrote nothing
     copied = _copied_views(with_data, mapping)
     tmp = staging_dir(out)
+    sources = [tmp] if len(with_data) == 1 else with_data
+
+    def episodes() -> Iterator[dict[str, Any]]:
+        """Every sidecar entry, renumbered in merge order, streamed from the shards' episode files."""
+        for i, e in enumerate(e for p in sources for e in iter_episodes(p)):
+            e["episode_index"] = i
+            yield e
+
     if len(with_data) == 1:
         os.rename(with_data[0], tmp)  # the work dir goes away anyway
-    else:
-        place_shards(with_data, [f"rhinovla/{p.name}" for p in with_data], tmp, f"rhinovla/{out.name}")  # no video rewritten
-    episodes = [e for p in with_data for e in iter_episodes(tmp if len(with_data) == 1 else p)]
-    for i, e in enumerate(episodes):
-        e["episode_index"] = i
-    if len(with_data) == 1 and has_language_columns(tmp):
-        # one shard of the file-level writer is the dataset already: its info.json marks the copied views,
-        # its data holds the language columns, its sidecar the same episodes; only the quarantine count
-        # can differ (episodes refused before any shard ran)
-        side = json.loads((tmp / SIDECAR).read_text(encoding="utf-8"))
-        if side.get("quarantined") != len(total.quarantined):
-            side["quarantined"] = len(total.quarantined)
-            write_sidecar_doc(tmp, side)
-    else:
-        if copied:
-            mark_stream_copied(tmp / "meta" / "info.json", copied)
-        write_language_columns(tmp, episodes, mapping.fps)  # sub-tasks where lerobot's language tooling sees them
-        side = write_sidecar(tmp, mapping, episodes, len(total.quarantined))
-    total.episodes = len(episodes)
-    total.frames = sum(e["length"] for e in episodes)
+        if has_language_columns(tmp):
+            # one shard of the file-level writer is the dataset already: its info.json marks the copied views,
+            # its data holds the language columns, its sidecar the same episodes; only the quarantine count
+            # can differ (episodes refused before any shard ran)
+            side = json.loads((tmp / SIDECAR).read_text(encoding="utf-8"))
+            if side.get("quarantined") != len(total.quarantined):
+                side["quarantined"] = len(total.quarantined)
+                write_sidecar_doc(tmp, side)
+        else:  # one shard of lerobot's writer
+            if copied:
+                mark_stream_copied(tmp / "meta" / "info.json", copied)
+            write_language_columns(tmp, list(episodes()), mapping.fps)  # sub-tasks where lerobot's language tooling sees them
+            side = write_sidecar(tmp, mapping, episodes(), len(total.quarantined))
+    else:  # one streaming pass: every file written once, videos hard-linked, language columns with the data
+        stats = merge_shards(with_data, tmp, f"rhinovla/{out.name}", write_stats=False, copied=copied)
+        side = write_sidecar(tmp, mapping, episodes(), len(total.quarantined), lerobot_stats=stats)
+    total.episodes = side["episode_count"]
+    total.frames = sum(e["length"] for e in episodes())
     total.active_state_slots = side["active_state_slots"]
     total.active_action_slots = side["active_action_slots"]
-    total.checks = summarize_checks(episodes)
+    total.checks = summarize_checks(episodes())
     write_quarantine(tmp, total.quarantined)
     total.validation = require_valid(tmp, out)  # an existing OUT_DIR is replaced only by a valid dataset
     swap_into_place(tmp, out)

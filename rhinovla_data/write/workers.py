@@ -49,7 +49,7 @@ log = logging.getLogger(__name__)
 HEAVY_MODULES = (
     "torch", "av", "datasets", "lerobot.datasets.lerobot_dataset", "rhinovla_data.write.shards",
     "rhinovla_data.write.writer",  # every shard writes through it
-    "lerobot.datasets.aggregate",  # the merge (this process)
+    "rhinovla_data.write.merge",  # the merge (this process)
 )
 PR_SET_PDEATHSIG = 1
 # "auto": fork this process when that is safe (Linux, no other thread running; the heavy modules

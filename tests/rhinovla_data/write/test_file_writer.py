@@ -117,20 +117,23 @@ def test_the_lerobot_writer_stays_selectable_and_unknown_writers_are_refused(tmp
 
 
 def test_shards_merge_with_their_videos_placed_not_rewritten(pair, tmp_path, monkeypatch):
-    import lerobot.datasets.aggregate as aggregate
+    import av as pyav
 
-    from rhinovla_data.write.file_writer import place_shards
+    from rhinovla_data.write.merge import merge_shards
 
     raw, _, ours = pair
 
-    def no_concat(*_a, **_k):
-        raise AssertionError("a shard's video was concatenated (rewritten) by the merge")
+    def no_mux(path, mode="r", *args, **kwargs):
+        assert "w" not in mode, f"the merge wrote {path}"
+        return opened(path, mode, *args, **kwargs)
 
-    monkeypatch.setattr(aggregate, "concatenate_video_files", no_concat)
+    opened = pyav.open
     # placed: the merged file is the shard's file itself (a hard link), episode timestamps unchanged
     shard = tmp_path / "shard"
     shutil.copytree(ours, shard)
-    place_shards([ours, shard], ["rhinovla/a", "rhinovla/b"], tmp_path / "placed", "rhinovla/placed")
+    with monkeypatch.context() as mp:
+        mp.setattr(pyav, "open", no_mux)
+        merge_shards([ours, shard], tmp_path / "placed", "rhinovla/placed")
     key = "observation.images.head_rgb"
     assert (tmp_path / "placed" / f"videos/{key}/chunk-000/file-001.mp4").stat().st_ino == (shard / f"videos/{key}/chunk-000/file-000.mp4").stat().st_ino
     # a sharded run (3 shards) gives the single run's frames and columns

@@ -182,32 +182,3 @@ def test_a_second_run_on_the_same_output_is_refused_while_the_first_holds_it(raw
     with output_lock(out), pytest.raises(RhinoVLAError, match="another conversion is writing"):  # a second open file: refused too
         with output_lock(out):
             pass
-
-
-def test_the_merge_reads_episodes_metadata_as_lerobot_does(raw, tmp_path, monkeypatch):
-    """place_shards' pyarrow loader of meta/episodes gives lerobot's Dataset, and the same merged files."""
-    import pyarrow.parquet as pq
-    from lerobot.datasets.io_utils import load_episodes
-
-    from rhinovla_data.write import file_writer
-
-    parts = []
-    for i, ids in enumerate(([EPISODES[0], EPISODES[1]], [EPISODES[2]])):
-        parts.append(tmp_path / f"part{i}")
-        convert(raw, parts[-1], options=RunOptions(progress=False), episodes=[str(e.episode_id) for e in ids])
-    theirs, ours = load_episodes(parts[0]), file_writer.episodes_without_stats(parts[0])
-    assert ours.features == theirs.features and ours.column_names == theirs.column_names
-    assert ours.to_pandas().equals(theirs.to_pandas())
-
-    ids = [f"rhinovla/{p.name}" for p in parts]
-    file_writer.place_shards(parts, ids, tmp_path / "fast", "rhinovla/m")
-    monkeypatch.setattr(file_writer, "episodes_without_stats", load_episodes)
-    file_writer.place_shards(parts, ids, tmp_path / "lerobot", "rhinovla/m")
-    names = sorted(str(p.relative_to(tmp_path / "lerobot")) for p in (tmp_path / "lerobot").rglob("*") if p.is_file())
-    assert names == sorted(str(p.relative_to(tmp_path / "fast")) for p in (tmp_path / "fast").rglob("*") if p.is_file())
-    for rel in names:
-        a, b = tmp_path / "lerobot" / rel, tmp_path / "fast" / rel
-        if rel.endswith(".parquet"):
-            assert pq.read_table(a).equals(pq.read_table(b)), rel
-        else:
-            assert a.read_bytes() == b.read_bytes(), rel
