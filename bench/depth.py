@@ -7,13 +7,15 @@ Methods, on the same generated PNG frames, in the same run:
   floor     PNG decode alone (cv2.imread IMREAD_UNCHANGED), 1 thread and DECODE_THREADS threads
   before    the path as it was: frames decoded one by one (a plain loop over PngSequence._read),
             fed to ConversionEncoder with lerobot's depth encoder at x265's default preset (medium)
-  after     PngSequence.frames() (files decoded DECODE_THREADS at a time, ahead of the encoder)
-            fed to ConversionEncoder with rhinovla_data.sources.media.depth_encoder() (ultrafast)
+  ultrafast the previous release: PngSequence.frames() (files decoded DECODE_THREADS at a time,
+            ahead of the encoder) fed to ConversionEncoder at preset ultrafast, x265's own CU search
+  after     the same with rhinovla_data.sources.media.depth_encoder() (ultrafast + DEPTH_X265_PARAMS:
+            16x16 coding units only, rd=1, one reference, one merge candidate)
   encoder   the `after` encoder alone, fed frames already in memory: the encoder's own ceiling
 Each encoded mp4 is decoded back through lerobot's reader (decode_video_frames, is_depth=True)
 and dequantized with lerobot's dequantize_depth: the table states the max error in mm over the
 pixels inside lerobot's quantization range [depth_min, depth_max], and what a 0 (no reading)
-pixel comes back as. Both encoders are lossless on the 12-bit codes (max code error 0), so the
+pixel comes back as. Every encoder is lossless on the 12-bit codes (max code error 0), so the
 error is lerobot's log quantization alone.
 
 The frames are synthetic (no real AgiBot depth is available to this bench): a head camera over
@@ -126,7 +128,9 @@ def main() -> None:
     from lerobot.configs.video import DepthEncoderConfig
 
     after_cfg = depth_encoder()
-    before_cfg = DepthEncoderConfig(extra_options=dict(after_cfg.extra_options))  # x265's default preset, as before
+    plain = {"x265-params": "lossless=1:log-level=error:bframes=0"}  # x265's own coding-unit search
+    before_cfg = DepthEncoderConfig(extra_options=plain)  # x265's default preset (medium), as at first
+    ultrafast_cfg = DepthEncoderConfig(preset=after_cfg.preset, extra_options=plain)  # the preset alone (the previous release)
     tmp = Path(tempfile.mkdtemp(prefix="rhinovla-bench-depth-"))
     try:
         seq = write_pngs(tmp / "png", a.frames, a.height, a.width)
@@ -150,11 +154,14 @@ def main() -> None:
         res = {}
         w, c = timed(lambda: res.__setitem__("before", encode((seq._read(i) for i in range(n)), before_cfg, tmp)))
         row("before", "sequential decode + x265 lossless, preset medium", w, c, res["before"], before_cfg)
+        w, c = timed(lambda: res.__setitem__("ultrafast", encode(seq.frames(), ultrafast_cfg, tmp)))
+        row("ultrafast", f"{DECODE_THREADS}-thread decode + x265 lossless, preset {after_cfg.preset}", w, c, res["ultrafast"], ultrafast_cfg)
         w, c = timed(lambda: res.__setitem__("after", encode(seq.frames(), after_cfg, tmp)))
-        row("after", f"{DECODE_THREADS}-thread decode + x265 lossless, preset {after_cfg.preset}", w, c, res["after"], after_cfg)
+        row("after", f"{DECODE_THREADS}-thread decode + x265 lossless, preset {after_cfg.preset}, {after_cfg.extra_options['x265-params'].split('bframes=0:')[-1]}",
+            w, c, res["after"], after_cfg)
         frames = list(seq.frames())
         w, c = timed(lambda: res.__setitem__("encoder", encode(iter(frames), after_cfg, tmp)))
-        row("encoder", f"x265 lossless {after_cfg.preset} alone (frames in memory)", w, c, res["encoder"], after_cfg)
+        row("encoder", "the 'after' encoder alone (frames in memory)", w, c, res["encoder"], after_cfg)
         err = out["after"][1]
         lines = [
             "# Depth conversion throughput (issue 14 item 2)",
@@ -168,7 +175,7 @@ def main() -> None:
             "|---|---|---|---|---|---|---|",
             *("| " + " | ".join(r) + " |" for r in rows),
             "",
-            f"- after / before: {out['before'][0] / out['after'][0]:.2f}x; after / floor-{DECODE_THREADS}: "
+            f"- after / before: {out['before'][0] / out['after'][0]:.2f}x; after / ultrafast: {out['ultrafast'][0] / out['after'][0]:.2f}x; after / floor-{DECODE_THREADS}: "
             f"{out['after'][0] / out[f'floor-{DECODE_THREADS}'][0]:.1f}x slower than decoding the PNGs alone.",
             f"- codec: HEVC (libx265) Main 12, gray12le, lossless=1 on lerobot's log-quantized 12-bit codes "
             f"(DepthEncoderConfig depth_min {after_cfg.depth_min} m, depth_max {after_cfg.depth_max} m, shift {after_cfg.shift} m, "

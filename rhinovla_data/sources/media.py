@@ -33,6 +33,11 @@ def quiet_media_logs(verbose: bool | None = None) -> None:
 
 
 DEPTH_PRESET = "ultrafast"  # x265 preset of depth views (lossless: the decoded codes do not depend on it)
+# x265 search limits of depth views: 16x16 coding units only (ctu=16, min-cu-size=16), full-RD mode
+# decisions off (rd=1), one reference frame and one merge candidate. Lossless, so the decoded codes are
+# the same; on 480x640 depth ~1.6-1.8x fewer CPU-seconds per frame than ultrafast's 64..8 CU search,
+# for ~2% larger files (bench/results/depth.md).
+DEPTH_X265_PARAMS = "lossless=1:log-level=error:bframes=0:ctu=16:min-cu-size=16:rd=1:ref=1:max-merge=1"
 
 
 def depth_encoder():
@@ -42,13 +47,13 @@ def depth_encoder():
     runs ahead of its display order (dts < pts) cannot follow an episode shorter than that
     delay (a 1- or 2-frame episode) without non-increasing timestamps (issue 17 item 3).
 
-    Preset ultrafast: lossless means every preset decodes to the same 12-bit codes, so the
-    slower presets only buy ~10-30% smaller files for ~3x the encoder time, and x265 is almost
-    all of a depth conversion (bench/depth.py; issue 14 item 2).
+    Preset ultrafast and DEPTH_X265_PARAMS: lossless means every preset and search limit decodes to
+    the same 12-bit codes, so a wider search only buys a few % smaller files for several times the
+    encoder time, and x265 is almost all of a depth conversion (bench/depth.py; issue 14 item 2).
     """
     from lerobot.configs.video import DepthEncoderConfig
 
-    return DepthEncoderConfig(preset=DEPTH_PRESET, extra_options={"x265-params": "lossless=1:log-level=error:bframes=0"})
+    return DepthEncoderConfig(preset=DEPTH_PRESET, extra_options={"x265-params": DEPTH_X265_PARAMS})
 
 
 def video_backend() -> str:
