@@ -14,9 +14,9 @@ that holds the q x n-th smallest value, so sorting each column once gives the sa
 
 min, max, mean and std use lerobot's own expressions on the same dtype. The result is
 equal, to the bit, to `compute_episode_stats` (tests/rhinovla_data/write/test_episode_stats.py
-compares the two on random, constant, integer, boolean, tied and 1-frame columns). Anything
-that is not a (N, D) numeric column with N >= 2 (images, strings, 1-D columns) goes to
-lerobot's own function.
+compares the two on random, constant, near-constant, integer, boolean, tied, 1-D and 1-frame
+columns). Finite numeric (N,) and (N, D) columns with N >= 2 are computed here; anything else
+(images, strings, 1-frame episodes, columns holding an inf or nan) goes to lerobot's own function.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def episode_stats(episode_data: dict[str, np.ndarray], features: dict) -> dict[s
     out = {}
     for key, values in episode_data.items():
         if key in fast:
-            out[key] = column_stats(values, quantiles)
+            out[key] = column_stats(values.reshape(len(values), -1), quantiles)  # (N,) as lerobot's (N, 1): (1,) stats
         elif key in rest:
             out[key] = rest[key]
     return out
@@ -53,10 +53,11 @@ def _vectorizable(values, feature: dict) -> bool:
     return (
         feature["dtype"] not in {"string", "language", "image", "video"}
         and isinstance(values, np.ndarray)
-        and values.ndim == 2
+        and values.ndim in (1, 2)
         and values.shape[0] >= 2
-        and values.shape[1] >= 1
+        and (values.ndim == 1 or values.shape[1] >= 1)
         and (values.dtype.kind in "biuf")
+        and bool(np.isfinite(values).all())  # lerobot's histograms of inf / nan are its own; left to it
     )
 
 

@@ -74,3 +74,41 @@ def test_rare_values_keep_edge_dtype():
 def test_short_and_one_frame_episodes_go_to_lerobot():
     _assert_same({"s": np.array([[1.0, 2.0]], np.float32)})
     _assert_same({"s": np.array([[1.0, 2.0], [3.0, -1.0]], np.float32)})
+
+
+def test_one_dimensional_columns_as_lerobot_keeps_them():
+    """(N,) columns (timestamp, indices, task_index as the writer hands them): lerobot's (1,) stats."""
+    n = 150
+    _assert_same({
+        "timestamp": np.arange(n) / 30,  # float64
+        "frame_index": np.arange(n, dtype=np.int64),
+        "episode_index": np.full(n, 3, np.int64),
+        "task_index": np.repeat(np.arange(3, dtype=np.int64), 50),
+        "flag": np.arange(n) % 7 == 0,
+    })
+
+
+def test_columns_with_inf_or_nan_are_lerobots_own():
+    rng = np.random.default_rng(3)
+    n = 120
+    x = rng.normal(0, 1, (n, 6)).astype(np.float32)
+    x[5, 1] = np.inf
+    x[9, 2] = -np.inf
+    x[11, 3] = np.nan
+    y = rng.normal(0, 1, (n, 4))
+    y[0, 0] = np.nan
+    _assert_same({"x": x, "y": y, "fine": rng.normal(0, 1, (n, 3)).astype(np.float32)})
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_near_constant_columns_where_the_edges_round_together(seed):
+    """Steps far below the values' precision: many equal edges, which the binary search must count as searchsorted does."""
+    rng = np.random.default_rng(100 + seed)
+    n = int(rng.integers(2, 300))
+    base = rng.choice([1.0, 1e3, 1e6, -1e7, 3e-8])
+    data = {
+        "f32": (base + rng.integers(0, 3, (n, 5)) * np.float32(base) * 1e-7).astype(np.float32),
+        "f64": base + rng.integers(0, 4, (n, 4)) * base * 1e-15,
+        "tiny": rng.normal(0, 1e-12, (n, 3)).astype(np.float32),
+    }
+    _assert_same(data)
