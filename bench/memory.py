@@ -1,10 +1,12 @@
-"""Peak memory of conversion and validation at 8 and 64 episodes: it must not grow with the dataset.
+"""Peak memory of conversion and validation at 8, 64 and 256 episodes: it must not grow with the dataset.
 
     uv run python bench/memory.py                      # writes bench/results/memory.md
     uv run python bench/memory.py --sizes 8 64 256 --frames 150
 
 Each measurement runs in a fresh process and reports its peak resident set (`ru_maxrss`, the
-kernel's high-water mark of the whole process). In the same run, the floor: a process that only
+kernel's high-water mark of the whole process) and the peak of its anonymous memory (RssAnon of
+/proc/self/status, sampled every 2 ms by a thread: the heap, without the file-backed pages of
+mapped libraries and memory-mapped arrow files, which the kernel can drop). In the same run, the floor: a process that only
 imports what conversion and validation import (torch, lerobot, PyAV, pyarrow) and does nothing.
 Conversion is `converters.agibot.convert` (1 worker, in process) of a generated raw AgiBot tree
 (3 rgb cameras + head depth, `--frames` frames of 96x128 per episode); validation is
@@ -34,6 +36,32 @@ def _peak_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
 
 
+class AnonPeak:
+    """The highest RssAnon (MiB) seen by a sampling thread while the block runs."""
+
+    def __enter__(self) -> AnonPeak:
+        import threading
+
+        self.peak, self._stop = self.now(), threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.002):
+            self.peak = max(self.peak, self.now())
+
+    def __exit__(self, *_exc) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.peak = max(self.peak, self.now())
+
+    @staticmethod
+    def now() -> float:
+        line = next(x for x in Path("/proc/self/status").read_text().splitlines() if x.startswith("RssAnon:"))
+        return int(line.split()[1]) / 1024
+
+
 def child(what: str, raw: str, out: str) -> dict:
     t0 = time.perf_counter()
     import av  # noqa: F401  (the floor imports what the others import)
@@ -46,14 +74,15 @@ def child(what: str, raw: str, out: str) -> dict:
     from rhinovla_data.write.shards import RunOptions
 
     result: dict = {}
-    if what == "convert":
-        s = convert(raw, out, options=RunOptions(progress=False))
-        result = {"episodes": s.episodes, "frames": s.frames}
-    elif what in ("validate", "validate_full", "validate_nodecode"):
-        r = validate_dataset(out, full=what == "validate_full", decode_frames=what != "validate_nodecode")
-        assert r.ok, r.format()
-        result = {"episodes": r.episodes, "frames": r.frames}
-    return {**result, "peak_mib": _peak_mib(), "seconds": time.perf_counter() - t0}
+    with AnonPeak() as anon:
+        if what == "convert":
+            s = convert(raw, out, options=RunOptions(progress=False))
+            result = {"episodes": s.episodes, "frames": s.frames}
+        elif what in ("validate", "validate_full", "validate_nodecode"):
+            r = validate_dataset(out, full=what == "validate_full", decode_frames=what != "validate_nodecode")
+            assert r.ok, r.format()
+            result = {"episodes": r.episodes, "frames": r.frames}
+    return {**result, "peak_mib": _peak_mib(), "anon_mib": anon.peak, "seconds": time.perf_counter() - t0}
 
 
 def run_child(what: str, raw: Path, out: Path) -> dict:
@@ -65,7 +94,7 @@ def run_child(what: str, raw: Path, out: Path) -> dict:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--sizes", type=int, nargs="+", default=[8, 64])
+    p.add_argument("--sizes", type=int, nargs="+", default=[8, 64, 256])
     p.add_argument("--frames", type=int, default=150)
     p.add_argument("--child", nargs=3, metavar=("WHAT", "RAW", "OUT"), help=argparse.SUPPRESS)
     p.add_argument("--results", default=str(ROOT / "bench" / "results" / "memory.md"))
@@ -98,15 +127,22 @@ def main() -> None:
         "",
         f"`uv run python bench/memory.py --sizes {' '.join(map(str, args.sizes))} --frames {args.frames}` on "
         f"{platform.machine()} / {platform.python_version()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
-        "Peak RSS (`ru_maxrss`) of one fresh process per cell. Floor: the same imports, no work: "
-        f"**{floor['peak_mib']:.0f} MiB**.",
+        "One fresh process per cell; each cell: peak RSS (`ru_maxrss`) / peak anonymous memory (RssAnon, sampled). "
+        f"Floor: the same imports, no work: **{floor['peak_mib']:.0f} / {floor['anon_mib']:.0f} MiB**.",
         "",
-        "| episodes | frames | convert peak MiB | validate peak MiB | validate --no-decode peak MiB | validate --full peak MiB | meta/rhinovla.json bytes | meta/rhinovla_episodes.jsonl bytes |",
+        "| episodes | frames | convert MiB | validate MiB | validate --no-decode MiB | validate --full MiB | meta/rhinovla.json bytes | meta/rhinovla_episodes.jsonl bytes |",
         "|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
-        lines.append(f"| {r['episodes']} | {r['frames']} | {r['convert']['peak_mib']:.0f} | {r['validate']['peak_mib']:.0f} | "
-                     f"{r['validate_nodecode']['peak_mib']:.0f} | {r['validate_full']['peak_mib']:.0f} | {r['sidecar_bytes']} | {r['episodes_file_bytes']} |")
+        cells = " | ".join(f"{r[k]['peak_mib']:.0f} / {r[k]['anon_mib']:.0f}" for k in ("convert", "validate", "validate_nodecode", "validate_full"))
+        lines.append(f"| {r['episodes']} | {r['frames']} | {cells} | {r['sidecar_bytes']} | {r['episodes_file_bytes']} |")
+    if len(rows) > 2:
+        mid = rows[-2]
+        lines += ["", f"Growth from {mid['episodes']} to {last['episodes']} episodes ({last['episodes'] / mid['episodes']:.0f}x the data), "
+                  "peak RSS / peak anonymous: " + ", ".join(
+                      f"{name} {last[k]['peak_mib'] - mid[k]['peak_mib']:+.0f} / {last[k]['anon_mib'] - mid[k]['anon_mib']:+.0f} MiB"
+                      for name, k in (("convert", "convert"), ("validate", "validate"), ("validate --no-decode", "validate_nodecode"),
+                                      ("validate --full", "validate_full"))) + "."]
     lines += [
         "",
         f"Growth from {first['episodes']} to {last['episodes']} episodes ({last['episodes'] / first['episodes']:.0f}x the data): "

@@ -273,7 +273,7 @@ def report(args, gen_s: float, start: dict, rows: list, depth: dict) -> str:
         f"| rgb + head depth, {args.depth_episodes} episodes | {depth['frames']} | {depth['cpu_s']:.1f} | {depth_rate:.1f} | {depth['merge_s']:.1f} | {depth['peak_rss_mb']:.0f} | {bytes_depth:.0f} | {'yes' if depth['valid'] else 'NO'} |",
         "",
         "A frame is one time step (all cameras of it). The depth rate is lerobot's depth codec (12-bit codes, lossless HEVC,",
-        "x265 preset ultrafast; bench/results/depth.md): x265 is most of it.",
+        "x265 preset ultrafast with 16x16 coding units; bench/results/depth.md): x265 is most of it.",
         "",
         "## Projection: AgiBot World Beta",
         "",
@@ -293,10 +293,9 @@ def report(args, gen_s: float, start: dict, rows: list, depth: dict) -> str:
     L += [
         "",
         f"Merge: serial on the driver at the measured {merge_rate:.0f} frames/s = {merge_h:,.0f} hours for the whole dataset "
-        "(lerobot's aggregate_datasets with shard videos hard-linked; not parallel, so it adds to every row above). At this "
-        "scale it is worse than linear: aggregate_datasets appends each shard's meta/episodes and data rows by reading and "
-        "rewriting the current output file (up to lerobot's 100 MB file size), so each of those files is rewritten once per "
-        "shard that lands in it; a streaming merge that writes each output file once is the fix, not built yet.",
+        "(the streaming merge, write/merge.py, plus the sidecar's statistics pass over the merged data; shard videos are "
+        "hard-linked, data and meta/episodes files written once each, so the time is linear in the frames; bench/merge.py "
+        "compares it with lerobot's aggregate_datasets). It is not parallel, so it adds to every row above.",
         "",
         f"Output size: NOT projected from this run. The fixture's synthetic video compresses to {bytes_rgb:.0f} bytes per time step "
         f"(rgb) / {bytes_depth:.0f} (with depth), far below real footage (x {frames_total / 1e6:.0f} M steps it would claim "
@@ -310,7 +309,8 @@ def report(args, gen_s: float, start: dict, rows: list, depth: dict) -> str:
         "- local disk: none beyond temp space (archive extractions, when the source is archives: one archive per worker); shards are "
         f"written straight to the shared work directory ({shard_eps} episodes each, the unit of --resume);",
         "- shared storage (every node mounts OUT's parent at the same path): the raw input, plus the finished shards (~ the output "
-        "size: source rgb mp4 bytes + encoded depth) plus, during today's merge, the merged output again: ~2x the output free.",
+        "size: source rgb mp4 bytes + encoded depth); the merge hard-links every shard mp4 into the output and writes only the "
+        "parquet files again (~1% of the output), so ~1x the output free.",
         "",
         "Reading: the per-shard work scales with cores (no shared state between shards); the merge is serial on the driver and,",
         "at the measured merge rate, is the wall-clock floor of the whole run.",

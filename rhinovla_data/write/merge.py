@@ -20,8 +20,8 @@ one shard:
 - meta/episodes: each source file's rows with lerobot's `update_meta_data` changes made in
   arrow: indices and data/video file indices remapped, `stats/episode_index` and `stats/index`
   shifted, `stats/task_index` recomputed from the episode's tasks as lerobot does; written in
-  row groups of 1000 episodes (lerobot's merge: one per file, its writer: one per 10), since an
-  open writer holds every row group's footer entry (~25 KB here: hundreds of stats columns);
+  row groups of 100 episodes (lerobot's merge: one per file, its writer: one per 10), since an
+  open writer holds every row group's footer entry (hundreds of stats columns);
 - info.json: lerobot's checks (same fps, robot type and `features_equal_for_merge`) and its
   `merge_video_feature_info_for_aggregate` (over the distinct video infos: the same result);
   meta/stats.json: lerobot's `aggregate_stats` of the shards' statistics, folded shard by shard.
@@ -52,7 +52,7 @@ from rhinovla_data.write import language
 
 SHIFTED_STATS = ("min", "max", "mean", "q01", "q10", "q50", "q90", "q99")  # lerobot's update_meta_data
 TASK_QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
-META_ROWS_PER_GROUP = 1000
+META_ROWS_PER_GROUP = 100
 
 
 @dataclass
@@ -159,8 +159,9 @@ def merge_shards(
         for task in _task_names(root):
             merged.tasks.setdefault(task, len(merged.tasks))
     data = _Output(Path(dst), DEFAULT_DATA_PATH, meta.data_files_size_in_mb, meta.chunks_size)
-    # lerobot's limits for meta/episodes, whatever the data's; rows gathered into row groups of 1000 episodes:
-    # each row group costs ~25 KB of footer (hundreds of stats columns), which the open writer holds until it closes
+    # lerobot's limits for meta/episodes, whatever the data's; rows gathered into row groups of 100 episodes:
+    # the open writer holds every row group's footer entry (hundreds of stats columns: ~25 KB on disk, ~0.3 MB
+    # in memory), and gathered rows cost ~0.3 MB each until written (measured), so both stay near 30 MB
     episodes = _Output(Path(dst), DEFAULT_EPISODES_PATH, DEFAULT_DATA_FILE_SIZE_IN_MB, DEFAULT_CHUNK_SIZE, rows_per_group=META_ROWS_PER_GROUP)
     try:
         for root in roots:

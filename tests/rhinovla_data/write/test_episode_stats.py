@@ -88,6 +88,7 @@ def test_one_dimensional_columns_as_lerobot_keeps_them():
     })
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # lerobot's histograms of inf
 def test_columns_with_inf_or_nan_are_lerobots_own():
     rng = np.random.default_rng(3)
     n = 120
