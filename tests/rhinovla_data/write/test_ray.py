@@ -78,7 +78,14 @@ def test_a_killed_ray_run_resumes_on_ray_with_every_episode_once(raw, tmp_path):
     assert proc.poll() is None, proc.stderr.read()[-3000:]
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    finished = sorted(p.name for p in shards.glob("shard-*"))
+    # Ray's worker processes are not in the run's process group: one may still rename a shard it had
+    # finished before it notices its raylet is gone; count the shards once no more land
+    finished, settled = sorted(p.name for p in shards.glob("shard-*")), time.time()
+    while time.time() - settled < 3 and time.time() < deadline + 30:
+        time.sleep(0.2)
+        now = sorted(p.name for p in shards.glob("shard-*"))
+        if now != finished:
+            finished, settled = now, time.time()
     assert 2 <= len(finished) < len(EPISODES), finished
     assert not out.exists()
     r = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, env=env)

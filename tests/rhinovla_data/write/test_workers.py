@@ -208,7 +208,7 @@ def test_kill_9_of_a_two_worker_conversion_stops_every_worker_and_resume_finishe
         while time.time() < deadline and proc.poll() is None and not list(shards.glob("shard-*")):
             time.sleep(0.02)
         helpers = [p for p in session_members(proc.pid) if p != proc.pid]
-        assert len(helpers) >= 3, helpers  # fork server + 2 workers (+ resource tracker)
+        assert len(helpers) >= 2, helpers  # 2 workers: forks of the command (START_METHOD auto) or a fork server's (+ the server, the resource tracker)
         os.kill(proc.pid, signal.SIGKILL)  # the main process only
         proc.wait()
         assert wait_gone(helpers, 15) == []
