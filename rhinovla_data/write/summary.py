@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,7 +31,7 @@ class WriteSummary:
     validation: Any = None  # the ValidationReport that let this output replace an existing dataset (None: not replacing)
 
 
-def summarize_checks(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+def summarize_checks(episodes: Iterable[dict[str, Any]]) -> dict[str, Any]:
     """The per-episode `checks` of the sidecar (rhinovla_data.write.assemble) over a dataset.
 
     gripper_agreement: per slot, the median over episodes of the per-episode median
