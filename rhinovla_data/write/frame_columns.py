@@ -27,14 +27,18 @@ def set_frame_columns(root: str | Path, columns, features: dict[str, dict]) -> N
     root = Path(root)
     for f in sorted((root / "data").glob("chunk-*/file-*.parquet")):
         table = pq.read_table(f)
-        new = columns(table)
-        keep = [n for n in table.column_names if n not in new]
-        out = pa.Table.from_arrays([table.column(n) for n in keep] + list(new.values()), names=keep + list(new))
-        _write_by_episode(out.replace_schema_metadata(hf_metadata(table.schema.metadata, out.schema, list(new))), f)
+        _write_by_episode(with_columns(table, columns(table)), f)
     info_path = root / "meta" / "info.json"
     info = json.loads(info_path.read_text(encoding="utf-8"))
     info["features"].update(features)
     write_json_atomic(info_path, info)
+
+
+def with_columns(table: pa.Table, new: dict[str, pa.Array]) -> pa.Table:
+    """`table` with `new` columns added last (replacing any of the same name), declared in its `huggingface` metadata."""
+    keep = [n for n in table.column_names if n not in new]
+    out = pa.Table.from_arrays([table.column(n) for n in keep] + list(new.values()), names=keep + list(new))
+    return out.replace_schema_metadata(hf_metadata(table.schema.metadata, out.schema, list(new)))
 
 
 def hf_metadata(meta: dict | None, schema: pa.Schema, new: list[str]) -> dict | None:

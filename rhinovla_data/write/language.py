@@ -41,13 +41,14 @@ def subtask_rows(subtasks: list[dict[str, Any]], fps: int) -> list[dict[str, Any
 def write_language_columns(root: str | Path, episodes: list[dict[str, Any]], fps: int) -> None:
     """Add (or replace) both language columns in every data file; `episodes` are sidecar entries."""
     per_episode = {int(e["episode_index"]): e.get("subtasks") or [] for e in episodes}
+    set_frame_columns(root, lambda table: table_columns(table, per_episode, fps), FEATURES)
 
-    def columns(table: pa.Table) -> dict[str, pa.Array]:
-        ep = table.column("episode_index").to_pylist()
-        rows = {e: subtask_rows(per_episode.get(e, []), fps) for e in dict.fromkeys(ep)}
-        return _columns([rows[e] for e in ep])
 
-    set_frame_columns(root, columns, FEATURES)
+def table_columns(table: pa.Table, subtasks: dict[int, list[dict[str, Any]]], fps: int) -> dict[str, pa.Array]:
+    """Both language columns for the rows of a data table, from each episode_index's sub-tasks."""
+    ep = table.column("episode_index").to_pylist()
+    rows = {e: subtask_rows(subtasks.get(e, []), fps) for e in dict.fromkeys(ep)}
+    return _columns([rows[e] for e in ep])
 
 
 def episode_columns(subtasks: list[dict[str, Any]], length: int, fps: int) -> dict[str, pa.Array]:

@@ -8,7 +8,7 @@ output file (up to lerobot's 100 MB file limit); it also holds every shard's met
 one shard:
 
 - tasks: every shard's tasks in order of first appearance (lerobot: the unique index of the
-  concatenated task tables), read from the small meta/tasks.parquet files first;
+  concatenated task tables), gathered shard by shard;
 - videos: with lerobot's `concatenate_videos=False`, every source mp4 becomes the next file of its
   key (lerobot's `update_chunk_file_indices`), placed as a hard link (a copy across file systems):
   no video byte is muxed or written again, and episode from/to timestamps stay as they are;
@@ -49,6 +49,8 @@ import pyarrow.parquet as pq
 
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.write import language
+from rhinovla_data.write.file_writer import next_indices
+from rhinovla_data.write.frame_columns import with_columns
 
 SHIFTED_STATS = ("min", "max", "mean", "q01", "q10", "q50", "q90", "q99")  # lerobot's update_meta_data
 TASK_QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
@@ -72,13 +74,11 @@ class _Output:
 
     def target(self, src_mb: float) -> tuple[int, int]:
         """lerobot's append_or_create_parquet_file decision for a source of `src_mb`: where it goes."""
-        from lerobot.datasets.utils import update_chunk_file_indices
-
         if self.at is None:
             self.at = (0, 0)
         elif self.size_mb + src_mb >= self.max_mb:
             self.close()
-            self.at = update_chunk_file_indices(*self.at, self.chunks_size)
+            self.at = next_indices(*self.at, self.chunks_size)
             self.size_mb = 0.0
         self.size_mb += src_mb
         return self.at
@@ -155,9 +155,6 @@ def merge_shards(
         data_files_size_in_mb=data_files_size_in_mb,
     )
     merged = _Merged(videos={k: None for k in meta.video_keys})
-    for root in roots:
-        for task in _task_names(root):
-            merged.tasks.setdefault(task, len(merged.tasks))
     data = _Output(Path(dst), DEFAULT_DATA_PATH, meta.data_files_size_in_mb, meta.chunks_size)
     # lerobot's limits for meta/episodes, whatever the data's; rows gathered into row groups of 100 episodes:
     # the open writer holds every row group's footer entry (hundreds of stats columns: ~25 KB on disk, ~0.3 MB
@@ -230,14 +227,17 @@ def _merge_one(root: Path, meta, merged: _Merged, data: _Output, episodes: _Outp
         raise RhinoVLAError(f"{root}: no meta/episodes file; a finished shard has one")
     metas = [(f, pq.read_table(f)) for f in meta_files]  # a shard's rows: a few, read once (hundreds of stats columns)
     refs = pa.concat_tables([t.select(_ref_columns(f, t, meta.video_keys)) for f, t in metas])
-    relabel = np.array([merged.tasks[t] for t in _task_names(root)], dtype=np.int64)
+    tasks = _task_names(root)
+    for task in tasks:  # the union in first-appearance order (a shard's relabelling needs only the shards before it)
+        merged.tasks.setdefault(task, len(merged.tasks))
+    relabel = np.array([merged.tasks[t] for t in tasks], dtype=np.int64)
 
     video_dst: dict[str, dict[tuple[int, int], tuple[int, int]]] = {}
     for key in meta.video_keys:
         video_dst[key] = {}
         for src in _pairs(refs, f"videos/{key}"):
             at = merged.videos[key]
-            at = (0, 0) if at is None else _next(at, meta.chunks_size)
+            at = (0, 0) if at is None else next_indices(*at, meta.chunks_size)
             merged.videos[key] = at
             _place(root / DEFAULT_VIDEO_PATH.format(video_key=key, chunk_index=src[0], file_index=src[1]),
                    meta.root / DEFAULT_VIDEO_PATH.format(video_key=key, chunk_index=at[0], file_index=at[1]))
@@ -282,12 +282,6 @@ def _pairs(refs: pa.Table, prefix: str) -> list[tuple[int, int]]:
     return sorted(set(zip(chunks, files, strict=True)))
 
 
-def _next(at: tuple[int, int], chunks_size: int) -> tuple[int, int]:
-    from lerobot.datasets.utils import update_chunk_file_indices
-
-    return update_chunk_file_indices(*at, chunks_size)
-
-
 def _place(src: Path, dst: Path) -> None:
     """The shard's mp4 as a file of the merged dataset: a hard link, a copy across file systems."""
     if not src.is_file():
@@ -307,19 +301,8 @@ def _subtasks(root: Path) -> dict[int, list[dict]]:
 
 def _shift_data(table: pa.Table, merged: _Merged, relabel: np.ndarray, subtasks: dict[int, list] | None, fps: int) -> pa.Table:
     """lerobot's update_data_df on a row group: episode and frame indices shifted, tasks relabelled."""
-    names = table.column_names
     if subtasks is not None:  # a shard without language columns: its sidecar's sub-tasks, per frame
-        ep = table.column("episode_index").to_numpy()
-        starts = np.flatnonzero(np.r_[True, ep[1:] != ep[:-1]])
-        lengths = np.diff(np.r_[starts, len(ep)])
-        parts = [language.episode_columns(subtasks.get(int(ep[s]), []), int(n), fps) for s, n in zip(starts, lengths, strict=True)]
-        for name in language.FEATURES:
-            column = pa.concat_arrays([p[name] for p in parts])
-            table = table.set_column(names.index(name), name, column) if name in names else table.append_column(name, column)
-        from rhinovla_data.write.frame_columns import hf_metadata
-
-        metadata = hf_metadata(table.schema.metadata, table.schema, [n for n in language.FEATURES if n not in names])
-        table = table.replace_schema_metadata(metadata)
+        table = with_columns(table, language.table_columns(table, subtasks, fps))
     replace = {
         "episode_index": pc.add(table.column("episode_index"), merged.episodes),
         "index": pc.add(table.column("index"), merged.frames),
