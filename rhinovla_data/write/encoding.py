@@ -106,7 +106,7 @@ def remux(src: str | Path, dst: Path) -> None:
 class CopiedStreamCheck(threading.Thread):
     """Decode every frame of a copied mp4: count them, and accumulate their image statistics."""
 
-    BATCH = 32  # frames counted per histogram call (a few hundred KB of downsampled pixels)
+    BATCH = 32  # frames per swscale and histogram call (a few MB of kept pixels)
 
     def __init__(self, path: str, n_frames: int, threads: int = 0):
         super().__init__(daemon=True, name=f"verify {Path(path).name}")
@@ -115,8 +115,8 @@ class CopiedStreamCheck(threading.Thread):
         self.error: str | None = None
 
     def run(self) -> None:
-        tracker, n, batch, held = Uint8ChannelStats(), 0, None, 0
-        sample = DownsampledRGB()
+        tracker, n = Uint8ChannelStats(), 0
+        sample = DownsampledRGB(tracker.update, self.BATCH)  # lerobot's decoding and streaming-stats downsampling
         try:
             with av.open(self.path) as c:
                 stream = c.streams.video[0]
@@ -124,19 +124,9 @@ class CopiedStreamCheck(threading.Thread):
                 stream.codec_context.thread_count = self.threads  # 0: the decoder's own choice
                 with settled(stream):  # a corrupt packet stops the loop: drain the frame threads before the free (deadlock)
                     for frame in c.decode(stream):
-                        small = sample(frame)  # (3, h, w) uint8: lerobot's decoding and streaming-stats downsampling
-                        if batch is None or batch.shape[2:] != small.shape[1:]:
-                            if held:
-                                tracker.update_batch(batch[:, :held])
-                            batch, held = np.empty((small.shape[0], self.BATCH, *small.shape[1:]), np.uint8), 0
-                        batch[:, held] = small
-                        held += 1
-                        if held == self.BATCH:
-                            tracker.update_batch(batch)
-                            held = 0
+                        sample.add(frame)
                         n += 1
-            if held:
-                tracker.update_batch(batch[:, :held])
+            sample.flush()
         except (av.error.FFmpegError, OSError, ValueError) as err:
             self.error = f"{self.path}: corrupt video, decoding frame {n} failed ({err})"
             return

@@ -6,15 +6,11 @@ and accumulates per-channel statistics. For a stream-copied view we decode the f
 ourselves (encoding.CopiedStreamCheck); this module gives those statistics without paying for
 what is thrown away:
 
-- `DownsampledRGB(frame)`: the (3, H/f, W/f) pixels lerobot keeps, converted by the same
-  swscale routine PyAV's `to_ndarray(format="rgb24")` uses, but only for the kept rows: for
-  4:2:0 frames the kept luma rows and their chroma rows form a 4:2:2 frame 1/f as tall, so
-  every kept pixel sees the same Y, U and V as in the full conversion. Each stream's first
-  frame is also converted in full and compared; on any difference (another pixel format or
-  colour handling) that stream falls back to the full conversion. ~0.26 ms instead of ~0.45 ms
-  a 480x640 frame.
+- `DownsampledRGB`: the (3, H/f, W/f) pixels lerobot keeps, converted by the same swscale
+  routine PyAV's `to_ndarray(format="rgb24")` uses, but only for the kept pixels of 4:2:0
+  frames, a batch of frames in one call (the class docstring says how and why it is exact).
 - `Uint8ChannelStats`: exact statistics from a 256-bin count per channel, counted by OpenCV's
-  calcHist (SIMD, GIL released) over batches of frames.
+  calcHist (SIMD, GIL released) over batches of frames, without copying them channel by channel.
 """
 
 from __future__ import annotations
@@ -41,19 +37,18 @@ class Uint8ChannelStats:
         self.quantiles = tuple(quantiles)
         self.hist: np.ndarray | None = None
 
-    def update(self, chw: np.ndarray) -> None:
-        """Add one (C, H, W) uint8 image."""
-        self.update_batch(chw[:, None])
+    def update(self, image: np.ndarray, channels: int = 3) -> None:
+        """Add the pixels of an (H, W, K) uint8 image (rows may be strided): channels 0 .. channels-1.
 
-    def update_batch(self, cnhw: np.ndarray) -> None:
-        """Add N images held channel-first, (C, N, H, W) uint8."""
+        Several frames can come stacked along H; K may exceed `channels` (DownsampledRGB hands
+        pairs of pixels as 6-channel rows, of which the first 3 channels are the kept pixel)."""
         if self.hist is None:
-            self.hist = np.zeros((cnhw.shape[0], 256), np.int64)
-        for c in range(cnhw.shape[0]):
-            plane = np.ascontiguousarray(cnhw[c]).reshape(-1, cnhw.shape[-1])  # (N*H, W)
-            for rows in range(0, plane.shape[0], 1 << 14):  # float32 counts stay exact below 2^24 per call
-                part = plane[rows : rows + (1 << 14)]
-                self.hist[c] += cv2.calcHist([part], [0], None, [256], [0, 256]).reshape(256).astype(np.int64)
+            self.hist = np.zeros((channels, 256), np.int64)
+        rows = max(1, (1 << 24) // max(1, image.shape[1]))  # float32 counts stay exact below 2^24 per call
+        for start in range(0, image.shape[0], rows):
+            part = image[start : start + rows]
+            for c in range(channels):
+                self.hist[c] += cv2.calcHist([part], [c], None, [256], [0, 256]).reshape(256).astype(np.int64)
 
     def get_statistics(self) -> dict[str, np.ndarray]:
         if self.hist is None:
@@ -77,47 +72,111 @@ class Uint8ChannelStats:
 
 
 class DownsampledRGB:
-    """frame -> (3, h, w) uint8: `auto_downsample_height_width(frame.to_ndarray(format="rgb24").transpose(2, 0, 1))`.
+    """Decoded frames -> the pixels lerobot's streaming statistics keep, handed on a batch at a time.
 
-    One instance per stream (it keeps the conversion context and a frame buffer)."""
+    For each frame lerobot keeps `auto_downsample_height_width(frame.to_ndarray(format="rgb24")
+    .transpose(2, 0, 1))`: every f-th row and column, h x w pixels. `add(frame)` gathers them;
+    every `batch` frames (and at `flush()`) `consume(image)` gets them as one (N*h, w, K) uint8
+    image, frames stacked along the rows, R, G, B in channels 0-2 (K is 3 or 6). The image is a
+    view of a buffer that the next batch overwrites. One instance per stream.
 
-    def __init__(self):
+    Only the kept pixels are converted. For a 4:2:0 frame, kept pixel (f*i, f*k) is made of
+    Y[f*i, f*k], U and V[f*i // 2, f*k // 2] (swscale's unscaled YUV -> RGB takes the chroma
+    sample of the 2x2 block, no interpolation). So the kept pixels of a whole batch are written
+    into one 4:2:2 frame, 2w wide and N*h tall: luma column 2k is Y[f*i, f*k] (2k+1: its right
+    neighbour, unused), chroma column k is U, V[f*i // 2, f*k // 2]; the even pixels of its rgb24
+    conversion are the kept pixels (read as 6-channel pixel pairs, no copy). One swscale call
+    per batch converts 2w*N*h pixels instead of N*H*W. The first frame of each frame kind (size,
+    pixel format, colour range and space) is also converted in full and compared; on any
+    difference that kind falls back to the full conversion of every frame.
+    """
+
+    def __init__(self, consume, batch: int = 32):
+        self.consume, self.batch = consume, batch
         self._reformatter = VideoReformatter()
-        self._key: tuple | None = None  # (height, width, pixel format) the buffers below are for
-        self._step, self._kept = 1, np.arange(0)  # lerobot's downsampling step; the rows it keeps
-        self._rows: av.VideoFrame | None = None  # the kept rows as a 4:2:2 frame
-        self._planes: list[np.ndarray] = []
-        self._exact: bool | None = None  # None until the first frame was compared with the full conversion
+        self._kind: tuple | None = None  # (width, height, pixel format, colour range, colour space)
+        self._exact = False  # whether the kept-pixel conversion is taken for this kind
+        self._step, self._h, self._w = 1, 0, 0  # lerobot's step and downsampled frame size
+        self._held = 0  # frames gathered in the current batch
+        self._buffer: np.ndarray | None = None  # (batch*h, w, 3): the full conversion's batch
+        self._frame: av.VideoFrame | None = None  # the kept-pixel path's 4:2:2 batch frame
+        self._planes: list[np.ndarray] = []  # its planes: Y as (batch*h, w) little-endian pairs, U, V (batch*h, w)
 
-    def __call__(self, frame: av.VideoFrame) -> np.ndarray:
-        if self._exact is False or frame.format.name not in SUBSAMPLED_420:
-            return self.full(frame)
-        small = self._kept_rows(frame)
-        if self._exact is None:
-            self._exact = bool(np.array_equal(small, full := self.full(frame)))
-            return full
-        return small
+    def add(self, frame: av.VideoFrame) -> None:
+        kind = (frame.width, frame.height, frame.format.name, frame.color_range, frame.colorspace)
+        if kind != self._kind:
+            self.flush()
+            self._start(kind, frame)
+        rows = slice(self._held * self._h, (self._held + 1) * self._h)
+        if self._exact:
+            self._put_kept(frame, rows)
+        else:
+            self._buffer[rows] = frame.to_ndarray(format="rgb24")[:: self._step, :: self._step]
+        self._held += 1
+        if self._held == self.batch:
+            self.flush()
+
+    def flush(self) -> None:
+        """Hand on the frames gathered so far."""
+        if not self._held:
+            return
+        n, self._held = self._held, 0
+        self.consume(self._convert_kept(n) if self._exact else self._buffer[: n * self._h])
 
     @staticmethod
     def full(frame: av.VideoFrame) -> np.ndarray:
+        """lerobot's kept pixels of one frame, (3, h, w): the reference the fast path is checked against."""
         return np.ascontiguousarray(auto_downsample_height_width(frame.to_ndarray(format="rgb24").transpose(2, 0, 1)))
 
-    def _kept_rows(self, frame: av.VideoFrame) -> np.ndarray:
-        y, u, v = (_plane(p) for p in frame.planes)
-        key = (*y.shape, frame.format.name)
-        if self._key != key:  # a new frame size: lerobot's step, the kept rows, a 4:2:2 frame of them
-            self._key = key
-            height, width = y.shape
-            self._step = _lerobot_step(height, width)
-            self._kept = np.arange(0, height, self._step)
-            self._rows = av.VideoFrame(width, len(self._kept), "yuvj422p" if frame.format.name == "yuvj420p" else "yuv422p")
-            self._planes = [_plane(p) for p in self._rows.planes]
-        self._planes[0][:] = y[self._kept]
-        self._planes[1][:] = u[self._kept // 2]
-        self._planes[2][:] = v[self._kept // 2]
-        self._rows.color_range, self._rows.colorspace = frame.color_range, frame.colorspace
-        rgb = self._reformatter.reformat(self._rows, format="rgb24").to_ndarray()  # (h, W, 3)
-        return np.ascontiguousarray(rgb[:, :: self._step].transpose(2, 0, 1))
+    def _start(self, kind: tuple, frame: av.VideoFrame) -> None:
+        self._kind = kind
+        first = self.full(frame)  # (3, h, w)
+        _, self._h, self._w = first.shape
+        self._step = _lerobot_step(frame.height, frame.width)
+        self._exact = False
+        if frame.format.name in SUBSAMPLED_420 and self._step > 1:  # (at step 1 the full conversion is the smaller one)
+            fmt = "yuvj422p" if frame.format.name == "yuvj420p" else "yuv422p"
+            self._frame = av.VideoFrame(2 * self._w, self.batch * self._h, fmt)
+            self._frame.color_range, self._frame.colorspace = frame.color_range, frame.colorspace
+            luma, *chroma = (_plane(p) for p in self._frame.planes)
+            self._planes = [luma.view("<u2"), *(c[:, : self._w] for c in chroma)]
+            self._put_kept(frame, slice(0, self._h))
+            kept = self._convert_kept(1)  # (h, w, 6)
+            self._exact = bool(np.array_equal(kept[:, :, :3], first.transpose(1, 2, 0)))
+        if not self._exact:
+            self._frame, self._planes = None, []
+            self._buffer = np.empty((self.batch * self._h, self._w, 3), np.uint8)
+
+    def _put_kept(self, frame: av.VideoFrame, rows: slice) -> None:
+        y, u, v = frame.planes
+        step, h, w = self._step, self._h, self._w
+        _every(y, step, h, w, self._planes[0][rows])
+        for src, dst in ((u, self._planes[1]), (v, self._planes[2])):
+            if step % 2 == 0:
+                _every(src, step // 2, h, w, dst[rows])
+            else:  # chroma of the kept rows and columns f*i // 2 is no regular grid
+                c = _plane(src)
+                dst[rows] = c[np.arange(h) * step // 2][:, np.arange(w) * step // 2]
+
+    def _convert_kept(self, n: int) -> np.ndarray:
+        """(n*h, w, 6): pixel pairs of the batch frame's rgb24 conversion, the first n frames' rows."""
+        rgb = self._reformatter.reformat(self._frame, format="rgb24").to_ndarray()  # (batch*h, 2w, 3)
+        return rgb[: n * self._h].reshape(n * self._h, self._w, 6)
+
+
+def _every(plane, step: int, rows: int, cols: int, out: np.ndarray) -> None:
+    """out[i, k] = the plane's bytes at (step*i, step*k), as many as out's item holds (1 or 2).
+
+    Read through the widest little-endian unsigned view whose item divides the step and the line,
+    so numpy copies (and truncates) whole items instead of gathering single bytes."""
+    lines = np.frombuffer(plane, np.uint8).reshape(plane.height, plane.line_size)
+    for unit in (8, 4, 2, 1):
+        if unit >= out.itemsize and step % unit == 0 and plane.line_size % unit == 0:
+            src = lines.view(f"<u{unit}")[::step, :: step // unit]
+            np.copyto(out, src[:rows, :cols], casting="unsafe")
+            return
+    # an odd step into 2-byte items: the low byte is the kept sample, the high one is never read
+    np.copyto(out.view(np.uint8)[:, ::2], lines[::step, ::step][:rows, :cols])
 
 
 def _lerobot_step(height: int, width: int) -> int:

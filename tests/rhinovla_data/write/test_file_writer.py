@@ -157,7 +157,7 @@ def test_copied_view_image_stats_are_exact_and_agree_with_lerobots_running_estim
     frames = [np.clip(rng.normal([40, 120, 200], [3, 50, 20], (30, 40, 3)), 0, 255).astype(np.uint8) for _ in range(6)]
     ours, theirs = Uint8ChannelStats(), RunningQuantileStats()
     for f in frames:
-        ours.update(f.transpose(2, 0, 1))
+        ours.update(f)
         theirs.update(f.reshape(-1, 3))
     got, approx = ours.get_statistics(), theirs.get_statistics()
     pixels = np.concatenate([f.reshape(-1, 3) for f in frames]).astype(np.float64)
@@ -202,25 +202,59 @@ def test_small_file_limits_roll_over_to_new_files_and_chunks_as_lerobot_does(pai
     assert validate_dataset(out).ok
 
 
-@pytest.mark.parametrize("size", [(480, 640), (481, 646), (320, 240), (96, 128)])
-def test_the_row_sampled_conversion_equals_lerobots_full_decode_pixel_for_pixel(tmp_path, size):
-    """DownsampledRGB converts only the rows lerobot keeps; every kept pixel equals PyAV's full rgb24 conversion."""
-    from rhinovla_data.write.image_stats import DownsampledRGB
-
+def _video(path, size, pix_fmt="yuv420p", n=6, seed=1):
     height, width = size
-    path = tmp_path / "v.mp4"
-    rng = np.random.default_rng(1)
+    rng = np.random.default_rng(seed)
     with av.open(str(path), "w") as out:
         s = out.add_stream("libx264", rate=30)
-        s.width, s.height, s.pix_fmt = width - width % 2, height - height % 2, "yuv420p"
-        for i in range(6):
+        s.width, s.height, s.pix_fmt = width - width % 2, height - height % 2, pix_fmt
+        for i in range(n):
             img = np.clip(rng.normal(128, 60, (s.height, s.width, 3)) + i * 10, 0, 255).astype(np.uint8)
             for p in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
                 out.mux(p)
         for p in s.encode():
             out.mux(p)
-    sample = DownsampledRGB()
+    return path
+
+
+@pytest.mark.parametrize("size", [(480, 640), (481, 646), (320, 240), (96, 128), (720, 1280), (540, 960), (400, 750), (1080, 1920)])
+def test_the_kept_pixel_conversion_equals_lerobots_full_decode_pixel_for_pixel(tmp_path, size):
+    """DownsampledRGB converts only the pixels lerobot keeps, batches of frames at once; every kept
+    pixel equals PyAV's full rgb24 conversion, downsampled as lerobot does, in frame order."""
+    from rhinovla_data.write.image_stats import DownsampledRGB
+
+    path = _video(tmp_path / "v.mp4", size, n=11)
     with av.open(str(path)) as c:
-        for k, frame in enumerate(c.decode(c.streams.video[0])):
-            np.testing.assert_array_equal(sample(frame), DownsampledRGB.full(frame), err_msg=f"frame {k}")
-    assert sample._exact is True  # the row-sampled path was taken after frame 0
+        frames = list(c.decode(c.streams.video[0]))
+    want = np.stack([DownsampledRGB.full(f).transpose(1, 2, 0) for f in frames])  # (N, h, w, 3)
+    got: list[np.ndarray] = []
+    sample = DownsampledRGB(lambda image: got.append(image[..., :3].copy()), batch=4)  # 11 frames: batches of 4, 4 and 3
+    for frame in frames:
+        sample.add(frame)
+    sample.flush()
+    h = want.shape[1]
+    assert [g.shape[0] // h for g in got] == [4, 4, 3]
+    np.testing.assert_array_equal(np.concatenate(got).reshape(want.shape), want)
+    assert sample._exact is (max(size) >= 300)  # the kept-pixel path is taken wherever lerobot downsamples
+
+
+def test_the_kept_pixel_conversion_follows_a_change_of_frame_kind(tmp_path):
+    """Frames of another size or pixel format start a new batch: each batch holds one kind, in order,
+    and a pixel format other than 4:2:0 takes the full conversion."""
+    from rhinovla_data.write.image_stats import DownsampledRGB
+
+    kinds = [((480, 640), "yuv420p"), ((360, 480), "yuv420p"), ((480, 640), "yuv444p")]
+    frames = []
+    for i, (size, fmt) in enumerate(kinds):
+        with av.open(str(_video(tmp_path / f"v{i}.mp4", size, fmt, n=3, seed=i))) as c:
+            frames += [f for f in c.decode(c.streams.video[0])]
+    got: list[np.ndarray] = []
+    sample = DownsampledRGB(lambda image: got.append(image[..., :3].copy()), batch=8)
+    for frame in frames:
+        sample.add(frame)
+    sample.flush()
+    assert len(got) == 3
+    for k, batch in enumerate(got):
+        want = np.concatenate([DownsampledRGB.full(f).transpose(1, 2, 0) for f in frames[3 * k : 3 * k + 3]])
+        np.testing.assert_array_equal(batch, want)
+    assert sample._exact is False  # the last kind, 4:4:4, was converted in full
