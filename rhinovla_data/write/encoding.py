@@ -17,11 +17,11 @@ meta/stats.json has an entry for every camera, copied or encoded.
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import json
 import os
 import queue
 import tempfile
-import threading
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -33,6 +33,7 @@ from lerobot.datasets.video_utils import StreamingVideoEncoder
 
 from rhinovla_data.sources.frames import settled
 from rhinovla_data.write.image_stats import DownsampledRGB, Uint8ChannelStats
+from rhinovla_data.write.threads import submit
 
 # Codecs lerobot's decoders (PyAV / torchcodec) read; a stream in one of these can be copied.
 REMUXABLE_CODECS = frozenset({"av1", "h264", "hevc", "vp9", "mpeg4"})
@@ -103,16 +104,25 @@ def remux(src: str | Path, dst: Path) -> None:
             out.mux(packet)
 
 
-class CopiedStreamCheck(threading.Thread):
-    """Decode every frame of a copied mp4: count them, and accumulate their image statistics."""
+class CopiedStreamCheck:
+    """Decode every frame of a copied mp4: count them, and accumulate their image statistics.
+
+    `start()` runs it on one of the run's check threads (threads.submit), `join()` waits for it."""
 
     BATCH = 32  # frames per swscale and histogram call (a few MB of kept pixels)
 
     def __init__(self, path: str, n_frames: int, threads: int = 0):
-        super().__init__(daemon=True, name=f"verify {Path(path).name}")
         self.path, self.n_frames, self.threads = path, n_frames, threads
         self.stats: dict[str, np.ndarray] | None = None
         self.error: str | None = None
+        self._done: cf.Future | None = None
+
+    def start(self) -> None:
+        self._done = submit("check", self.run)
+
+    def join(self) -> None:
+        if self._done is not None:
+            self._done.result()
 
     def run(self) -> None:
         tracker, n = Uint8ChannelStats(), 0

@@ -34,6 +34,7 @@ recording the episode it is on, so a second crash names the episode.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -65,6 +66,7 @@ from rhinovla_data.write.faults import disk_failure, tree_size
 from rhinovla_data.write.lock import output_lock
 from rhinovla_data.write.output import check_output
 from rhinovla_data.write.summary import WriteSummary, summarize_checks
+from rhinovla_data.write.threads import run_scope, submit
 from rhinovla_data.write.workers import LocalPool, RayPool, module_of
 
 if TYPE_CHECKING:
@@ -184,7 +186,7 @@ def _run_shard(task: ShardTask) -> WriteSummary:
     mapping = task.mapping
     wanted = [(ref, task.describe(ref)) for ref in task.refs]
     loads = [i for i, (_, sid) in enumerate(wanted) if sid not in task.exclude]
-    with SlotDatasetWriter(task.shard_dir, mapping, reencode=task.reencode, engine=task.writer) as writer, \
+    with run_scope(), SlotDatasetWriter(task.shard_dir, mapping, reencode=task.reencode, engine=task.writer) as writer, \
             _Loader(task, [wanted[i][0] for i in loads]) as ahead:
         for ref, sid in wanted:
             if sid in task.exclude:
@@ -198,20 +200,22 @@ def _run_shard(task: ShardTask) -> WriteSummary:
 
 class _Loader:
     """`next()` loads the shard's episodes in order; with `task.prefetch`, the one after it is
-    loaded on a thread meanwhile (HDF5 and media reads overlap the writing and the copy checks).
-    One load runs at a time, so a loader never runs concurrently with itself."""
+    loaded on the run's load thread meanwhile (HDF5 and media reads overlap the writing and the
+    copy checks). Used inside a threads.run_scope, whose single load thread runs one load at a
+    time, so a loader never runs concurrently with itself."""
 
     def __init__(self, task: ShardTask, refs: list[Any]):
         self.task, self.refs, self.at = task, refs, 0
-        self._pool = cf.ThreadPoolExecutor(1, thread_name_prefix="rhinovla-load") if task.prefetch and len(refs) > 1 else None
+        self._prefetch = task.prefetch and len(refs) > 1
         self._ahead: cf.Future | None = None
 
     def __enter__(self) -> _Loader:
         return self
 
     def __exit__(self, *_exc) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
+        if self._ahead is not None and not self._ahead.cancel():  # a load already running: let it end
+            with contextlib.suppress(Exception):
+                self._ahead.result()
 
     def _load(self, ref: Any) -> SlotEpisode:
         return self.task.load(ref, self.task.mapping)
@@ -219,10 +223,10 @@ class _Loader:
     def next(self) -> SlotEpisode:
         ref, self.at = self.refs[self.at], self.at + 1
         current, self._ahead = self._ahead, None
-        if self._pool is not None and self.at < len(self.refs):
+        if self._prefetch and self.at < len(self.refs):
             if current is None:
-                current = self._pool.submit(self._load, ref)
-            self._ahead = self._pool.submit(self._load, self.refs[self.at])
+                current = submit("load", self._load, ref)
+            self._ahead = submit("load", self._load, self.refs[self.at])
         return current.result() if current is not None else self._load(ref)
 
 
@@ -385,7 +389,8 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
         results[t.index] = summary
         bar.update(len(t.refs))
 
-    crashed = pool.run(todo, run_shard, done)
+    with run_scope() if workers <= 1 else contextlib.nullcontext():  # shards in this process share their threads
+        crashed = pool.run(todo, run_shard, done)
     for t in crashed:  # retry alone; a crash now names its episode through the marker file
         t.prefetch = False  # so the episode being loaded is the one the marker names
         while True:

@@ -1,0 +1,69 @@
+"""Helper threads of a conversion that live for the whole run, one pool per role.
+
+Every episode checks each copied view on a thread of its own (encoding.CopiedStreamCheck) and
+every shard prefetches episodes on another (shards._Loader). Started anew each time, those
+threads take whatever glibc malloc arena a finished thread left, so each arena ends up holding
+the high-water mark of every role that ever used it: peak memory grows over the first shards,
+though nothing the run holds grows (bench/memory.py at 8 and 64 episodes: 897 -> 960 MiB).
+Inside `run_scope()` the threads of each role are started once and reused, so every arena
+keeps serving one role: 877 -> 904 MiB.
+
+    with run_scope():                       # a conversion run (or one shard, in a worker)
+        future = submit("check", fn, arg)   # on the run's "check" threads
+    submit("check", fn, arg)                # outside a scope: a thread of its own, as before
+
+The scope ends with its threads joined, so a process that forks workers afterwards
+(workers.can_fork_here) again runs no other thread. Scopes nest: an inner one reuses the outer's.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import contextlib
+import threading
+from collections.abc import Callable, Iterator
+from typing import Any
+
+# threads per role: a check per copied view of an episode, one prefetching load at a time
+ROLE_THREADS = {"check": 16, "load": 1}
+
+_lock = threading.Lock()
+_pools: dict[str, cf.ThreadPoolExecutor] | None = None  # the open scope's pools, by role
+
+
+@contextlib.contextmanager
+def run_scope() -> Iterator[None]:
+    """Threads submitted inside live until the outermost scope ends (then they are joined)."""
+    global _pools
+    with _lock:
+        outer = _pools is None
+        if outer:
+            _pools = {}
+    try:
+        yield
+    finally:
+        if outer:
+            with _lock:
+                pools, _pools = _pools, None
+            for pool in pools.values():
+                pool.shutdown(wait=True, cancel_futures=True)
+
+
+def submit(role: str, fn: Callable[..., Any], *args: Any) -> cf.Future:
+    """fn(*args) on one of the role's threads: the scope's pool, or a new thread outside a scope."""
+    with _lock:
+        if _pools is not None:
+            if role not in _pools:
+                _pools[role] = cf.ThreadPoolExecutor(ROLE_THREADS[role], thread_name_prefix=f"rhinovla-{role}")
+            return _pools[role].submit(fn, *args)
+    future: cf.Future = cf.Future()
+
+    def run() -> None:
+        if future.set_running_or_notify_cancel():
+            try:
+                future.set_result(fn(*args))
+            except BaseException as err:  # handed to whoever waits on the future
+                future.set_exception(err)
+
+    threading.Thread(target=run, name=f"rhinovla-{role}", daemon=True).start()
+    return future

@@ -1,0 +1,78 @@
+"""Helper threads that live for a run (write/threads.py): reused per role, joined at the end."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from rhinovla_data.write import encoding, threads
+
+
+def _helpers() -> list[threading.Thread]:
+    return [t for t in threading.enumerate() if t.name.startswith("rhinovla-")]
+
+
+def test_a_scope_reuses_its_threads_and_joins_them_when_it_ends():
+    gate = threading.Barrier(3)
+
+    def work(_):
+        gate.wait(timeout=10)  # three at once: the pool must give each its own thread
+        return threading.get_ident()
+
+    with threads.run_scope():
+        seen = set()
+        for _ in range(5):  # five rounds of three concurrent tasks, like five episodes of three copied views
+            seen |= {f.result() for f in [threads.submit("check", work, i) for i in range(3)]}
+        with threads.run_scope():  # an inner scope (a shard inside the run) keeps the outer's threads
+            seen |= {f.result() for f in [threads.submit("check", work, i) for i in range(3)]}
+        assert len(seen) == 3
+        assert len(_helpers()) == 3
+    assert _helpers() == []  # nothing left to inherit for a fork of this process
+
+
+def test_outside_a_scope_each_task_gets_a_thread_and_errors_reach_the_caller():
+    def fail():
+        raise ValueError("boom")
+
+    assert threads.submit("check", threading.get_ident).result() != threading.get_ident()
+    with pytest.raises(ValueError, match="boom"):
+        threads.submit("load", fail).result()
+
+
+def test_one_load_thread_runs_the_prefetches_in_order():
+    order, running = [], []
+
+    def load(i):
+        running.append(i)
+        assert len(running) == 1, "two loads at once"
+        order.append(i)
+        running.remove(i)
+        return i
+
+    with threads.run_scope():
+        futures = [threads.submit("load", load, i) for i in range(20)]
+        assert [f.result() for f in futures] == list(range(20))
+    assert order == list(range(20))
+
+
+def test_a_sharded_conversion_checks_every_copied_view_on_the_runs_threads(tmp_path, monkeypatch):
+    """6 episodes in 3 in-process shards, 3 copied views each: the checks share at most 3 threads
+    (as many as run at once), the loads one, and no helper thread outlives the run."""
+    from converters.agibot import convert
+    from converters.fixtures.agibot import small_episode, write_raw_tree
+    from rhinovla_data.write.shards import RunOptions
+
+    raw = write_raw_tree(tmp_path / "raw", [small_episode(7100 + i, n_frames=6) for i in range(6)])
+    used: dict[str, set[int]] = {}
+    real_run = encoding.CopiedStreamCheck.run
+
+    def run(self):
+        used.setdefault(threading.current_thread().name.rsplit("_", 1)[0], set()).add(threading.get_ident())
+        return real_run(self)
+
+    monkeypatch.setattr(encoding.CopiedStreamCheck, "run", run)
+    summary = convert(raw, tmp_path / "out", options=RunOptions(progress=False, shard_size=2))
+    assert summary.shards == 3 and summary.episodes == 6
+    assert list(used) == ["rhinovla-check"] and 1 <= len(used["rhinovla-check"]) <= 3
+    assert _helpers() == []
