@@ -4,9 +4,11 @@ Every episode checks each copied view on a thread of its own (encoding.CopiedStr
 every shard prefetches episodes on another (shards._Loader). Started anew each time, those
 threads take whatever glibc malloc arena a finished thread left, so each arena ends up holding
 the high-water mark of every role that ever used it: peak memory grows over the first shards,
-though nothing the run holds grows (bench/memory.py at 8 and 64 episodes: 897 -> 960 MiB).
-Inside `run_scope()` the threads of each role are started once and reused, so every arena
-keeps serving one role: 877 -> 904 MiB.
+though nothing the run holds grows. Inside `run_scope()` the threads of each role are started
+once and reused, so every arena keeps serving one role. `bench/memory.py --sizes 8 64 256`,
+conversion peak RSS: 911 / 969 / 986 MiB with a thread per check and loader, 883 / 921 / 926
+MiB with the run's threads (the rest of the 8 -> 64 step: pinning view sizes from a first
+episode and the merge, fixed costs of a multi-shard run).
 
     with run_scope():                       # a conversion run (or one shard, in a worker)
         future = submit("check", fn, arg)   # on the run's "check" threads
