@@ -169,7 +169,7 @@ def _every(plane, step: int, rows: int, cols: int, out: np.ndarray) -> None:
 
     Read through the widest little-endian unsigned view whose item divides the step and the line,
     so numpy copies (and truncates) whole items instead of gathering single bytes."""
-    lines = np.frombuffer(plane, np.uint8).reshape(plane.height, plane.line_size)
+    lines = _lines(plane)
     for unit in (8, 4, 2, 1):
         if unit >= out.itemsize and step % unit == 0 and plane.line_size % unit == 0:
             src = lines.view(f"<u{unit}")[::step, :: step // unit]
@@ -185,6 +185,11 @@ def _lerobot_step(height: int, width: int) -> int:
     return auto_downsample_height_width(np.empty((1, height, width), np.uint8)).strides[2]
 
 
+def _lines(p) -> np.ndarray:
+    """A frame plane as a writable (height, line size) uint8 view, line padding included."""
+    return np.frombuffer(p, np.uint8).reshape(p.height, p.line_size)
+
+
 def _plane(p) -> np.ndarray:
     """A frame plane as a writable (height, width) uint8 view (without the line padding)."""
-    return np.frombuffer(p, np.uint8).reshape(p.height, p.line_size)[:, : p.width]
+    return _lines(p)[:, : p.width]
