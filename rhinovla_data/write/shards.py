@@ -61,6 +61,7 @@ from rhinovla_data.contract.sidecar import (
     write_quarantine_file,
     write_sidecar_doc,
 )
+from rhinovla_data.write import heap
 from rhinovla_data.write.episode import SlotEpisode
 from rhinovla_data.write.faults import disk_failure, tree_size
 from rhinovla_data.write.lock import output_lock
@@ -195,6 +196,7 @@ def _run_shard(task: ShardTask) -> WriteSummary:
             task.marker.write_text(sid)  # read by the parent if this process dies
             convert_one(writer, ahead.next, sid)
     task.marker.unlink(missing_ok=True)
+    heap.trim()  # what the shard freed, so the next shard in this process starts low (write/heap.py)
     return writer.summary
 
 
@@ -370,6 +372,7 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
 
     if len(refs) > shard_size:  # several shards: each must give every view the same frame size
         mapping = pin_view_sizes(mapping, refs, load, describe)
+        heap.trim()  # the episode it loaded
     tasks = [
         ShardTask(i, list(refs[s : s + shard_size]), str(shards_dir / f"shard-{i:05d}"), load, mapping, describe, reencode, writer=options.writer, prefetch=prefetch)
         for i, s in enumerate(range(0, len(refs), shard_size))
@@ -500,6 +503,7 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
             side = write_sidecar(tmp, mapping, episodes(), len(total.quarantined))
     else:  # one streaming pass: every file written once, videos hard-linked, language columns with the data
         stats = merge_shards(with_data, tmp, f"rhinovla/{out.name}", write_stats=False, copied=copied)
+        heap.trim()  # the merge's row groups, before the sidecar's statistics pass
         side = write_sidecar(tmp, mapping, episodes(), len(total.quarantined), lerobot_stats=stats)
     total.episodes = side["episode_count"]
     total.frames = sum(e["length"] for e in episodes())
@@ -507,6 +511,7 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
     total.active_action_slots = side["active_action_slots"]
     total.checks = summarize_checks(episodes())
     write_quarantine(tmp, total.quarantined)
+    heap.trim()  # the sidecar's statistics pass, before the validation gate (when OUT is replaced)
     total.validation = require_valid(tmp, out)  # an existing OUT_DIR is replaced only by a valid dataset
     swap_into_place(tmp, out)
     return total

@@ -34,6 +34,7 @@ from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.schema import SLOT_DIM, slot_space, view_registry
 from rhinovla_data.contract.sidecar import LEGACY_SIDECAR_FORMAT, SIDECAR, SIDECAR_FORMAT
 from rhinovla_data.sources.media import video_backend
+from rhinovla_data.write import heap
 from rhinovla_data.write.stats import BATCH_ROWS
 from rhinovla_data.write.validation_meta import (
     FPS_DATA,
@@ -56,6 +57,11 @@ from rhinovla_data.write.validation_video import DECODES, VIDEO_OPENS, check_vid
 __all__ = ["MAX_EXAMPLES", "ValidationReport", "Violation", "ValidationError", "validate_dataset", "require_valid", "RULES"]
 
 READABLE = "data files readable"
+# Frames decoded through LeRobotDataset between two heap.trim() calls: lerobot 0.6 decodes an item's
+# videos on a thread pool of its own (dataset_reader._query_videos), so every item starts new threads
+# and what they free stays in the arenas they took; trimming every 16 items (~5 ms each) keeps the
+# peak from climbing with the number of episodes (bench/results/memory.md).
+TRIM_EVERY = 16
 RULES = [
     "loadable by LeRobotDataset",
     "contract features",
@@ -177,8 +183,10 @@ def validate_dataset(root: str | Path, *, decode_frames: bool = True, full: bool
         if decode_frames and len(ds):
             ep_meta = ds.meta.episodes
             rows = sorted({int(i) for e in range(len(ep_meta)) for i in (ep_meta[e]["dataset_from_index"], ep_meta[e]["dataset_to_index"] - 1)})
-            for r in tqdm(rows, desc="validate: decode first/last frames", unit="frame", disable=not progress, leave=False):
+            for n, r in enumerate(tqdm(rows, desc="validate: decode first/last frames", unit="frame", disable=not progress, leave=False), 1):
                 ds[r]
+                if n % TRIM_EVERY == 0:  # lerobot decodes each item's videos on a new thread pool: hand back what they freed
+                    heap.trim()
     except Exception as err:  # the rule is exactly "lerobot can load and decode it"
         report.add("loadable by LeRobotDataset", str(root), f"{type(err).__name__}: {err}")
         ds = None
