@@ -12,6 +12,11 @@ Methods (each runs in its own process, on the same raw tree, in the same run):
   f2    ours (file-level writer), 2 workers: two shard processes, merged in one streaming pass (write/merge.py)
   floor HDF5 read of every proprio dataset + PyAV remux of every camera mp4 into one mp4 per
         camera, nothing else (no mapping, no checks, no decode, no parquet)
+  dfloor the floor + every source frame decoded (PyAV, an episode's 3 mp4s at once, decoder
+        threads as ours sets them): the least a copy verified by decoding costs (issue 17 item 1)
+  cfloor the floor + our copy check of every source mp4 (encoding.CopiedStreamCheck: decode +
+        lerobot's image statistics, exact), 3 at once: the least any converter pays that verifies
+        copies by decoding and gives lerobot's image statistics; f1 / cfloor is what all the rest costs
 All converting methods write the same slot arrays (the same mapping code) and every output is
 validated. Ours also decodes every copied frame to verify it (issue 17 item 1); a, b and the
 floor do not. Peak RSS is the largest resident set of the method's processes (the process or a
@@ -49,7 +54,10 @@ METHODS = {
     "f1": "ours, file-level writer, 1 worker",
     "f2": "ours, file-level writer, 2 workers",
     "floor": "floor: HDF5 read + remux",
+    "dfloor": "floor + decode every copied frame",
+    "cfloor": "floor + copy checks (decode + lerobot image stats)",
 }
+FLOORS = ("floor", "dfloor", "cfloor")
 
 
 def bench_mapping(tmp: Path) -> Path:
@@ -142,13 +150,19 @@ def _ours(raw: Path, out: Path, mapping_path: Path, workers: int, writer: str) -
     return summary.frames
 
 
-def _floor(raw: Path, out: Path) -> int:
-    """Read every HDF5 dataset of every episode, remux every camera's mp4s into one file per camera."""
+def _floor(raw: Path, out: Path, check: str | None = None) -> int:
+    """Read every HDF5 dataset of every episode, remux every camera's mp4s into one file per camera.
+
+    check "decode": every source frame decoded too; "stats": our copy check of every source mp4
+    (decode + lerobot's image statistics); an episode's mp4s on threads at once, as ours does."""
+    from concurrent.futures import ThreadPoolExecutor
+
     import h5py
 
     from rhinovla_data.write.file_writer import concat_mp4
 
     frames, videos = 0, {}
+    pool = ThreadPoolExecutor(3) if check else None
     for h5 in sorted((raw / "proprio_stats").glob("*/*/proprio_stats.h5")):
         with h5py.File(h5, "r") as f:
             arrays = []
@@ -157,11 +171,37 @@ def _floor(raw: Path, out: Path) -> int:
         mp4s = sorted((raw / "observations" / task / ep / "videos").glob("*.mp4"))
         for m in mp4s:
             videos.setdefault(m.stem, []).append(m)
-        frames += _frames(mp4s[0])
+        n = _frames(mp4s[0])
+        frames += n
+        if check:
+            threads = 1 if len(mp4s) >= (os.cpu_count() or 1) else 0  # encoding.ConversionEncoder.remux_next's choice
+            runs = [pool.submit(_decode if check == "decode" else _checked, str(m), n, threads) for m in mp4s]
+            if not all(r.result() for r in runs):
+                raise SystemExit(f"{task}/{ep}: a copied mp4 failed its {check} check")
+    if pool is not None:
+        pool.shutdown()
     out.mkdir(parents=True)
     for cam, paths in videos.items():
         concat_mp4(paths, out / f"{cam}.mp4")
     return frames
+
+
+def _decode(path: str, n: int, threads: int) -> bool:
+    import av
+
+    with av.open(path) as c:
+        stream = c.streams.video[0]
+        stream.thread_type = "AUTO"
+        stream.codec_context.thread_count = threads
+        return sum(1 for _ in c.decode(stream)) == n
+
+
+def _checked(path: str, n: int, threads: int) -> bool:
+    from rhinovla_data.write.encoding import CopiedStreamCheck
+
+    check = CopiedStreamCheck(path, n, threads)
+    check.run()
+    return check.error is None and check.stats is not None
 
 
 def _frames(mp4: Path) -> int:
@@ -182,8 +222,8 @@ def child(args: argparse.Namespace) -> None:
         frames = _lerobot_loop(raw, out, mapping, copy_videos=False)
     elif args.child == "b":
         frames = _lerobot_loop(raw, out, mapping, copy_videos=True)
-    elif args.child == "floor":
-        frames = _floor(raw, out)
+    elif args.child in FLOORS:
+        frames = _floor(raw, out, {"floor": None, "dfloor": "decode", "cfloor": "stats"}[args.child])
     else:
         frames = _ours(raw, out, mapping, workers=int(args.child[1:]), writer={"l": "lerobot", "f": "file"}[args.child[0]])
     seconds = time.perf_counter() - t0
@@ -247,7 +287,7 @@ def main() -> None:
     p.add_argument("--frames", type=int, default=150)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--width", type=int, default=640)
-    p.add_argument("--methods", default="a,b,l1,f1,f2,floor")
+    p.add_argument("--methods", default="a,b,l1,f1,f2,floor,dfloor,cfloor")
     p.add_argument("--no-demo", action="store_true", help="do not time the README demo command")
     p.add_argument("--repeat", type=int, default=3, help="rounds of every method but the lerobot loop (its time: the best round)")
     p.add_argument("--results", default=str(ROOT / "bench" / "results" / "convert.md"))
@@ -278,7 +318,7 @@ def main() -> None:
                 if rnd and m in ONCE:
                     continue
                 res = run_method(m, raw, tmp / f"out_{m}_{rnd}", mapping)
-                res["valid"] = None if m == "floor" else _valid(tmp / f"out_{m}_{rnd}", validate_dataset)
+                res["valid"] = None if m in FLOORS else _valid(tmp / f"out_{m}_{rnd}", validate_dataset)
                 shutil.rmtree(tmp / f"out_{m}_{rnd}", ignore_errors=True)
                 if m in rows:
                     rows[m]["runs"].append(res["seconds"])
@@ -336,6 +376,9 @@ def main() -> None:
         for what, got, want, higher in checks:
             ok = got >= want if higher else got <= want
             lines.append(f"- {what}: {got:.2f} -> {'met' if ok else 'MISSED'}")
+        for m in ("dfloor", "cfloor"):
+            if m in rows:
+                lines.append(f"- not a target: f1 time / {m} ({METHODS[m]}) time: {f1['seconds'] / rows[m]['seconds']:.2f}")
     if demo:
         cmd, secs, rc = demo
         shown = "uv run rhinovla-convert agibot --demo --out DIR --quiet" if cmd[0].endswith("uv") else " ".join(cmd)
