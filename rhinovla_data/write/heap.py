@@ -4,9 +4,10 @@ glibc returns freed memory to the kernel only from the top of each arena; what a
 below live blocks (the first episode loaded to pin view sizes, a shard's encoders, frames and
 arrow buffers, the merge's row groups) stays resident and is reused only by allocations that
 happen to fit it. Each phase of a multi-shard run then starts from the previous one's
-high-water mark, so the run's peak grows with the number of phases though nothing it holds
+high-water mark, so the run's peak climbs over its first phases though nothing it holds
 grows. `trim()` between phases releases the free pages of every arena (a few ms).
-`bench/memory.py` measures the effect: conversion peak RSS at 8 / 64 episodes.
+bench/results/memory.md measures the effect (64 episodes, per phase: shards 884-898 -> 876-887
+MiB, merge 908 -> 878, sidecar pass 925 -> 886).
 
 Elsewhere than glibc (macOS, musl) it does nothing.
 """

@@ -59,8 +59,8 @@ __all__ = ["MAX_EXAMPLES", "ValidationReport", "Violation", "ValidationError", "
 READABLE = "data files readable"
 # Frames decoded through LeRobotDataset between two heap.trim() calls: lerobot 0.6 decodes an item's
 # videos on a thread pool of its own (dataset_reader._query_videos), so every item starts new threads
-# and what they free stays in the arenas they took; trimming every 16 items (~5 ms each) keeps the
-# peak from climbing with the number of episodes (bench/results/memory.md).
+# and what they free stays in the arenas they took. Trimming every 16 items (~5 ms each) lowers the
+# peak (256 episodes: 926-934 -> 901-908 MiB, bench/results/memory.md) but does not stop lerobot's climb.
 TRIM_EVERY = 16
 RULES = [
     "loadable by LeRobotDataset",
