@@ -159,6 +159,7 @@ def _floor(raw: Path, out: Path, check: str | None = None) -> int:
 
     import h5py
 
+    from rhinovla_data.write.encoding import check_threads
     from rhinovla_data.write.file_writer import concat_mp4
 
     frames, videos = 0, {}
@@ -174,7 +175,7 @@ def _floor(raw: Path, out: Path, check: str | None = None) -> int:
         n = _frames(mp4s[0])
         frames += n
         if check:
-            threads = 1 if len(mp4s) >= (os.cpu_count() or 1) else 0  # encoding.ConversionEncoder.remux_next's choice
+            threads = check_threads(len(mp4s))  # as ours decodes them
             runs = [pool.submit(_decode if check == "decode" else _checked, str(m), n, threads) for m in mp4s]
             if not all(r.result() for r in runs):
                 raise SystemExit(f"{task}/{ep}: a copied mp4 failed its {check} check")

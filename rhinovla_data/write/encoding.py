@@ -104,6 +104,12 @@ def remux(src: str | Path, dst: Path) -> None:
             out.mux(packet)
 
 
+def check_threads(views: int) -> int:
+    """Decoder threads of each of `views` copy checks running at once: one each when the views alone
+    fill the cores (decoder threads cost ~2x the CPU per frame here), else 0 (the decoder's own choice)."""
+    return 1 if views >= (os.cpu_count() or 1) else 0
+
+
 class CopiedStreamCheck:
     """Decode every frame of a copied mp4: count them, and accumulate their image statistics.
 
@@ -166,9 +172,7 @@ class ConversionEncoder(StreamingVideoEncoder):
         `n_frames=None` copies unchecked and without image statistics (benchmarks of plain copying).
         """
         self._remux = dict(sources)
-        # one decoder thread per view when the views alone fill the cores (decoder threads cost ~2x the
-        # CPU per frame here), else the decoders' own threading
-        threads = 1 if len(self._remux) >= (os.cpu_count() or 1) else 0
+        threads = check_threads(len(self._remux))
         self._checks = {k: CopiedStreamCheck(src, n_frames, threads) for k, src in self._remux.items()} if n_frames is not None else {}
         for t in self._checks.values():
             t.start()
