@@ -110,7 +110,7 @@ def quarantined(out: Path, phrase: str) -> Callable[[], str | None]:
 
 def validates(out: Path, **kw) -> Callable[[], str | None]:
     def check() -> str | None:
-        from rhinovla_data.tools.validate import validate_dataset
+        from rhinovla_data.check.validate import validate_dataset
 
         if not out.exists():
             return f"{out} not written"

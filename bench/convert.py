@@ -301,7 +301,7 @@ def main() -> None:
         return child(args)
 
     from converters.fixtures.agibot import RawEpisode, write_raw_tree
-    from rhinovla_data.tools.validate import validate_dataset
+    from rhinovla_data.check.validate import validate_dataset
 
     started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     loads = [os.getloadavg()]

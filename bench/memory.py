@@ -70,7 +70,7 @@ def child(what: str, raw: str, out: str) -> dict:
     import torch  # noqa: F401
 
     from converters.agibot import convert
-    from rhinovla_data.tools.validate import validate_dataset
+    from rhinovla_data.check.validate import validate_dataset
     from rhinovla_data.write.shards import RunOptions
 
     result: dict = {}

@@ -58,7 +58,7 @@ def main() -> None:
 
     from converters.agibot import convert
     from converters.fixtures.agibot import RawEpisode, write_raw_tree
-    from rhinovla_data.tools.validate import validate_dataset
+    from rhinovla_data.check.validate import validate_dataset
     from rhinovla_data.write.shards import RunOptions
 
     with tempfile.TemporaryDirectory(prefix="rhinovla-bench-validate-") as tmp:

@@ -185,7 +185,7 @@ def main() -> None:
         print(json.dumps(res))
         return
 
-    from rhinovla_data.tools.validate import validate_dataset
+    from rhinovla_data.check.validate import validate_dataset
 
     sizes = [int(s) for s in args.sizes.split(",")]
     rows: list[tuple[str, int, dict]] = []

@@ -118,7 +118,7 @@ def finish_conversion(summary: WriteSummary, args: argparse.Namespace) -> int:
     if summary.validation is not None:  # the gate that let it replace the old dataset already validated it
         valid = "VALID"
     elif summary.episodes and not args.no_validate:
-        from rhinovla_data.tools.validate import validate_dataset  # pyarrow: imported only to validate
+        from rhinovla_data.check.validate import validate_dataset  # pyarrow: imported only to validate
 
         report = validate_dataset(summary.out_dir)
         valid = "VALID" if report.ok else "INVALID"

@@ -1,6 +1,6 @@
 """`rhinovla-stats DATASET_DIR ...`: recompute the masked normalization statistics of datasets.
 
-Streams the parquet files (exact quantiles, bounded memory; see rhinovla_data/write/stats.py) and
+Streams the parquet files (exact quantiles, bounded memory; see rhinovla_data/check/stats.py) and
 writes them into the sidecar meta/rhinovla.json and, mask-aware, into lerobot's meta/stats.json
 (state and action), atomically (temp file + os.replace). With
 --export-reference also writes meta/norm.json and meta/native72.yaml for the public RhinoVLA
@@ -38,7 +38,7 @@ def recompute(root: Path, *, export_reference: bool = False, horizon: int = 30, 
     # pyarrow, and lerobot for --rebuild: imported only when a dataset is processed, so --help stays fast
     from rhinovla_data.tools.migrate import migrate_mask_names
     from rhinovla_data.tools.reference import export_dataset
-    from rhinovla_data.write.stats import dataset_norm_stats, sidecar_stats, write_masked_lerobot_stats
+    from rhinovla_data.check.stats import dataset_norm_stats, sidecar_stats, write_masked_lerobot_stats
     from rhinovla_data.write.writer import rebuild_sidecar
 
     root = Path(root)

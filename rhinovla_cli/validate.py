@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     add_log_level(p)
     args = p.parse_args(argv)
     setup_logging(args.log_level)
-    from rhinovla_data.tools.validate import validate_dataset  # pyarrow: imported after parsing, so --help stays fast
+    from rhinovla_data.check.validate import validate_dataset  # pyarrow: imported after parsing, so --help stays fast
 
     missing = [d for d in args.datasets if not Path(d).is_dir()]
     if missing:  # a usage error, like the other commands: nothing to validate

@@ -3,7 +3,9 @@
     contract/  the contract as code: slot space, View Registry, robot mappings, units, sidecar files,
                norm-stats format, dataset files, config problems, atomic writes, errors
     sources/   readers of raw inputs (video and PNG frames, LeRobot datasets, ROS bags, TFRecord/RLDS)
-    write/     converting: slot placement and masks, the LeRobot writer, the one conversion loop, stats
+    check/     checking a dataset: validation against the whole contract, the streamed exact masked
+               statistics (the writer computes its stats and gates an --overwrite through it)
+    write/     converting: slot placement and masks, the LeRobot writer, the one conversion loop
     train/     training data: mixtures, sampler, normalization, the loader (never imports write/)
-    tools/     validation, Rerun inspection, the reference-trainer export
+    tools/     Rerun inspection, the reference-trainer export, migrations
 """

@@ -1,7 +1,7 @@
 """The house rules of the package layout, checked on the source (ast) and in fresh interpreters.
 
     rhinovla_cli  ->  converters, rhinovla_model, rhinovla_deploy  ->  rhinovla_data
-    inside rhinovla_data:  tools -> {train, write} -> sources -> contract   (train never -> write)
+    inside rhinovla_data:  tools -> {train, write -> check} -> sources -> contract   (train never -> write)
 
 Every import statement counts, also those inside functions: a lazy import is still an arrow.
 """
@@ -28,9 +28,12 @@ ALLOWED = {
     "rhinovla_deploy": {"rhinovla_model", "rhinovla_data", "schemas"},
     "rhinovla_data.contract": {"schemas"},
     "rhinovla_data.sources": {"rhinovla_data.contract", "schemas"},
-    "rhinovla_data.write": {"rhinovla_data.contract", "rhinovla_data.sources", "schemas"},
+    "rhinovla_data.check": {"rhinovla_data.contract", "rhinovla_data.sources", "schemas"},
+    "rhinovla_data.write": {"rhinovla_data.contract", "rhinovla_data.sources", "rhinovla_data.check", "schemas"},
     "rhinovla_data.train": {"rhinovla_data.contract", "rhinovla_data.sources", "schemas"},
-    "rhinovla_data.tools": {"rhinovla_data.contract", "rhinovla_data.sources", "rhinovla_data.train", "rhinovla_data.write", "schemas"},
+    "rhinovla_data.tools": {
+        "rhinovla_data.contract", "rhinovla_data.sources", "rhinovla_data.check", "rhinovla_data.train", "rhinovla_data.write", "schemas",
+    },
 }
 
 

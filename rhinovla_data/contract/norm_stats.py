@@ -2,7 +2,7 @@
 
 For one robot instance, per slot d: mean, std, min, max, q01, q99 and count over the frames
 where mask[:, d] is true (masked values never enter). Slots never active get None everywhere
-and count 0. The streamed, exact computation over a dataset is `rhinovla_data.write.stats`.
+and count 0. The streamed, exact computation over a dataset is `rhinovla_data.check.stats`.
 """
 
 from __future__ import annotations

@@ -40,7 +40,7 @@ import numpy as np
 from rhinovla_data.contract.columns import ACTION, ACTION_MASK, STATE, STATE_MASK
 from rhinovla_data.contract.norm_stats import KINDS
 from rhinovla_data.contract.schema import slot_space
-from rhinovla_data.write.stats import Batches, EmptyStatsError, stream_masked_stats
+from rhinovla_data.check.stats import Batches, EmptyStatsError, stream_masked_stats
 
 log = logging.getLogger(__name__)
 
@@ -334,7 +334,7 @@ def export_mixture(mix: Any, out: Path, *, image_size: int | None = None) -> dic
     Returns {"norm": ..., "config": ..., <dataset name>: mapping path}.
     """
     from rhinovla_data.contract.schema import view_registry
-    from rhinovla_data.write.stats import stream_norm_stats
+    from rhinovla_data.check.stats import stream_norm_stats
 
     out = Path(out)
     roots = [d.root for d in mix.datasets]

@@ -61,7 +61,7 @@ from rhinovla_data.contract.sidecar import (
     write_quarantine_file,
     write_sidecar_doc,
 )
-from rhinovla_data.write import heap
+from rhinovla_data.contract import heap
 from rhinovla_data.write.episode import SlotEpisode
 from rhinovla_data.write.faults import disk_failure, tree_size
 from rhinovla_data.write.lock import output_lock
@@ -196,7 +196,7 @@ def _run_shard(task: ShardTask) -> WriteSummary:
             task.marker.write_text(sid)  # read by the parent if this process dies
             convert_one(writer, ahead.next, sid)
     task.marker.unlink(missing_ok=True)
-    heap.trim()  # what the shard freed, so the next shard in this process starts low (write/heap.py)
+    heap.trim()  # what the shard freed, so the next shard in this process starts low (contract/heap.py)
     return writer.summary
 
 
@@ -413,7 +413,7 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
     except BaseException as err:
         for note in recover_swap(out):  # a half-built OUT must not hold the disk space a --resume needs
             log.info("%s: %s", out, note)
-        from rhinovla_data.write.validation import ValidationError  # (already imported by _merge)
+        from rhinovla_data.check.validate import ValidationError  # (already imported by _merge)
 
         if isinstance(err, ValidationError):  # the gate kept the old dataset; say what happens to the work
             raise ValidationError(
@@ -465,7 +465,7 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
     from rhinovla_data.write.encoding import mark_stream_copied
     from rhinovla_data.write.language import has_language_columns, write_language_columns
     from rhinovla_data.write.merge import merge_shards
-    from rhinovla_data.write.validation import require_valid
+    from rhinovla_data.check.validate import require_valid
 
     with_data = [p for p in shards if (p / SIDECAR).exists()]
     total = WriteSummary(out_dir=str(out), robot=mapping.robot)

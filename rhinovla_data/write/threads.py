@@ -7,7 +7,7 @@ the high-water mark of every role that ever used it: peak memory grows over the 
 though nothing the run holds grows. Inside `run_scope()` the threads of each role are started
 once and reused, so every arena keeps serving one role. `bench/memory.py --sizes 8 64 256`,
 conversion peak RSS: 911 / 969 / 986 MiB with a thread per check and loader, 883 / 921 / 926
-MiB with the run's threads (write/heap.py hands back what each phase of a multi-shard run
+MiB with the run's threads (contract/heap.py hands back what each phase of a multi-shard run
 frees: 881 / 909 / 905 MiB).
 
     with run_scope():                       # a conversion run (or one shard, in a worker)

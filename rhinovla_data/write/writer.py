@@ -55,9 +55,9 @@ from rhinovla_data.write import language
 from rhinovla_data.write.encoding import ConversionEncoder, RemuxError, StreamSignature, check_remuxable, mark_stream_copied
 from rhinovla_data.write.episode import SlotEpisode, View
 from rhinovla_data.write.language import read_subtasks
-from rhinovla_data.write.stats import dataset_norm_stats, sidecar_stats, write_masked_lerobot_stats
+from rhinovla_data.check.stats import dataset_norm_stats, sidecar_stats, write_masked_lerobot_stats
 from rhinovla_data.write.summary import WriteSummary
-from rhinovla_data.write.validation import require_valid
+from rhinovla_data.check.validate import require_valid
 
 log = logging.getLogger(__name__)
 

@@ -16,7 +16,7 @@ from converters.fixtures.readback import episode_arrays
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.schema import slot_space
 from rhinovla_data.contract.sidecar import read_sidecar
-from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.check.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions
 
 S = slot_space()

@@ -20,7 +20,7 @@ from converters.fixtures import agibot as fx
 from rhinovla_cli.convert import main as convert_main
 from rhinovla_data.contract.schema import slot_space
 from rhinovla_data.contract.sidecar import read_sidecar
-from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.check.validate import validate_dataset
 
 S = slot_space()
 ARMS = [S.index(f"arm{a}_joint{j}") for a in (0, 1) for j in range(7)]

@@ -15,7 +15,7 @@ from converters.fixtures.agibot import write_raw_tree
 from rhinovla_cli.convert import main as convert_main
 from rhinovla_data.contract.schema import schema_dir
 from rhinovla_data.contract.sidecar import read_sidecar
-from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.check.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions
 
 BAD = {

@@ -21,7 +21,7 @@ from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.mapping import get_robot_mapping
 from rhinovla_data.contract.schema import slot_space
 from rhinovla_data.contract.sidecar import read_sidecar
-from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.check.validate import validate_dataset
 from rhinovla_data.write.lerobot_ingest import find_archives, prepare_archive
 
 S = slot_space()

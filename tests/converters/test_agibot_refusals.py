@@ -14,7 +14,7 @@ from converters.agibot import convert as convert_tree
 from converters.fixtures.agibot import expected_rgb, small_episode, write_raw_tree
 from converters.fixtures.lerobot import write_mp4
 from rhinovla_cli.convert import main as convert_main
-from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.check.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions
 
 QUIET = RunOptions(progress=False)

@@ -19,7 +19,7 @@ from rhinovla_cli.convert import main as convert_main
 from rhinovla_data.contract.errors import EpisodeError
 from rhinovla_data.contract.mapping import get_robot_mapping
 from rhinovla_data.contract.sidecar import read_sidecar
-from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.check.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions
 
 OPTS = RunOptions(progress=False)

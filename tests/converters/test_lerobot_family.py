@@ -18,7 +18,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from converters.fixtures import lerobot as fx
 from rhinovla_cli.convert import main as convert_main
 from rhinovla_data.contract.sidecar import read_sidecar
-from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.check.validate import validate_dataset
 
 REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "real" / "lerobot_v30_so101"
 SO101_YAML = Path(__file__).parent / "data" / "so101_ros.yaml"

@@ -20,7 +20,7 @@ from rhinovla_data.contract.schema import slot_space
 from rhinovla_data.contract.sidecar import read_sidecar
 from rhinovla_data.contract.units import apply_conversion
 from rhinovla_data.sources.tfrecord import read_rlds_episodes
-from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.check.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions
 
 S = slot_space()

@@ -32,7 +32,7 @@ from rhinovla_data.contract.errors import EpisodeError, SchemaError
 from rhinovla_data.contract.schema import slot_space
 from rhinovla_data.contract.sidecar import read_sidecar
 from rhinovla_data.sources.frames import FrameSourceError
-from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.check.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions
 
 S = slot_space()
@@ -361,7 +361,7 @@ def test_two_workers_keep_the_fps_override(one_bag, tmp_path):
 def test_real_bags_convert_and_validate_with_the_joint_only_example_mapping(real_data, tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from rhinovla_data.tools.validate import validate_dataset
+    from rhinovla_data.check.validate import validate_dataset
 
     config = Path(CONFIG).with_name("ros2_test_bag_joints.yaml")
     rows: list[dict] = []

@@ -19,7 +19,7 @@ import yaml
 from rhinovla_cli.stats import main as stats_main
 from rhinovla_data.contract.columns import ACTION_MASK, STATE_MASK
 from rhinovla_data.contract.files import read_vector_columns
-from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.check.validate import validate_dataset
 
 # QWEN module constants _DEFAULT_VIEW_ROLE_VOCAB / _DEFAULT_VIEW_MODALITY_VOCAB
 ROLE_VOCAB = {"image", "side", "hand", "top_head", "hand_left", "hand_right", "head", "head_center", "head_left", "head_right",

@@ -25,7 +25,7 @@ from rhinovla_data.contract.columns import ACTION, ACTION_MASK, LEGACY_MASKS, ST
 from rhinovla_data.contract.files import read_vector_columns
 from rhinovla_data.contract.sidecar import read_episodes, read_sidecar
 from rhinovla_data.tools.migrate import rename_features
-from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.check.validate import validate_dataset
 
 LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
 

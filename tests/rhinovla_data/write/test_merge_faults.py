@@ -12,7 +12,7 @@ import rhinovla_data.write.shards as shards
 from converters.agibot import convert
 from converters.fixtures.agibot import small_episode, write_raw_tree
 from rhinovla_data.contract.errors import RhinoVLAError
-from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.check.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions
 
 EPISODES = [small_episode(7100 + i, n_frames=8) for i in range(4)]

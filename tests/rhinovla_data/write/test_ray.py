@@ -17,7 +17,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from converters.agibot import convert
 from converters.fixtures.agibot import small_episode, write_raw_tree
 from rhinovla_data.contract.files import read_vector_columns
-from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.check.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions
 
 pytestmark = pytest.mark.slow

@@ -19,7 +19,7 @@ from converters.fixtures.agibot import small_episode, write_raw_tree
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.files import read_vector_columns
 from rhinovla_data.contract.sidecar import read_sidecar
-from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.check.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions
 
 EPISODES = [small_episode(7000 + i, n_frames=10 + i) for i in range(6)]

@@ -9,9 +9,8 @@ broken file (truncated parquet, bad JSON) is a named violation, never a tracebac
     report.ok          # False when any violation
     print(report.format())
 
-It lives beside the writer (not in tools/) because the writer gates on it: `require_valid`
-runs right before a staged output is swapped onto an existing OUT_DIR. `rhinovla_data.tools.validate`
-is its public name. Memory is flat in the dataset size: the data, meta/episodes and the sidecar's
+It lives in check/, below the writer and tools/, because the writer gates on it: `require_valid`
+runs right before a staged output is swapped onto an existing OUT_DIR. Memory is flat in the dataset size: the data, meta/episodes and the sidecar's
 episodes file are streamed by record batch / line; the statistics are recomputed streamed.
 """
 
@@ -34,9 +33,9 @@ from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.schema import SLOT_DIM, slot_space, view_registry
 from rhinovla_data.contract.sidecar import LEGACY_SIDECAR_FORMAT, SIDECAR, SIDECAR_FORMAT
 from rhinovla_data.sources.media import video_backend
-from rhinovla_data.write import heap
-from rhinovla_data.write.stats import BATCH_ROWS
-from rhinovla_data.write.validation_meta import (
+from rhinovla_data.contract import heap
+from rhinovla_data.check.stats import BATCH_ROWS
+from rhinovla_data.check.meta import (
     FPS_DATA,
     FPS_INT,
     META_EPISODES,
@@ -50,9 +49,9 @@ from rhinovla_data.write.validation_meta import (
     check_sidecar_episodes,
     check_timestamps,
 )
-from rhinovla_data.write.validation_report import MAX_EXAMPLES, ValidationReport, Violation
-from rhinovla_data.write.validation_stats import ACTIVE_STATS, LEROBOT_STATS, STATS_VALUES, check_stats
-from rhinovla_data.write.validation_video import DECODES, VIDEO_OPENS, check_videos
+from rhinovla_data.check.report import MAX_EXAMPLES, ValidationReport, Violation
+from rhinovla_data.check.stats_rules import ACTIVE_STATS, LEROBOT_STATS, STATS_VALUES, check_stats
+from rhinovla_data.check.video import DECODES, VIDEO_OPENS, check_videos
 
 __all__ = ["MAX_EXAMPLES", "ValidationReport", "Violation", "ValidationError", "validate_dataset", "require_valid", "RULES"]
 

@@ -14,7 +14,7 @@ from converters.agibot import convert as convert_tree
 from converters.fixtures.agibot import small_episode as small
 from converters.fixtures.agibot import write_raw_tree
 from rhinovla_cli.validate import main as validate_main
-from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.check.validate import validate_dataset
 
 
 @pytest.fixture(scope="module")
@@ -314,11 +314,12 @@ def test_overwrite_with_an_invalid_new_output_keeps_the_old_dataset(tmp_path, mo
 
     monkeypatch.setattr(writer, "sidecar_stats", real)  # a valid new output replaces it, validated once
     calls = []
-    import rhinovla_data.tools.validate as tools_validate  # what rhinovla-convert imports when it validates
+    import rhinovla_data.check.validate as check_validate  # what rhinovla-convert imports when it validates
 
-    monkeypatch.setattr(tools_validate, "validate_dataset", lambda *a, **k: calls.append(a))
+    real_validate = check_validate.validate_dataset
+    monkeypatch.setattr(check_validate, "validate_dataset", lambda *a, **k: calls.append(a) or real_validate(*a, **k))
     assert convert_main(["agibot", str(raw), "--out", str(out), "--overwrite", "--resume", "--quiet"]) == 0  # the run's work dir is kept
-    assert calls == []  # the gate's report was used, not a second validation
+    assert len(calls) == 1  # the gate's report was used, not a second validation
 
 
 # -- issue 14 item 6: the per-episode entries live beside the sidecar; old datasets still read ------

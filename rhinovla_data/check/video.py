@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from rhinovla_data.write.validation_meta import FPS_DATA, TOLERANCE_S, episode_rows
-from rhinovla_data.write.validation_report import ValidationReport
+from rhinovla_data.check.meta import FPS_DATA, TOLERANCE_S, episode_rows
+from rhinovla_data.check.report import ValidationReport
 
 VIDEO_OPENS = "video files open"
 DECODES = "every video frame decodes"

@@ -17,7 +17,7 @@ import pyarrow.parquet as pq
 
 from rhinovla_data.contract.columns import INSTANCE_ID
 from rhinovla_data.contract.sidecar import EPISODES, QUARANTINE, SIDECAR, SidecarError, iter_episodes
-from rhinovla_data.write.validation_report import ValidationReport
+from rhinovla_data.check.report import ValidationReport
 
 FPS_INT = "fps is a positive integer"
 FPS_DATA = "fps matches timestamps and videos"

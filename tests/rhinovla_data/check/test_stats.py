@@ -18,10 +18,10 @@ from converters.fixtures.agibot import small_episode, write_raw_tree
 from rhinovla_cli.stats import main as stats_main
 from rhinovla_data.contract.files import read_vector_columns
 from rhinovla_data.contract.norm_stats import StatsError, masked_stats
-from rhinovla_data.tools.validate import validate_dataset
+from rhinovla_data.check.validate import validate_dataset
 from rhinovla_data.train.normalize import Normalizer
 from rhinovla_data.write.shards import RunOptions
-from rhinovla_data.write.stats import lerp, linear_quantile_ranks, stream_norm_stats
+from rhinovla_data.check.stats import lerp, linear_quantile_ranks, stream_norm_stats
 
 EPISODES = [
     small_episode(5001),

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from rhinovla_data.write import heap
+from rhinovla_data.contract import heap
 
 
 def _rss_mib() -> float:
@@ -35,7 +35,7 @@ def test_a_sharded_conversion_trims_between_its_phases(tmp_path, monkeypatch):
 
     from converters.agibot import convert
     from converters.fixtures.agibot import small_episode, write_raw_tree
-    from rhinovla_data.write import validation
+    from rhinovla_data.check import validate as validation
     from rhinovla_data.write.shards import RunOptions
 
     raw = write_raw_tree(tmp_path / "raw", [small_episode(7200 + i, n_frames=6) for i in range(9)])

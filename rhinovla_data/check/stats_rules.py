@@ -1,6 +1,6 @@
 """Validation rules on the statistics: the sidecar's masked norm stats and lerobot's meta/stats.json
 (state and action, mask-aware, SPEC section 3) are recomputed from the data, streamed
-(`rhinovla_data.write.stats`, exact), and compared within float tolerance."""
+(`rhinovla_data.check.stats`, exact), and compared within float tolerance."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ import pyarrow as pa
 
 from rhinovla_data.contract.norm_stats import KINDS, STAT_KEYS, StatsError
 from rhinovla_data.contract.sidecar import SIDECAR
-from rhinovla_data.write.stats import IDENTITY, dataset_norm_stats, lerobot_entry
-from rhinovla_data.write.validation_report import ValidationReport
+from rhinovla_data.check.stats import IDENTITY, dataset_norm_stats, lerobot_entry
+from rhinovla_data.check.report import ValidationReport
 
 ACTIVE_STATS = "norm stats over active slots"
 STATS_VALUES = "norm stats match the data"
