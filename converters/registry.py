@@ -12,6 +12,9 @@ A family is one raw format: one module of this package that defines, at module l
     def demo(tmp, invocation, variant) -> Invocation   # writes a small raw input under tmp
     def report(summary, invocation)      # optional: an extra (headers, rows) table after the run
     USER_MAPPING = "--robot FILE.yaml"   # optional: the family reads a user's own mapping this way
+    EXAMPLES = "examples: ..."           # optional: the family's own examples, first in its --help
+    def answer(args) -> int | None       # optional: a command line it answers without converting
+                                         #   (lerobot's --draft-mapping); the exit status, None: convert
 
 `load_converters()` imports every module of the package and builds a `Converter` from it.
 
@@ -54,6 +57,8 @@ class Converter:
     src_help: str = "SRC"  # how the source is named in messages
     report: Callable[[Any, Invocation], tuple[list[str], list[list[Any]]] | None] | None = None  # an extra table (e.g. bag alignment)
     user_mapping: str | None = None  # how a user's own mapping YAML is given (e.g. "--robot FILE.yaml"), listed by --list
+    examples: str = ""  # the family's own --help examples
+    answer: Callable[[argparse.Namespace], int | None] | None = None  # answers a command line without converting (exit status), or None
 
 
 CONVERTERS: dict[str, Converter] = {}
@@ -89,6 +94,8 @@ def from_module(module: Any) -> Converter:
         src_help=getattr(module, "SRC_HELP", "SRC"),
         report=getattr(module, "report", None),
         user_mapping=getattr(module, "USER_MAPPING", None),
+        examples=getattr(module, "EXAMPLES", ""),
+        answer=getattr(module, "answer", None),
     )
 
 

@@ -68,6 +68,8 @@ def run_options(args: argparse.Namespace) -> RunOptions:
 
 def run(conv: Converter, args: argparse.Namespace) -> int:
     """One family's conversion from the command line: source or --demo, convert, report, validate."""
+    if conv.answer is not None and (code := conv.answer(args)) is not None:
+        return code  # e.g. `lerobot --draft-mapping`: answered without converting
     options = run_options(args)
     if options.workers > 1 and options.executor == "local":
         prestart([conv.convert.__module__])  # the workers' imports run while this process discovers the input
@@ -175,7 +177,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_log_level(p)
     sub = p.add_subparsers(dest="family", metavar="FAMILY")
     for conv in CONVERTERS.values():
-        sp = sub.add_parser(conv.name, help=conv.help, description=conv.help, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+        epilog = f"{conv.examples.strip()}\n\n{EPILOG.split(chr(10) * 2)[-1]}" if conv.examples else EPILOG  # its examples + the exit rules
+        sp = sub.add_parser(conv.name, help=conv.help, description=conv.help, epilog=epilog, formatter_class=argparse.RawDescriptionHelpFormatter)
         conv.add_arguments(sp)
         sp.add_argument("--out", metavar="OUT_DIR", help="output dataset directory (must not exist unless --overwrite); default $HF_LEROBOT_HOME/REPO_ID")
         sp.add_argument("--repo-id", metavar="USER/NAME", help="the dataset's name, as lerobot names datasets (sets the default --out)")

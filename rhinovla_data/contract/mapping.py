@@ -20,7 +20,7 @@ from typing import Any
 from rhinovla_data.contract.errors import SchemaError
 from rhinovla_data.contract.problems import Problems, did_you_mean
 from rhinovla_data.contract.schema import SlotSpace, ViewRegistry, file_sha256, load_yaml, schema_dir, slot_space, view_registry
-from rhinovla_data.contract.units import RAW_UNITS, check_conversion
+from rhinovla_data.contract.units import RAW_UNITS, check_conversion, complete_conversion
 
 TOP_KEYS = {
     "robot": True,
@@ -202,7 +202,7 @@ def _parse_entries(kind: str, rows: Any, space: SlotSpace, problems: Problems) -
                 problems.unknown_value(f"{where}.unit[{j}]", "unit", u, RAW_UNITS)
                 ok = False
                 continue
-            conv_problems, produced = check_conversion(row.get("conversion"), u)
+            conv_problems, produced = check_conversion(row.get("conversion"), u, len(slots))
             for p in conv_problems:
                 problems.append(f"{where}.{p}")
             if conv_problems:
@@ -282,7 +282,7 @@ def _parse_entries(kind: str, rows: Any, space: SlotSpace, problems: Problems) -
                     slots=tuple(slots),
                     slot_indices=tuple(indices),
                     units=tuple(units),
-                    conversion=row.get("conversion"),
+                    conversion=complete_conversion(row.get("conversion"), units),
                     required=bool(required),
                     verify_polarity_with=row.get("verify_polarity_with"),
                     agreement_max=float(agreement),
@@ -332,12 +332,38 @@ def _parse_views(rows: Any, registry: ViewRegistry, problems: Problems) -> list[
     return views
 
 
+TODO = "TODO"  # what a drafted mapping (`rhinovla-convert lerobot SRC --draft-mapping FILE`) leaves for its user to decide
+
+
+def todo_places(doc: Any, where: str = "") -> list[str]:
+    """Where a parsed YAML still holds a value containing TODO (`state[arm0].unit`, `views[cam0].role`, ...)."""
+    if isinstance(doc, str):
+        return [where or "(top level)"] if TODO in doc else []
+    if isinstance(doc, dict):
+        return [p for k, v in doc.items() for p in todo_places(v, f"{where}.{k}" if where else str(k))]
+    if isinstance(doc, list):
+        out = []
+        for i, v in enumerate(doc):
+            label = v.get("name", v.get("camera")) if isinstance(v, dict) else None
+            out += todo_places(v, f"{where}[{label if isinstance(label, str) and TODO not in label else i}]")
+        return out
+    return []
+
+
 def parse_robot_mapping(doc: Any, path: str, space: SlotSpace | None = None, registry: ViewRegistry | None = None) -> RobotMapping:
-    """Validate a parsed robot YAML. Raises SchemaError listing every problem in the file."""
+    """Validate a parsed robot YAML. Raises SchemaError listing every problem in the file.
+
+    A mapping that still holds a TODO value (a draft) is refused first, naming every place."""
     space = space or slot_space()
     registry = registry or view_registry()
     if not isinstance(doc, dict):
         raise SchemaError(path, ["top level must be a mapping"])
+    todos = todo_places(doc)
+    if todos:
+        raise SchemaError(path, [
+            f"{w}: still {TODO} (a drafted mapping: decide this value from the comment above it, or delete the entry, then convert)"
+            for w in todos
+        ])
     problems = Problems()
     for key, required in TOP_KEYS.items():
         if required and key not in doc:

@@ -237,3 +237,33 @@ class FrameRange:
                 break
             if i >= self.start:
                 yield img
+
+
+@dataclass(frozen=True)
+class FramePick:
+    """Frames `rows[k]` of another source, in order (rows non-decreasing; a repeated row gives
+    its frame again): an episode resampled onto a frame grid by nearest recorded row."""
+
+    inner: FrameSource
+    rows: tuple[int, ...]
+
+    @property
+    def path(self) -> str:
+        return f"{self.inner.path}[{len(self.rows)} frames picked by row]"
+
+    def probe(self) -> Probe:
+        p = self.inner.probe()
+        if self.rows and self.rows[-1] >= p.n_frames:
+            raise FrameSourceError(f"{self.inner.path}: has {p.n_frames} frames, the resampled episode uses frame {self.rows[-1]}")
+        return dataclasses.replace(p, n_frames=len(self.rows))
+
+    def frames(self) -> Iterator[np.ndarray]:
+        it = iter(self.inner.frames())
+        at, img = -1, None
+        for row in self.rows:
+            while at < row:
+                img = next(it, None)
+                if img is None:
+                    raise FrameSourceError(f"{self.inner.path}: ended at frame {at + 1}, the resampled episode uses frame {row}")
+                at += 1
+            yield img

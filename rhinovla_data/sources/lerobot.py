@@ -54,8 +54,10 @@ at those positions (None when neither names them).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
+import string
 import tarfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -68,6 +70,7 @@ from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.lazy import lazy_import
 from rhinovla_data.contract.scratch import make_scratch, remove_scratch
 from rhinovla_data.sources.frames import FrameSource, FrameSourceError, Probe, VideoFile, settled
+from rhinovla_data.sources.lfs import is_pointer, lfs_message, pointer_files
 
 av = lazy_import("av")  # imported on first use: `--help` stays fast
 pa = lazy_import("pyarrow")
@@ -77,6 +80,12 @@ pq = lazy_import("pyarrow.parquet")
 SUPPORTED_VERSIONS = ("v2.1", "v3.0")
 ARCHIVE_SUFFIXES = (".tar.gz", ".tgz", ".tar")
 INFO = "meta/info.json"
+TOLERANCE_S = 1e-4  # lerobot 0.6's default LeRobotDataset(tolerance_s=...): a frame further than this from its query time does not load
+# Placeholders lerobot's readers fill in `data_path` / `video_path`: {episode_chunk}, {episode_index},
+# {video_key} (v2.1, lerobot <= 0.3 `get_data_file_path`), {chunk_index}, {file_index}, {video_key}
+# (v3.0, lerobot 0.6 datasets/dataset_metadata.py). Every one is filled for both versions (a v2.1
+# info.json written with v3.0 placeholders reads the same files); any other is a named error.
+TEMPLATE_FIELDS = ("chunk_index", "episode_chunk", "episode_index", "file_index", "video_key")
 
 
 class LeRobotSourceError(RhinoVLAError):
@@ -164,6 +173,31 @@ def _find_dataset_root(top: Path, label: str) -> Path:
     raise LeRobotSourceError(f"{label}: holds {len(found)} LeRobot datasets; give one at a time")
 
 
+# -- path templates ---------------------------------------------------------------------
+
+
+def template_fields(template: str) -> list[str]:
+    """The placeholder names of a `str.format` template (`{chunk_index:03d}` -> chunk_index)."""
+    return [name for _, name, _, _ in string.Formatter().parse(template) if name is not None]
+
+
+def fill_template(template: str, values: dict[str, Any], where: str) -> str:
+    """`template` filled from `values`; a placeholder outside TEMPLATE_FIELDS (or one `values`
+    lacks, or a bad format spec) raises LeRobotSourceError naming `where` and the placeholder."""
+    for name in template_fields(template):
+        base = name.split(".")[0].split("[")[0]
+        if base not in TEMPLATE_FIELDS:
+            raise LeRobotSourceError(
+                f"{where} {template!r}: placeholder {{{name}}} is not one lerobot's readers fill (known: {', '.join(TEMPLATE_FIELDS)})"
+            )
+        if base not in values:
+            raise LeRobotSourceError(f"{where} {template!r}: placeholder {{{name}}} has no value here")
+    try:
+        return template.format(**values)
+    except (ValueError, KeyError, IndexError, TypeError, AttributeError) as err:
+        raise LeRobotSourceError(f"{where} {template!r}: cannot be filled ({type(err).__name__}: {err})") from err
+
+
 # -- column conversion ------------------------------------------------------------------
 
 
@@ -193,26 +227,30 @@ def arrow_to_numpy(col: pa.ChunkedArray | pa.Array, name: str = "column") -> np.
 # -- v3.0 video segments ----------------------------------------------------------------
 
 
+def _nearest(times: np.ndarray, want: np.ndarray) -> np.ndarray:
+    """Index into the sorted `times` of the value nearest each of `want` (ties: the earlier)."""
+    right = np.clip(np.searchsorted(times, want), 0, times.size - 1)
+    left = np.clip(right - 1, 0, times.size - 1)
+    return np.where(np.abs(times[left] - want) <= np.abs(times[right] - want), left, right)
+
+
 @dataclass(frozen=True)
 class VideoSegment:
-    """Frames of one episode inside a shared mp4: presentation times in [start, end) seconds.
+    """Frames of one episode inside a shared mp4, addressed as lerobot addresses them.
 
-    A frame belongs to the segment when start - tol <= pts_time < end - tol with tol half a
-    frame period (lerobot's timestamps are frame times, computed in floating point).
-    Seeks to the keyframe before `start` and decodes only up to `end`.
+    `times` holds one query time per data row, in the file's clock (lerobot 0.6
+    datasets/dataset_reader.py `_query_videos`: `from_timestamp + timestamp`); row i's frame is the
+    decoded frame whose presentation time is nearest times[i], and it must lie within
+    `tolerance_s` of it (datasets/video_utils.py `decode_video_frames_pyav`: seek to the keyframe
+    before the first query with a one-tick margin, decode forward, nearest frame, `min_ < tolerance_s`).
+    `to_timestamp` plays no part: releases that set it to the last frame's time instead of one
+    frame later read every frame, as lerobot reads them. A row with no frame within tolerance is
+    named by `probe()` (demux only) before anything is decoded.
     """
 
     path: str
-    start: float
-    end: float
-    fps: float
-
-    @property
-    def _tol(self) -> float:
-        return 0.5 / self.fps
-
-    def _inside(self, t: float) -> bool:
-        return self.start - self._tol <= t < self.end - self._tol
+    times: tuple[float, ...]
+    tolerance_s: float = TOLERANCE_S
 
     def _open(self):
         try:
@@ -227,51 +265,92 @@ class VideoSegment:
         return container
 
     def _seek(self, container, stream) -> None:
-        if self.start - self._tol > 0 and stream.time_base:
-            target = int(max(0.0, self.start - self._tol) / float(stream.time_base))
-            container.seek(target, stream=stream, backward=True, any_frame=False)
+        first = min(self.times) if self.times else 0.0
+        if stream.time_base and first > 0:
+            container.seek(max(0, round(first / stream.time_base) - 1), backward=True, any_frame=False, stream=stream)
+
+    def _check_order(self) -> np.ndarray:
+        want = np.asarray(self.times, np.float64)
+        if want.size > 1 and (f := np.flatnonzero(np.diff(want) < 0)).size:
+            raise FrameSourceError(f"{self.path}: query times decrease at row {int(f[0]) + 1} (rule: an episode's timestamps increase)")
+        return want
 
     def probe(self) -> Probe:
-        """Counts the segment's packets by presentation time (demux only, no decoding)."""
+        """Matches every row to the nearest packet time (demux only, no decoding)."""
+        want = self._check_order()
         try:
             with self._open() as container:
                 stream = container.streams.video[0]
                 self._seek(container, stream)
                 tb = float(stream.time_base)
-                n = 0
+                last = float(want[-1]) if want.size else 0.0
+                pts = []
                 for packet in container.demux(stream):
                     if packet.pts is None or not packet.size:
                         continue
                     t = packet.pts * tb
-                    if self._inside(t):
-                        n += 1
-                    elif t >= self.end + 4.0:  # well past the segment (packets are in decode order)
+                    pts.append(t)
+                    if t >= last + 4.0:  # well past the last query (packets come in decode order)
                         break
-                return Probe(n, stream.codec_context.height, stream.codec_context.width, 3, "uint8")
+                rate = stream.average_rate or stream.guessed_rate
+                probe = Probe(int(want.size), stream.codec_context.height, stream.codec_context.width, 3, "uint8", float(rate) if rate else None)
         except FrameSourceError:
             raise
         except (av.error.FFmpegError, OSError, ValueError) as err:
             raise FrameSourceError(f"{self.path}: corrupt or unreadable video ({err})") from err
+        if want.size:
+            times = np.sort(np.asarray(pts, np.float64))
+            if not times.size:
+                raise FrameSourceError(f"{self.path}: no frame at or after {want[0]:.4f} s (the episode's first query time)")
+            off = np.abs(times[_nearest(times, want)] - want)
+            bad = np.flatnonzero(off >= self.tolerance_s)
+            if bad.size:
+                i = int(bad[0])
+                raise FrameSourceError(
+                    f"{self.path}: {bad.size} of {want.size} rows have no frame within {self.tolerance_s:g} s of their time "
+                    f"(first: row {i} at {want[i]:.4f} s, nearest frame {off[i]:.4f} s away; rule: lerobot's tolerance, "
+                    "LeRobotDataset refuses these rows too)"
+                )
+        return probe
 
     def frames(self) -> Iterator[np.ndarray]:
+        """One frame per row, in row order (a frame nearest two rows is given twice)."""
+        want = self._check_order()
+        if not want.size:
+            return
         try:
             with self._open() as container:
                 stream = container.streams.video[0]
                 stream.thread_type = "AUTO"
                 self._seek(container, stream)
+                i, prev = 0, None  # next row to serve; the previous decoded (frame, time)
                 with settled(stream):
                     for frame in container.decode(stream):
                         if frame.pts is None:
                             continue
                         t = float(frame.pts * frame.time_base)
-                        if t >= self.end - self._tol:
-                            break
-                        if self._inside(t):
-                            yield frame.to_ndarray(format="rgb24")
+                        while i < want.size and want[i] <= t:  # rows between prev and this frame: the nearer one
+                            use = prev if prev is not None and want[i] - prev[1] <= t - want[i] else (frame, t)
+                            yield self._take(use, want[i], i)
+                            i += 1
+                        if i == want.size:
+                            return
+                        prev = (frame, t)
+                while i < want.size and prev is not None:  # rows after the last frame
+                    yield self._take(prev, want[i], i)
+                    i += 1
+                if i < want.size:
+                    raise FrameSourceError(f"{self.path}: no frame decoded for row {i} at {want[i]:.4f} s")
         except FrameSourceError:
             raise
         except (av.error.FFmpegError, OSError, ValueError) as err:
             raise FrameSourceError(f"{self.path}: corrupt video, decoding failed ({err})") from err
+
+    def _take(self, use: tuple[Any, float], t: float, row: int) -> np.ndarray:
+        frame, ft = use
+        if abs(ft - t) >= self.tolerance_s:
+            raise FrameSourceError(f"{self.path}: row {row} at {t:.4f} s: nearest decoded frame is {abs(ft - t):.4f} s away (tolerance {self.tolerance_s:g} s)")
+        return frame.to_ndarray(format="rgb24")
 
 
 # -- the source -------------------------------------------------------------------------
@@ -304,17 +383,27 @@ class LeRobotSource:
         if self.origin.is_file():
             if not is_archive(self.origin):
                 raise LeRobotSourceError(f"{self.origin}: not a directory or a {'/'.join(ARCHIVE_SUFFIXES)} archive")
+            if is_pointer(self.origin):
+                raise LeRobotSourceError(lfs_message(self.origin, [self.origin]))
             self._tmp = make_scratch(archive_stem(self.origin))  # removed by close(); a killed run's by the next run
             try:
                 safe_extract(self.origin, self._tmp)
                 self.root = _find_dataset_root(self._tmp, str(self.origin))
+                self._refuse_lfs_pointers()
                 self._load_meta()
             except BaseException:
                 self.close()
                 raise
         else:
             self.root = _find_dataset_root(self.origin, str(self.origin))
+            self._refuse_lfs_pointers()
             self._load_meta()
+
+    def _refuse_lfs_pointers(self) -> None:
+        """A clone without git-lfs: refused before any file of the dataset is parsed."""
+        found = pointer_files(self.root, DATASET_SUFFIXES)
+        if found:
+            raise LeRobotSourceError(lfs_message(self.root, found, self.describe))
 
     # -- lifetime ------------------------------------------------------------------------
     def close(self) -> None:
@@ -374,11 +463,17 @@ class LeRobotSource:
         self.features: dict[str, dict[str, Any]] = dict(self.info["features"])
         self.robot_type: str | None = self.info.get("robot_type")
         self.chunks_size: int = int(self.info.get("chunks_size") or 1000)
+        for key in ("data_path", "video_path"):  # an unknown placeholder is named before any episode is read
+            if self.info.get(key):
+                if not isinstance(self.info[key], str):
+                    raise LeRobotSourceError(f"{self.info_path}: {key} must be a string template, got {self.info[key]!r}")
+                fill_template(self.info[key], dict.fromkeys(TEMPLATE_FIELDS, 0) | {"video_key": "k"}, f"{self.info_path}: {key}")
         if self.version == "v2.1":
             self.tasks, self.episodes = self._load_v21()
         else:
             self.tasks, self.episodes = self._load_v30()
         self._by_index = {e.index: e for e in self.episodes}
+        self._video_users: dict[tuple[str, Path], int] = {}  # (video key, file) -> episodes stored in it (v3.0)
 
     def _jsonl(self, rel: str) -> list[dict[str, Any]]:
         path = self.root / rel
@@ -441,12 +536,30 @@ class LeRobotSource:
         return [k for k, v in self.features.items() if v.get("dtype") == "video"]
 
     # -- data ----------------------------------------------------------------------------
+    def _placeholders(self, ep: LeRobotEpisode, prefix: str | None, key: str | None = None) -> dict[str, Any]:
+        """Every TEMPLATE_FIELDS value for an episode's data file (prefix "data") or video (`videos/<key>`).
+
+        v2.1 stores one file per episode in chunk episode_index // chunks_size, so chunk_index =
+        episode_chunk and file_index = episode_index; v3.0 names the chunk and file in its episode
+        metadata (`<prefix>/chunk_index`, `<prefix>/file_index`), and episode_chunk = chunk_index.
+        """
+        values: dict[str, Any] = {"episode_index": ep.index, "video_key": key}
+        if self.version == "v2.1":
+            chunk = ep.index // self.chunks_size
+            return values | {"episode_chunk": chunk, "chunk_index": chunk, "file_index": ep.index}
+        cols = (f"{prefix}/chunk_index", f"{prefix}/file_index")
+        missing = [c for c in cols if ep.meta.get(c) is None]
+        if missing:
+            raise LeRobotSourceError(
+                f"{self.describe(self.root / 'meta/episodes')}: episode {ep.index} has no {' / '.join(missing)} (rule: v3.0 episode "
+                "metadata names the chunk and file holding the episode)"
+            )
+        chunk, file = int(ep.meta[cols[0]]), int(ep.meta[cols[1]])
+        return values | {"chunk_index": chunk, "episode_chunk": chunk, "file_index": file}
+
     def data_file(self, ep: LeRobotEpisode | int) -> Path:
         ep = self._ep(ep)
-        tmpl = self.info["data_path"]
-        if self.version == "v2.1":
-            return self.root / tmpl.format(episode_chunk=ep.index // self.chunks_size, episode_index=ep.index)
-        return self.root / tmpl.format(chunk_index=int(ep.meta["data/chunk_index"]), file_index=int(ep.meta["data/file_index"]))
+        return self.root / fill_template(self.info["data_path"], self._placeholders(ep, "data"), f"{self.info_path}: data_path")
 
     def _table(self, path: Path) -> pa.Table:
         if self._table_cache is not None and self._table_cache[0] == path:
@@ -460,9 +573,7 @@ class LeRobotSource:
         self._table_cache = (path, table)
         return table
 
-    def episode_columns(self, ep: LeRobotEpisode | int) -> dict[str, np.ndarray]:
-        """Every non-video column of the episode: vector features (T, k), scalars (T,)."""
-        ep = self._ep(ep)
+    def _episode_table(self, ep: LeRobotEpisode) -> tuple[Path, pa.Table]:
         path = self.data_file(ep)
         table = self._table(path)
         if self.version == "v3.0" and "episode_index" in table.column_names:
@@ -474,6 +585,12 @@ class LeRobotSource:
                     f"{self.describe(path)}: episode_index column holds {', '.join(map(str, held[:5])) or 'nothing'}, the file is "
                     f"episode {ep.index}'s (rule: a data file holds its own episode's rows; a copy of another episode's file?)"
                 )
+        return path, table
+
+    def episode_columns(self, ep: LeRobotEpisode | int) -> dict[str, np.ndarray]:
+        """Every non-video column of the episode: vector features (T, k), scalars (T,)."""
+        ep = self._ep(ep)
+        path, table = self._episode_table(ep)
         out = {}
         for name in table.column_names:
             try:
@@ -482,7 +599,40 @@ class LeRobotSource:
                 raise LeRobotSourceError(f"{self.describe(path)}: column {name}: unreadable ({err})") from err
         return out
 
+    def timestamps(self, ep: LeRobotEpisode | int) -> np.ndarray:
+        """(T,) float64 seconds: the episode's `timestamp` column, else frame_index / fps (a dataset without one)."""
+        ep = self._ep(ep)
+        path, table = self._episode_table(ep)
+        if "timestamp" in table.column_names:
+            try:
+                return arrow_to_numpy(table["timestamp"], f"{self.describe(path)}:timestamp").reshape(-1).astype(np.float64)
+            except (pa.ArrowException, ValueError) as err:
+                raise LeRobotSourceError(f"{self.describe(path)}: column timestamp: unreadable ({err})") from err
+        return np.arange(table.num_rows, dtype=np.float64) / self.fps
+
     # -- videos --------------------------------------------------------------------------
+    def video_info(self, key: str) -> dict[str, Any]:
+        """A video feature's stream description: `info`, or `video_info` as some v2.1 writers name it
+        (WangzyNicole/Bimanual-Cloth-Manipulation@4c2af68:dataset/meta/info.json); {} when neither."""
+        ft = self.features.get(key) or {}
+        info = ft.get("info") if isinstance(ft.get("info"), dict) else ft.get("video_info")
+        return dict(info) if isinstance(info, dict) else {}
+
+    def video_shape(self, key: str) -> tuple[int, int, int] | None:
+        """(height, width, channels) of a video feature, whether its shape is written channel-last
+        ([H, W, C], lerobot's writer) or channel-first ([3, H, W], with names [channel(s), height, width]);
+        the stream's own `video.height` / `video.width` win when given. None when not declared."""
+        ft = self.features.get(key) or {}
+        shape, names = ft.get("shape"), ft.get("names")
+        info = self.video_info(key)
+        if not isinstance(shape, (list, tuple)) or len(shape) != 3 or not all(isinstance(x, int) for x in shape):
+            h, w = info.get("video.height"), info.get("video.width")
+            return (int(h), int(w), int(info.get("video.channels", 3))) if isinstance(h, int) and isinstance(w, int) else None
+        first = str(names[0]).lower() if isinstance(names, list) and names else ""
+        channel_first = first.startswith("channel") or (shape[0] in (1, 3, 4) and shape[2] not in (1, 3, 4))
+        h, w, c = (shape[1], shape[2], shape[0]) if channel_first else tuple(shape)
+        return (int(info.get("video.height", h)), int(info.get("video.width", w)), int(c))
+
     def video_path(self, ep: LeRobotEpisode | int, key: str) -> Path:
         ep = self._ep(ep)
         if key not in self.features or self.features[key].get("dtype") != "video":
@@ -490,19 +640,53 @@ class LeRobotSource:
         tmpl = self.info.get("video_path")
         if not tmpl:
             raise LeRobotSourceError(f"{self.info_path}: no video_path template")
-        if self.version == "v2.1":
-            return self.root / tmpl.format(episode_chunk=ep.index // self.chunks_size, video_key=key, episode_index=ep.index)
-        return self.root / tmpl.format(
-            video_key=key, chunk_index=int(ep.meta[f"videos/{key}/chunk_index"]), file_index=int(ep.meta[f"videos/{key}/file_index"])
-        )
+        return self.root / fill_template(tmpl, self._placeholders(ep, f"videos/{key}", key), f"{self.info_path}: video_path")
+
+    def has_video(self, ep: LeRobotEpisode | int, key: str) -> bool:
+        """Is the episode's mp4 of `key` on disk? (a cheap stat; a malformed template counts as absent)"""
+        try:
+            return self.video_path(ep, key).is_file()
+        except LeRobotSourceError:
+            return False
+
+    def _episodes_in_file(self, key: str, path: Path) -> int:
+        if not self._video_users:
+            for e in self.episodes:
+                for k in self.video_keys:
+                    try:
+                        p = self.video_path(e, k)
+                    except LeRobotSourceError:
+                        continue
+                    self._video_users[(k, p)] = self._video_users.get((k, p), 0) + 1
+        return self._video_users.get((key, path), 0)
 
     def video(self, ep: LeRobotEpisode | int, key: str) -> FrameSource:
-        """The episode's frames of camera `key`: the per-episode mp4 (v2.1) or its segment of a shared one (v3.0)."""
+        """The episode's frames of camera `key`, one per data row.
+
+        v2.1: the per-episode mp4, frame i for row i. v3.0: a VideoSegment of the shared mp4,
+        addressed as lerobot does (from_timestamp + the row's timestamp, lerobot's tolerance);
+        when the rows' timestamps are not on the declared fps grid (recorded timing), at
+        from_timestamp + i / fps instead, where lerobot's writer put row i's frame. An mp4 that
+        holds this episode alone, from time 0 on the grid and with one frame per row, is
+        returned as a VideoFile, so it is stream-copied like a v2.1 view.
+        """
         ep = self._ep(ep)
         path = self.video_path(ep, key)
         if self.version == "v2.1":
             return VideoFile(str(path))
-        return VideoSegment(str(path), float(ep.meta[f"videos/{key}/from_timestamp"]), float(ep.meta[f"videos/{key}/to_timestamp"]), self.fps)
+        start = ep.meta.get(f"videos/{key}/from_timestamp")
+        if start is None:
+            raise LeRobotSourceError(f"{self.describe(self.root / 'meta/episodes')}: episode {ep.index} has no videos/{key}/from_timestamp")
+        ts = self.timestamps(ep)
+        grid = np.arange(ts.size) / self.fps
+        on_grid = bool(ts.size) and float(np.abs(ts - ts[0] - grid).max()) < TOLERANCE_S
+        times = float(start) + (ts if on_grid else grid)
+        if on_grid and abs(times[0]) < TOLERANCE_S and path.is_file() and self._episodes_in_file(key, path) == 1:
+            whole = VideoFile(str(path))
+            with contextlib.suppress(FrameSourceError):
+                if whole.probe().n_frames == ts.size:
+                    return whole
+        return VideoSegment(str(path), tuple(times.tolist()))
 
     # -- names and sub-fields ----------------------------------------------------------
     def width(self, field_name: str) -> int | None:

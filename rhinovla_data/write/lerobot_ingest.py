@@ -27,8 +27,9 @@ import numpy as np
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.contract.mapping import Entry, RobotMapping, Source, ViewSpec
 from rhinovla_data.contract.problems import check_selection
-from rhinovla_data.sources.frames import FrameRange, FrameSource
+from rhinovla_data.sources.frames import FramePick, FrameRange, FrameSource
 from rhinovla_data.sources.lerobot import INFO, LeRobotEpisode, LeRobotSource, LeRobotSourceError, archive_stem, is_archive
+from rhinovla_data.sources.timing import grid_rows, recorded_timing
 from rhinovla_data.write.assemble import assemble
 from rhinovla_data.write.episode import SlotEpisode, Subtask, View
 
@@ -182,6 +183,9 @@ def prepare_archive(path: Path, mapping: RobotMapping, robot_type: str | None = 
         bound = view.pick(set(src.video_keys))
         if bound is not None:
             arc.views[view.key] = bound
+            declared = src.video_info(bound.source).get("video.fps")
+            if isinstance(declared, (int, float)) and abs(float(declared) - src.fps) > 1e-6:
+                arc.warnings.append(f"{src.info_path}: {bound.source} declares video.fps {declared:g}, the dataset {src.fps:g} fps")
         elif view.required:
             arc.problems.append(f"{_no_view(src, view)} (required view)")
     arc.mapping = dataclasses.replace(mapping, state=state, action=action, views=tuple(arc.views.values()))
@@ -196,8 +200,10 @@ def _no_view(src: LeRobotSource, view: ViewSpec) -> str:
 
 
 def has_view(archives: list[Archive], ref: EpisodeRef, view: ViewSpec) -> bool:
-    """Does the episode's archive have this view? (for shards.run_views)"""
-    return view.key in archives[ref.archive].views
+    """Does the episode have this view: a video feature of its archive whose mp4 is on disk? (for shards.run_views)"""
+    arc = archives[ref.archive]
+    bound = arc.views.get(view.key)
+    return bound is not None and arc.source is not None and arc.source.has_video(ref.episode, bound.source)
 
 
 @dataclass(frozen=True)
@@ -223,10 +229,13 @@ def _task_text(src: LeRobotSource, ep: LeRobotEpisode, cols: dict[str, np.ndarra
     return ""
 
 
-def load_episode(arc: Archive, ref: EpisodeRef, run: RobotMapping | None = None) -> SlotEpisode:
+def load_episode(arc: Archive, ref: EpisodeRef, run: RobotMapping | None = None, *, resample: bool = False) -> SlotEpisode:
     """Read one episode of a prepared archive into slot space. Raises EpisodeError listing every problem.
 
     `run` is the run's mapping (its views are the dataset's; default: every view the archive has).
+    Rows whose recorded `timestamp`s are off the declared fps grid are written frame by frame
+    with a warning giving the measured rate (their output times are frame_index / fps), or, with
+    `resample`, put onto the declared grid by nearest recorded row (views follow the same rows).
     """
     src, mapping, ep = arc.source, arc.mapping, ref.episode
     assert src is not None and mapping is not None
@@ -246,6 +255,12 @@ def load_episode(arc: Archive, ref: EpisodeRef, run: RobotMapping | None = None)
     if fi is not None and fi.shape[0] == n and not np.array_equal(fi.reshape(-1), np.arange(n)):
         warnings.append(f"{data_file}: frame_index is not 0..{n - 1}")
     cut = ref.cut
+    picked, timing_meta = None, None
+    if rows == n and n > 1:
+        picked, timing_meta = _timing(src, ep, cols, cut, resample, data_file, warnings, problems)
+        if picked is not None:
+            cols = {k: v[picked] for k, v in cols.items()}
+            n = rows = int(picked.size)
     if cut is not None and rows == n:
         cols = {k: v[cut.start : cut.end] for k, v in cols.items()}
         n = rows = cut.end - cut.start
@@ -258,22 +273,64 @@ def load_episode(arc: Archive, ref: EpisodeRef, run: RobotMapping | None = None)
     for want, bound in zip(run.views if run is not None else views, views, strict=True):
         if bound is None:
             problems.append(f"{_no_view(src, want)}: optional view, but other sources of this run have it (one set of views per dataset)")
+        elif not src.has_video(ep, bound.source):
+            kind = "required view" if want.required else "optional view, but other episodes of this run have it (one set of views per dataset)"
+            try:
+                where = src.describe(src.video_path(ep, bound.source))
+            except LeRobotSourceError as err:
+                where = str(err)
+            problems.append(f"{where}: file not found: {bound.source} of episode {ep.index} ({kind})")
     if problems and rows != n:
         raise EpisodeError(ref.source_id, problems, file=data_file)
     arrays, slot_problems = assemble(mapping, cols.get, n, subfields=src.subfield_columns, names=src.subfield_column_names)
     problems += slot_problems
     if problems:
         raise EpisodeError(ref.source_id, problems, file=data_file)
-    views = [View(spec, _frames(src.video(ep, spec.source), cut)) for spec in views]
+    views = [View(spec, _frames(src.video(ep, spec.source), cut, picked)) for spec in views]
     metadata = {"archive": str(arc.path), **src.episode_metadata(ep)}
+    if timing_meta is not None:
+        metadata["recorded_timing"] = timing_meta
     if cut is not None:
         metadata.update({"frames": [cut.start, cut.end], **cut.metadata})
     subtasks = list(cut.subtasks) if cut is not None else []
     return SlotEpisode(ref.source_id, data_file, arrays, task, views, subtasks=subtasks, metadata=metadata, warnings=warnings)
 
 
-def _frames(source: FrameSource, cut: Cut | None) -> FrameSource:
+def _frames(source: FrameSource, cut: Cut | None, picked: np.ndarray | None = None) -> FrameSource:
+    if picked is not None:
+        source = FramePick(source, tuple(int(i) for i in picked))
     return source if cut is None or cut.label == "" and cut.start == 0 else FrameRange(source, cut.start, cut.end)
+
+
+def _timing(
+    src: LeRobotSource, ep: LeRobotEpisode, cols: dict[str, np.ndarray], cut: Cut | None, resample: bool,
+    data_file: str, warnings: list[str], problems: list[str],
+) -> tuple[np.ndarray | None, dict | None]:
+    """Compare the rows' recorded timestamps with the declared fps (never re-time silently).
+
+    Returns (rows to keep for the declared grid, or None for every row as recorded; what the
+    sidecar records, or None when the rows are on the grid).
+    """
+    ts = cols.get("timestamp")
+    if ts is None:
+        return None, None
+    timing = recorded_timing(ts.reshape(-1), src.fps)
+    if timing.on_grid:
+        return None, None
+    meta = {"measured_fps": round(timing.measured_fps, 4), "declared_fps": src.fps, "max_drift_s": round(timing.drift_s, 6),
+            "end_drift_s": round(timing.end_drift_s, 6), "resampled": False}
+    if not resample or cut is not None:
+        why = "; --resample does not apply to an episode cut into parts" if resample else " (--resample puts them on the declared grid by nearest row)"
+        warnings.append(f"{data_file}: {timing.describe()}: rows written one per frame at frame_index / {src.fps:g}, re-timed{why}")
+        return None, meta
+    try:
+        plan = grid_rows(ts.reshape(-1), src.fps)
+    except ValueError as err:
+        problems.append(f"{data_file}: {timing.describe()}; --resample refused: {err}")
+        return None, meta
+    warnings.append(f"{data_file}: {timing.describe()}: {plan.describe(int(ts.size), src.fps)}")
+    meta.update({"resampled": True, "rows": int(ts.size), "frames": int(plan.rows.size), "repeated": plan.repeated, "skipped": plan.skipped})
+    return plan.rows, meta
 
 
 def open_archives(
@@ -319,6 +376,12 @@ def open_archives(
             for c in cuts if cuts is not None else [None]:
                 sid = f"{base}/{c.label}" if c is not None and c.label else base
                 refs.append(EpisodeRef(len(archives) - 1, ep, sid, c))
+    if archives and all(a.source is None for a in archives):  # nothing readable (a clone without git-lfs, ...): refused as a whole
+        lines = [p for a in archives for p in a.problems]
+        raise RhinoVLAError(
+            (f"the dataset at {src} cannot be read" if len(archives) == 1 else f"none of the {len(archives)} datasets at {src} can be read")
+            + ", so nothing was written: " + "; ".join(lines[:8]) + (f"; ... ({len(lines)} problems)" if len(lines) > 8 else "")
+        )
     if archives and all(a.source is not None and a.problems for a in archives):  # the mapping fits no archive: a config error
         lines = dict.fromkeys(p for a in archives for p in a.problems)
         raise RhinoVLAError(
@@ -327,4 +390,18 @@ def open_archives(
         )
     if episodes and held:
         check_selection(str(src), "--episodes", sorted(episodes), held)
+    for view in mapping.views:  # a required view whose mp4s are on disk for no episode fails every one alike: a mapping error
+        bound = [r for r in refs if view.key in archives[r.archive].views]
+        if view.required and bound and not any(has_view(archives, r, view) for r in bound):
+            arc = archives[bound[0].archive]
+            assert arc.source is not None
+            try:
+                example = arc.source.describe(arc.source.video_path(bound[0].episode, arc.views[view.key].source))
+            except LeRobotSourceError as err:
+                example = str(err)
+            raise RhinoVLAError(
+                f"view {view.key} (camera {view.camera}) is required by {Path(mapping.path).name}, but none of the {len(bound)} episode(s) "
+                f"has its video file (e.g. {example} is missing), so nothing was written; mark the view `required: false` to convert "
+                "without it, or fetch the videos"
+            )
     return archives, refs, errors
