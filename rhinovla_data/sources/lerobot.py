@@ -403,7 +403,7 @@ class LeRobotSource:
         """A clone without git-lfs: refused before any file of the dataset is parsed."""
         found = pointer_files(self.root, DATASET_SUFFIXES)
         if found:
-            raise LeRobotSourceError(lfs_message(self.root, found, self.describe))
+            raise LeRobotSourceError(lfs_message(self.root, found, self.describe, packed=self._tmp is not None))
 
     # -- lifetime ------------------------------------------------------------------------
     def close(self) -> None:

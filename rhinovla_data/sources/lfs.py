@@ -52,13 +52,15 @@ def pointer_files(root: str | Path, suffixes: Iterable[str] | None = None) -> li
     return found
 
 
-def lfs_message(root: str | Path, found: list[Path], describe: Callable[[Path], str] = str, total: int | None = None) -> str:
-    """The refusal for a tree holding pointers: how many, a few of them by name, and the fix."""
+def lfs_message(root: str | Path, found: list[Path], describe: Callable[[Path], str] = str, *, packed: bool = False) -> str:
+    """The refusal for a tree holding pointers: how many, a few of them by name, and the fix
+    (`packed`: the tree came out of an archive, which was packed from a clone without the content)."""
     root = Path(root)
     shown = ", ".join(describe(p) for p in found[:4]) + (f", ... ({len(found) - 4} more)" if len(found) > 4 else "")
-    of = f" of {total}" if total else ""
-    return (
-        f"{describe(root)}: {len(found)}{of} file(s) are Git LFS pointer files, not their content ({shown}); "
-        "the dataset was cloned or downloaded without git-lfs. Fetch the content with `git lfs install && git lfs pull` "
-        f"inside the clone ({describe(root)}), or clone it again with git-lfs installed, then convert"
-    )
+    if packed:
+        fix = ("the archive was packed from a clone without git-lfs content: run `git lfs install && git lfs pull` in that clone, "
+               "pack it again, then convert")
+    else:
+        fix = (f"the dataset was cloned or downloaded without git-lfs. Fetch the content with `git lfs install && git lfs pull` inside "
+               f"the clone ({describe(root)}), or clone it again with git-lfs installed, then convert")
+    return f"{describe(root)}: {len(found)} file(s) are Git LFS pointer files, not their content ({shown}); {fix}"
