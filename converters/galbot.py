@@ -35,7 +35,7 @@ from converters.registry import Invocation
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.contract.mapping import get_robot_mapping
 from rhinovla_data.sources.lerobot import LeRobotSource, is_archive
-from rhinovla_data.write.lerobot_ingest import find_archives, has_view, load_episode, open_archives
+from rhinovla_data.write.lerobot_ingest import RESAMPLE_HELP, find_archives, has_view, load_episode, open_archives
 from rhinovla_data.write.shards import RunOptions, convert_sharded
 from rhinovla_data.write.summary import WriteSummary
 
@@ -153,9 +153,11 @@ def _describe(ref) -> str:
 
 def convert(
     src: str | Path, out_dir: str | Path, robot: str = "galbot_g1", options: RunOptions = RunOptions(),
-    *, settings: rosbag.Settings = rosbag.Settings(),
+    *, settings: rosbag.Settings = rosbag.Settings(), resample: bool = False,
 ) -> WriteSummary:
-    """Convert Galbot G1 recordings (protobuf MCAP files or LeRobot releases) into one dataset."""
+    """Convert Galbot G1 recordings (protobuf MCAP files or LeRobot releases) into one dataset.
+
+    `resample` (LeRobot releases): rows recorded off the declared fps go onto its grid by nearest row."""
     mapping = get_robot_mapping(robot)
     src = Path(src)
     if not src.exists():
@@ -183,7 +185,7 @@ def convert(
             errors += [EpisodeError(f"{arc.name}/episode_{ep.index:06d}", [why], file=arc.source.info_path) for ep in arc.source.episodes]
         refs = [r for r in refs if r.archive not in refused]
         return convert_sharded(
-            refs, lambda ref, m: load_episode(archives[ref.archive], ref, m), mapping, out_dir, options,
+            refs, lambda ref, m: load_episode(archives[ref.archive], ref, m, resample=resample), mapping, out_dir, options,
             describe=_describe, pre_quarantined=errors, has_view=functools.partial(has_view, archives),
         )
 
@@ -194,6 +196,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tolerance-ms", type=float, default=rosbag.DEFAULT_TOLERANCE_MS, metavar="T", help="MCAP: max |grid time - stamp|")
     p.add_argument("--stamps", choices=rosbag.STAMP_MODES, default="header", help="MCAP: header.timestamp when set (default), or the MCAP log time")
     p.add_argument("--task", metavar="TEXT", help="MCAP: task text (default: the file's name)")
+    p.add_argument("--resample", action="store_true", help=RESAMPLE_HELP)
     p.add_argument(
         "--demo", choices=DEMOS,
         help="generate a small input and convert it: mcap (protobuf MCAP with teleop targets), mcap-no-target (action = next "
@@ -205,7 +208,7 @@ def from_args(args: argparse.Namespace) -> Invocation:
     get_robot_mapping(args.robot)  # a schema error stops here, before anything is generated or written
     settings = rosbag.Settings(tolerance_ms=args.tolerance_ms, stamps=args.stamps, task=args.task)
     settings.check()
-    return Invocation(args.src, args.robot, {"settings": settings})
+    return Invocation(args.src, args.robot, {"settings": settings, "resample": args.resample})
 
 
 def demo(tmp: Path, inv: Invocation, kind: str | None) -> Invocation:

@@ -26,7 +26,7 @@ from pathlib import Path
 from converters.registry import Invocation
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.mapping import get_robot_mapping, robot_mappings
-from rhinovla_data.write.lerobot_ingest import has_view, load_episode, open_archives
+from rhinovla_data.write.lerobot_ingest import RESAMPLE_HELP, has_view, load_episode, open_archives
 from rhinovla_data.write.shards import RunOptions, convert_sharded
 from rhinovla_data.write.summary import WriteSummary
 
@@ -47,10 +47,6 @@ SRC: a LeRobot v2.1 / v3.0 dataset folder (meta/info.json), a .tar.gz of one, or
 The mapping names each column by the feature's own names (`names:`), so any feature can be read
 (observation.state, state, actions, ...); units: rad, deg, lerobot's normalized norm_m100_100 /
 norm_0_100, servo ticks, mm, m (see README: mapping a robot)."""
-RESAMPLE_HELP = (
-    "episodes whose recorded timestamps disagree with the declared fps: put them on the declared grid by nearest recorded "
-    "row (default: write every row, re-timed to frame_index / fps, with a warning giving the measured rate)"
-)
 
 
 def convert(

@@ -145,7 +145,7 @@ def _numbers(value: Any, width: int | None) -> str | None:
         if width is not None and len(value) != width:
             return f"a list needs one number per column ({width}), got {len(value)}"
         return None
-    return f"expected a finite number{f' or a list of {width}' if width else ''}, got {value!r}"
+    return f"expected a finite number, got {value!r}" + (f" (or a list of {width}, one per column)" if width and width > 1 else "")
 
 
 def complete_conversion(spec: dict[str, Any] | None, units: tuple[str, ...] | list[str]) -> dict[str, Any] | None:

@@ -8,17 +8,25 @@
     src.close()                                        # or `with LeRobotSource(...) as src:`
 
 Layouts read (from lerobot 0.6.1's own constants and its v2.1 -> v3.0 conversion script):
-- v2.1: `meta/info.json` (`data_path` / `video_path` templates with {episode_chunk},
-  {episode_index}, {video_key}; `chunks_size`), `meta/episodes.jsonl` ({episode_index, tasks,
-  length}), `meta/tasks.jsonl` ({task_index, task}), one parquet per episode
-  (`data/chunk-000/episode_000000.parquet`) and one mp4 per episode and camera
-  (`videos/chunk-000/<video_key>/episode_000000.mp4`, read with frames.VideoFile).
+- v2.1: `meta/info.json` (`data_path` / `video_path` templates, `chunks_size`),
+  `meta/episodes.jsonl` ({episode_index, tasks, length}), `meta/tasks.jsonl` ({task_index, task}),
+  one parquet per episode (`data/chunk-000/episode_000000.parquet`) and one mp4 per episode and
+  camera (`videos/chunk-000/<video_key>/episode_000000.mp4`, read with frames.VideoFile: frame i is
+  row i).
 - v3.0: `meta/episodes/chunk-*/file-*.parquet` (episode_index, tasks, length,
   dataset_from_index / dataset_to_index, data/chunk_index, data/file_index,
   videos/<key>/chunk_index, file_index, from_timestamp, to_timestamp), `meta/tasks.parquet`,
-  `data/chunk-*/file-*.parquet` and `videos/<key>/chunk-*/file-*.mp4` shared by many episodes;
-  an episode's frames are the segment [from_timestamp, to_timestamp) of the shared mp4
-  (VideoSegment: seeks with PyAV and decodes only that segment).
+  `data/chunk-*/file-*.parquet` and `videos/<key>/chunk-*/file-*.mp4` shared by many episodes.
+  Row i's frame is taken as lerobot takes it (VideoSegment): the frame nearest
+  from_timestamp + timestamp[i], within lerobot's tolerance; to_timestamp is not used (releases
+  set it to the last frame's time or one frame later). An mp4 holding one episode alone is a
+  VideoFile, so the writer can stream-copy it.
+Templates are filled with every placeholder lerobot's readers fill (TEMPLATE_FIELDS), whatever
+the version (a v2.1 info.json written with {chunk_index}); an unknown one is named when info.json
+is read. Video features may describe their stream under `info` or `video_info`, with shape
+[H, W, C] or channel-first [C, H, W] (`video_info`, `video_shape`).
+Before any file is parsed, the tree is searched for Git LFS pointer files (sources.lfs): a clone
+without git-lfs is refused with the fix instead of failing on "invalid JSON" later.
 A `.tar.gz` / `.tgz` / `.tar` archive is extracted into a temporary directory first (members
 checked: no absolute paths, no `..`, no links or device files); the dataset is the archive's top
 level or its single sub-directory holding `meta/info.json`. `close()` removes the extraction.

@@ -33,6 +33,10 @@ from rhinovla_data.sources.timing import grid_rows, recorded_timing
 from rhinovla_data.write.assemble import assemble
 from rhinovla_data.write.episode import SlotEpisode, Subtask, View
 
+RESAMPLE_HELP = (  # the --resample flag of every family reading LeRobot datasets
+    "LeRobot sources whose recorded timestamps disagree with the declared fps: put them on the declared grid by nearest "
+    "recorded row (default: write every row, re-timed to frame_index / fps, with a warning giving the measured rate)"
+)
 SEARCH_DEPTH = 3  # a directory of archives, of task folders of archives (AgiBot World 2026: <task>/<a>_<b>.tar.gz), ...
 
 
@@ -229,13 +233,14 @@ def _task_text(src: LeRobotSource, ep: LeRobotEpisode, cols: dict[str, np.ndarra
     return ""
 
 
-def load_episode(arc: Archive, ref: EpisodeRef, run: RobotMapping | None = None, *, resample: bool = False) -> SlotEpisode:
+def load_episode(arc: Archive, ref: EpisodeRef, run: RobotMapping | None = None, *, resample: bool | None = None) -> SlotEpisode:
     """Read one episode of a prepared archive into slot space. Raises EpisodeError listing every problem.
 
     `run` is the run's mapping (its views are the dataset's; default: every view the archive has).
     Rows whose recorded `timestamp`s are off the declared fps grid are written frame by frame
     with a warning giving the measured rate (their output times are frame_index / fps), or, with
-    `resample`, put onto the declared grid by nearest recorded row (views follow the same rows).
+    `resample`, put onto the declared grid by nearest recorded row (views follow the same rows);
+    None: the family offers no --resample (the warning does not name it).
     """
     src, mapping, ep = arc.source, arc.mapping, ref.episode
     assert src is not None and mapping is not None
@@ -303,7 +308,7 @@ def _frames(source: FrameSource, cut: Cut | None, picked: np.ndarray | None = No
 
 
 def _timing(
-    src: LeRobotSource, ep: LeRobotEpisode, cols: dict[str, np.ndarray], cut: Cut | None, resample: bool,
+    src: LeRobotSource, ep: LeRobotEpisode, cols: dict[str, np.ndarray], cut: Cut | None, resample: bool | None,
     data_file: str, warnings: list[str], problems: list[str],
 ) -> tuple[np.ndarray | None, dict | None]:
     """Compare the rows' recorded timestamps with the declared fps (never re-time silently).
@@ -320,7 +325,10 @@ def _timing(
     meta = {"measured_fps": round(timing.measured_fps, 4), "declared_fps": src.fps, "max_drift_s": round(timing.drift_s, 6),
             "end_drift_s": round(timing.end_drift_s, 6), "resampled": False}
     if not resample or cut is not None:
-        why = "; --resample does not apply to an episode cut into parts" if resample else " (--resample puts them on the declared grid by nearest row)"
+        if resample:
+            why = "; --resample does not apply to an episode cut into parts"
+        else:
+            why = "" if resample is None else " (--resample puts them on the declared grid by nearest row)"
         warnings.append(f"{data_file}: {timing.describe()}: rows written one per frame at frame_index / {src.fps:g}, re-timed{why}")
         return None, meta
     try:

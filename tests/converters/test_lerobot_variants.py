@@ -224,3 +224,20 @@ def test_a_clone_without_git_lfs_is_refused_with_the_fix(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "cannot be read, so nothing was written" in err and "3 file(s) are Git LFS pointer files" in err and "git lfs pull" in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize(("resample", "hint"), [(None, False), (False, True)])
+def test_the_timing_warning_names_resample_only_where_a_family_offers_it(tmp_path, resample, hint):
+    """agibot-g2 (cut recordings, no --resample) gets the warning without the flag; lerobot / galbot name it."""
+    import contextlib
+
+    from rhinovla_data.contract.mapping import get_robot_mapping
+    from rhinovla_data.write.lerobot_ingest import load_episode, open_archives
+
+    src = fx.write_v21_dataset(tmp_path / "src", features=_feats(), episodes=_recorded_episodes((20,)), fps=20)
+    mapping = get_robot_mapping(str(_mapping(tmp_path, views=(), fps=20)))
+    with contextlib.ExitStack() as stack:
+        archives, refs, _ = open_archives(src, mapping, stack)
+        ep = load_episode(archives[0], refs[0], mapping, resample=resample)
+    [w] = [w for w in ep.warnings if "recorded at" in w]
+    assert ("--resample" in w) is hint and ep.n_frames == 20
