@@ -78,8 +78,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", metavar="NAME|FILE.yaml", help=f"robot mapping ({shipped}or your YAML with converter: lerobot)")
     p.add_argument("--episodes", nargs="+", type=int, metavar="N", help="only these SOURCE episode indices, in every dataset")
     p.add_argument("--resample", action="store_true", help=RESAMPLE_HELP)
-    p.add_argument("--draft-mapping", metavar="FILE.yaml", help="write a draft robot mapping for SRC (slots, units, grippers and views guessed from "
-                   "its feature names, shapes and value ranges, each guess commented, unknowns TODO) and exit; converting refuses it while a TODO is left")
+    p.add_argument(
+        "--draft-mapping", metavar="FILE.yaml",
+        help="write a draft robot mapping for SRC (slots, units, grippers and views guessed from its feature names, shapes and value "
+        "ranges, each guess commented, unknowns TODO) and exit; converting refuses it while a TODO is left",
+    )
     p.add_argument("--demo", action="store_true", help="generate a small Unitree G1 (Dex1) v2.1 dataset (names nested as Unitree writes them) and convert it")
 
 

@@ -178,7 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="family", metavar="FAMILY")
     for conv in CONVERTERS.values():
         epilog = f"{conv.examples.strip()}\n\n{EPILOG.split(chr(10) * 2)[-1]}" if conv.examples else EPILOG  # its examples + the exit rules
-        sp = sub.add_parser(conv.name, help=conv.help, description=conv.help, epilog=epilog, formatter_class=argparse.RawDescriptionHelpFormatter)
+        sp = sub.add_parser(
+            conv.name, help=conv.help, description=conv.help, epilog=epilog, formatter_class=argparse.RawDescriptionHelpFormatter
+        )
         conv.add_arguments(sp)
         sp.add_argument("--out", metavar="OUT_DIR", help="output dataset directory (must not exist unless --overwrite); default $HF_LEROBOT_HOME/REPO_ID")
         sp.add_argument("--repo-id", metavar="USER/NAME", help="the dataset's name, as lerobot names datasets (sets the default --out)")

@@ -38,7 +38,8 @@ def render() -> str:
             continue
         units = ", ".join(dict.fromkeys(s.unit for s in members))
         meaning = slots_doc["groups"].get(group, "")
-        lines.append(f"| {_span([s.index for s in members])} | {group}: {meaning} | {units} | {', '.join(f'`{s.name}`' for s in members)} |")
+        names = ", ".join(f"`{s.name}`" for s in members)
+        lines.append(f"| {_span([s.index for s in members])} | {group}: {meaning} | {units} | {names} |")
     lines += ["", "View roles (`role:`), the feature key being `observation.images.{role}_{modality}`:", "",
               "| role | camera |", "|---|---|"]
     lines += [f"| `{r}` | {views_doc['roles'][r]} |" for r in registry.roles]

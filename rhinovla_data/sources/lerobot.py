@@ -301,7 +301,8 @@ class VideoSegment:
                     if t >= last + 4.0:  # well past the last query (packets come in decode order)
                         break
                 rate = stream.average_rate or stream.guessed_rate
-                probe = Probe(int(want.size), stream.codec_context.height, stream.codec_context.width, 3, "uint8", float(rate) if rate else None)
+                cc = stream.codec_context
+                probe = Probe(int(want.size), cc.height, cc.width, 3, "uint8", float(rate) if rate else None)
         except FrameSourceError:
             raise
         except (av.error.FFmpegError, OSError, ValueError) as err:
@@ -357,7 +358,9 @@ class VideoSegment:
     def _take(self, use: tuple[Any, float], t: float, row: int) -> np.ndarray:
         frame, ft = use
         if abs(ft - t) >= self.tolerance_s:
-            raise FrameSourceError(f"{self.path}: row {row} at {t:.4f} s: nearest decoded frame is {abs(ft - t):.4f} s away (tolerance {self.tolerance_s:g} s)")
+            raise FrameSourceError(
+                f"{self.path}: row {row} at {t:.4f} s: nearest decoded frame is {abs(ft - t):.4f} s away (tolerance {self.tolerance_s:g} s)"
+            )
         return frame.to_ndarray(format="rgb24")
 
 

@@ -97,7 +97,9 @@ def grid_rows(times: np.ndarray, fps: float) -> Resampling:
     index, ok = match(ns, grid, "nearest", period)
     if not ok.all():
         k = int(np.flatnonzero(~ok)[0])
-        raise ValueError(f"no recorded row within one frame ({1e3 / fps:.1f} ms) of grid frame {k} at {grid[k] / NS:.3f} s (a gap in the recording)")
+        raise ValueError(
+            f"no recorded row within one frame ({1e3 / fps:.1f} ms) of grid frame {k} at {grid[k] / NS:.3f} s (a gap in the recording)"
+        )
     off = np.abs(grid - ns[index]) / NS
     repeated = int((np.diff(index) == 0).sum())
     return Resampling(index.astype(np.int64), float(off.max()) if off.size else 0.0, repeated, int(t.size - np.unique(index).size))

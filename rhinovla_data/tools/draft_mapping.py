@@ -133,7 +133,8 @@ def classify(columns: list[Column]) -> str:
                 c.evidence = "numbered past the 7 canonical joints of an arm"
                 continue
             c.group, c.joint = f"arm{arm}", j
-            which = f" ({side})" if side else (f" (arm {k}: the {'first' if arm == '0' else 'second'} numbered arm, so arm{arm}: check which side it is)" if len(arms) > 1 else "")
+            nth = "first" if arm == "0" else "second"
+            which = f" ({side})" if side else (f" (arm {k}: the {nth} numbered arm, so arm{arm}: check which side it is)" if len(arms) > 1 else "")
             c.evidence = f"numbered joints {nums[0]}..{nums[-1]} in order{which}"
         schemes.append("numbered joints")
     return ", ".join(dict.fromkeys(schemes)) or "none"
@@ -164,11 +165,13 @@ def guess_unit(cols: list[Column], gripper: bool) -> UnitGuess:
         conv = {"kind": "closed_ratio", "open": TODO, "closed": TODO}
         if suffix:
             unit = suffix.pop()
-            return UnitGuess(unit, conv, f"{rng}; the name says {unit}; which end is open is not in the data (watch a video: closed when grasping)")
+            why = f"{rng}; the name says {unit}; which end is open is not in the data (watch a video: closed when grasping)"
+            return UnitGuess(unit, conv, why)
         if integer and hi > 360:
             return UnitGuess("ticks", conv, f"{rng}, integers past 360: servo ticks; which end is open is not in the data")
         if motor and lo >= 0 and hi <= 100:
-            return UnitGuess("norm_0_100", conv, f"{rng} and a `.pos` name: lerobot's RANGE_0_100 gripper normalization; 0 is usually closed, check a video")
+            why = f"{rng} and a `.pos` name: lerobot's RANGE_0_100 gripper normalization; 0 is usually closed, check a video"
+            return UnitGuess("norm_0_100", conv, why)
         if lo >= 0 and hi <= 1:
             return UnitGuess("normalized", conv, f"{rng} inside 0..1: a normalized gripper; which end is open is not in the data")
         return UnitGuess(TODO, conv, f"{rng}: mm, m or an angle? not decidable from the values")
@@ -178,7 +181,7 @@ def guess_unit(cols: list[Column], gripper: bool) -> UnitGuess:
     if integer and hi > 360 and lo >= 0:
         res = 4096 if hi < 4096 else TODO
         return UnitGuess("ticks", {"kind": "ticks_to_rad", "resolution": res, "zero": TODO},
-                         f"{rng}, integers past 360: servo ticks ({'a 12-bit encoder, 4096 per turn' if res == 4096 else 'counts per turn unknown'}); "
+                         f"{rng}, integers past 360: servo ticks ({'a 12-bit encoder, 4096 per turn' if res == 4096 else 'counts per turn?'}); "
                          "zero = the tick at 0 rad (lerobot's DEGREES mode: the middle of the calibrated range)")
     if lo >= -TWO_PI - 1e-3 and hi <= TWO_PI + 1e-3:
         return UnitGuess("rad", None, f"{rng}, inside +-2 pi: radians")
@@ -186,7 +189,7 @@ def guess_unit(cols: list[Column], gripper: bool) -> UnitGuess:
         unit = "norm_0_100" if lo >= 0 else "norm_m100_100"
         past = "" if lo >= -100 and hi <= 100 else " (some past +-100: a leader arm's range beyond the follower's; or degrees)"
         return UnitGuess(unit, {"kind": "range_to_rad", "at_min": TODO, "at_max": TODO},
-                         f"{rng} and `.pos` names: lerobot's {'RANGE_0_100' if lo >= 0 else 'RANGE_M100_100'} normalization (its default unless "
+                         f"{rng} and `.pos` names: lerobot's {unit.replace('norm', 'RANGE').upper()} normalization (its default unless "
                          f"use_degrees){past}; at_min / at_max = the joint angles (rad) at the calibrated range's ends")
     if lo >= -360 and hi <= 360:
         return UnitGuess("deg", {"kind": "deg_to_rad"}, f"{rng}, past +-2 pi but inside +-360: degrees")
@@ -269,7 +272,8 @@ def _flow(values: list[Any]) -> str:
 
 def _scalar(v: Any) -> str:
     if isinstance(v, str):
-        return v if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.\-/]*", v) and v not in ("true", "false", "null", "yes", "no", "on", "off") else json.dumps(v)
+        plain = re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.\-/]*", v) and v not in ("true", "false", "null", "yes", "no", "on", "off")
+        return v if plain else json.dumps(v)
     if isinstance(v, float):
         return repr(v)
     return str(v)
@@ -285,9 +289,11 @@ def _entry_lines(kind_name: str, g: Group, unit: UnitGuess, space, polarity: str
     else:
         slots = [TODO] * len(cols)
     names = [c.name for c in cols]
-    source = f"{{field: {_scalar(g.field)}, names: {_flow(names)}}}" if all(names) else f"{{field: {_scalar(g.field)}, index: {_flow([c.position for c in cols])}}}"
+    where = f"names: {_flow(names)}" if all(names) else f"index: {_flow([c.position for c in cols])}"
+    source = f"{{field: {_scalar(g.field)}, {where}}}"
     said = [f"{c.name or f'column {c.position}'} -> {slot}" for c, slot in zip(cols, slots, strict=True)]
-    lines = [f"  # {kind_name}[{g.group}]: " + ", ".join(said), "  #   slots: " + "; ".join(dict.fromkeys(c.evidence for c in cols if c.evidence))]
+    why = "; ".join(dict.fromkeys(c.evidence for c in cols if c.evidence))
+    lines = [f"  # {kind_name}[{g.group}]: " + ", ".join(said), f"  #   slots: {why}"]
     if kind == "hand":
         lines.append(f"  #   TODO: which hand slot each joint is (4-3-3-3-3, thumb to little: {', '.join(space.hand_offsets)}); "
                      "only motor-actuated joints, the rest delete")
@@ -344,7 +350,7 @@ def draft_mapping(src_path: str | Path, robot: str, *, instance_id: int | None =
             f"instance_id: {iid}  # unused by the shipped robots (schemas/robots/ use up to {max(taken, default=0)})",
             "converter: lerobot",
             f"slot_schema_version: {space.version}",
-            f"fps: {int(round(src.fps))}" + ("" if float(src.fps).is_integer() else f"  # TODO: info.json says {src.fps}"),
+            f"fps: {int(src.fps)}" if float(src.fps).is_integer() else f"fps: TODO  # info.json says {src.fps}; a mapping's fps is whole",
         ]
         drafted = {}
         for kind_name, flds in (("state", state_f), ("action", action_f)):
@@ -382,12 +388,14 @@ def draft_mapping(src_path: str | Path, robot: str, *, instance_id: int | None =
             req = "" if present else ", required: false"
             note = f"{present} of {len(src.episodes)} episodes have its mp4" if present else "no episode has its mp4 on disk: optional"
             camera = key.removeprefix("observation.images.")
-            out.append(f"  # {key}: {size}, {codec}; role: {why}; {note}" + (f"; roles: {', '.join(registry.roles)}" if role == TODO else ""))
+            roles = f"; roles: {', '.join(registry.roles)}" if role == TODO else ""
+            out.append(f"  # {key}: {size}, {codec}; role: {why}; {note}{roles}")
             out.append(f"  - {{camera: {_scalar(camera)}, source: {_scalar(key)}, role: {_scalar(role)}, modality: {modality}{req}}}")
         others = [k for k, v in src.features.items() if v.get("dtype") not in ("video",) and k not in state_f + action_f
                   and k not in ("timestamp", "frame_index", "episode_index", "index", "task_index")]
         if others:
-            out += ["", f"# Not drafted (not a state / action feature): {', '.join(others)}. Map one by adding an entry whose sources name it."]
+            out += ["", f"# Not drafted (not a state / action feature): {', '.join(others)}.",
+                    "# Map one by adding an entry whose sources name it."]
     return "\n".join(out) + "\n"
 
 

@@ -279,7 +279,9 @@ def load_episode(arc: Archive, ref: EpisodeRef, run: RobotMapping | None = None,
         if bound is None:
             problems.append(f"{_no_view(src, want)}: optional view, but other sources of this run have it (one set of views per dataset)")
         elif not src.has_video(ep, bound.source):
-            kind = "required view" if want.required else "optional view, but other episodes of this run have it (one set of views per dataset)"
+            kind = "required view" if want.required else (
+                "optional view, but other episodes of this run have it (one set of views per dataset)"
+            )
             try:
                 where = src.describe(src.video_path(ep, bound.source))
             except LeRobotSourceError as err:
@@ -337,7 +339,8 @@ def _timing(
         problems.append(f"{data_file}: {timing.describe()}; --resample refused: {err}")
         return None, meta
     warnings.append(f"{data_file}: {timing.describe()}: {plan.describe(int(ts.size), src.fps)}")
-    meta.update({"resampled": True, "rows": int(ts.size), "frames": int(plan.rows.size), "repeated": plan.repeated, "skipped": plan.skipped})
+    meta.update({"resampled": True, "rows": int(ts.size), "frames": int(plan.rows.size),
+                 "repeated": plan.repeated, "skipped": plan.skipped})
     return plan.rows, meta
 
 

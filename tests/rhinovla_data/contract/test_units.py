@@ -41,7 +41,7 @@ def test_lerobot_normalized_and_degrees_and_ticks_give_one_angle(tick):
     mid = (lo + hi) / 2
     norm = _lerobot_normalize({"pan": tick}, {"pan": "range_m100_100"}, RANGES)["pan"]
     deg = _lerobot_normalize({"pan": tick}, {"pan": "degrees"}, RANGES)["pan"]
-    at = lambda t: (t - mid) * 2 * math.pi / 4095  # noqa: E731
+    at = lambda t: (t - mid) * 2 * math.pi / 4095
     spec = complete_conversion({"kind": "range_to_rad", "at_min": at(lo), "at_max": at(hi)}, ["norm_m100_100"])
     from_norm = apply_conversion(spec, np.array([[norm]]))[0, 0]
     from_deg = apply_conversion({"kind": "deg_to_rad"}, np.array([[deg]]))[0, 0]
