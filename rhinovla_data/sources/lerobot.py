@@ -300,9 +300,9 @@ class VideoSegment:
                     pts.append(t)
                     if t >= last + 4.0:  # well past the last query (packets come in decode order)
                         break
-                rate = stream.average_rate or stream.guessed_rate
                 cc = stream.codec_context
-                probe = Probe(int(want.size), cc.height, cc.width, 3, "uint8", float(rate) if rate else None)
+                # no stream rate: rows are matched to frames by time (below), which is what must hold for a shared file
+                probe = Probe(int(want.size), cc.height, cc.width, 3, "uint8")
         except FrameSourceError:
             raise
         except (av.error.FFmpegError, OSError, ValueError) as err:
