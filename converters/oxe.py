@@ -22,8 +22,8 @@ Per episode:
   `steps/observation/natural_language_instruction` (the OXE-standardized datasets), else
   `steps/language_instruction_2` / `_3` (DROID); for LeRobot sources the episode's task. No
   task text quarantines the episode.
-- cameras: JPEG / PNG bytes per step, decoded with cv2.imdecode (BGR -> RGB) by `EncodedImages`
-  (a rhinovla_data.sources.frames FrameSource); a frame that does not decode, or whose size differs from
+- cameras: JPEG / PNG bytes per step, decoded with cv2.imdecode (BGR -> RGB) by
+  rhinovla_data.sources.images.EncodedImages; a frame that does not decode, or whose size differs from
   the first frame, quarantines the episode with the camera, frame and reason. A mapped camera
   whose sampled frames (first, middle, last) are all one flat colour is a placeholder (RLDS
   datasets store dummy images for absent cameras, e.g. BridgeData V2 `has_image_N = False`):
@@ -34,7 +34,8 @@ Per episode:
   marker, and a shard that is damaged once is not trusted after the damage); other shards convert.
 
 The mapping is data: joint slices, gripper conventions and units are declared (and commented
-with their provenance) in the YAML files. This module only knows the two containers.
+with their provenance) in the YAML files. The readers are rhinovla_data.sources.tfrecord (the
+shard scan: `tfrecord.scan`) and rhinovla_data.sources.lerobot; this module is mapping and glue.
 """
 
 from __future__ import annotations
@@ -43,9 +44,6 @@ import argparse
 import dataclasses
 import functools
 import logging
-import os
-import re
-import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -54,25 +52,16 @@ import numpy as np
 
 from converters.registry import Invocation
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
-from rhinovla_data.contract.lazy import lazy_import
 from rhinovla_data.contract.mapping import RobotMapping, get_robot_mapping, layout_problems
 from rhinovla_data.contract.problems import check_selection
-from rhinovla_data.sources.frames import FrameSourceError, Probe
-from rhinovla_data.sources.tfrecord import (
-    TFRecordError,
-    flatten_features_json,
-    load_features_json,
-    masked_crc32c,
-    oversized,
-    parse_example,
-    rlds_episode,
-)
+from rhinovla_data.sources.frames import FrameSourceError
+from rhinovla_data.sources.images import EncodedImages
+from rhinovla_data.sources.tfrecord import TFRecordError, flatten_features_json, parse_example, rlds_episode
+from rhinovla_data.sources.tfrecord.scan import RecordRef, discover_rlds, features_of, find_rlds, read_record
 from rhinovla_data.write.assemble import assemble
 from rhinovla_data.write.episode import SlotEpisode, View
 from rhinovla_data.write.shards import RunOptions, convert_sharded
 from rhinovla_data.write.summary import WriteSummary
-
-cv2 = lazy_import("cv2")  # imported on first use: `--help` and `--list` stay fast
 
 log = logging.getLogger(__name__)
 
@@ -105,9 +94,6 @@ TASK_FIELDS = (
     "language_instruction_3",
 )
 BLANK_VIEWS = ("quarantine", "keep")
-_SHARD_RE = re.compile(r"\.tfrecord(-\d+-of-\d+)?$")
-_HEADER = struct.Struct("<QI")
-_FOOTER = struct.Struct("<I")
 
 
 def dataset_mapping(dataset: str, robot: str | None = None) -> RobotMapping:
@@ -119,196 +105,11 @@ def dataset_mapping(dataset: str, robot: str | None = None) -> RobotMapping:
     return get_robot_mapping(f"oxe_{dataset}")
 
 
-# -- camera frames ------------------------------------------------------------------------
-
-
-def decode_image(data: bytes, where: str) -> np.ndarray:
-    """JPEG / PNG bytes -> (H, W, 3) uint8 RGB; raises FrameSourceError naming `where`."""
-    buf = np.frombuffer(bytes(data), dtype=np.uint8)
-    img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
-    if img is None:
-        head = bytes(data[:4]).hex() if len(data) else "empty"
-        raise FrameSourceError(f"{where}: image fails to decode ({len(data)} bytes, starts 0x{head}; not a JPEG/PNG)")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-@dataclass(frozen=True)
-class EncodedImages:
-    """A camera stored as one encoded image per step (RLDS Image features): a FrameSource."""
-
-    path: str  # "<shard>#record<N>:<feature>", for messages
-    images: tuple[bytes, ...]
-
-    def _frame(self, i: int) -> np.ndarray:
-        return decode_image(self.images[i], f"{self.path} frame {i}")
-
-    def probe(self) -> Probe:
-        if not self.images:
-            raise FrameSourceError(f"{self.path}: no images")
-        first = self._frame(0)
-        return Probe(len(self.images), first.shape[0], first.shape[1], 3, "uint8")
-
-    def frames(self):
-        shape = None
-        for i in range(len(self.images)):
-            img = self._frame(i)
-            if shape is None:
-                shape = img.shape
-            elif img.shape != shape:
-                raise FrameSourceError(f"{self.path} frame {i}: size {img.shape[:2]} differs from frame 0 {shape[:2]}")
-            yield img
-
-    def is_blank(self) -> bool:
-        """True when the first, middle and last frames are each one flat colour (a placeholder camera)."""
-        n = len(self.images)
-        for i in sorted({0, n // 2, n - 1}):
-            img = self._frame(i)
-            if int(img.max()) != int(img.min()):
-                return False
-        return True
-
-
-# -- RLDS discovery -----------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class RecordRef:
-    """One episode: record `record` of shard `shard`, starting at byte `offset`."""
-
-    shard: str
-    record: int
-    offset: int
-
-    @property
-    def source_id(self) -> str:
-        return f"{Path(self.shard).name}/episode_{self.record:06d}"
-
-
 def _describe(ref: Any) -> str:
     return ref.source_id
 
 
-@dataclass(frozen=True)
-class RldsSource:
-    features: str | None  # features.json path (None: parse without it)
-    shards: tuple[str, ...]
-
-
-def find_rlds(src: str | Path, split: str | None = None) -> RldsSource:
-    """The features.json and shards of SRC (version dir, dataset dir with one version, or one shard)."""
-    p = Path(src)
-    if p.is_file():
-        feats = p.parent / "features.json"
-        return RldsSource(str(feats) if feats.is_file() else None, (str(p),))
-    if not (p / "features.json").is_file():
-        versions = sorted(c for c in p.iterdir() if c.is_dir() and (c / "features.json").is_file())
-        if len(versions) != 1:
-            what = f"{len(versions)} version directories ({', '.join(v.name for v in versions)})" if versions else "no features.json"
-            raise RhinoVLAError(f"{p}: not a TFDS version directory ({what}); give e.g. .../bridge_dataset/1.0.0 or one shard")
-        p = versions[0]
-    shards = sorted(str(c) for c in p.iterdir() if c.is_file() and _SHARD_RE.search(c.name))
-    if split:
-        shards = [s for s in shards if f"-{split}.tfrecord" in Path(s).name]
-    if not shards:
-        raise RhinoVLAError(f"{p}: no *.tfrecord-* shards{f' of split {split!r}' if split else ''}")
-    return RldsSource(str(p / "features.json"), tuple(shards))
-
-
-def scan_shard(path: str | Path) -> tuple[list[RecordRef], list[EpisodeError]]:
-    """Frame one shard, checking both CRCs of every record.
-
-    Returns (good records, quarantined): the first damaged record and every record after it are
-    quarantined with the damage as reason; when the framing itself is broken (length CRC,
-    truncation) the unreadable rest of the shard is one quarantine entry.
-    """
-    path = str(path)
-    refs: list[RecordRef] = []
-    errors: list[EpisodeError] = []
-    damage: TFRecordError | None = None
-    with open(path, "rb") as f:
-        size = os.fstat(f.fileno()).st_size
-        record = offset = 0
-        while True:
-            header = f.read(_HEADER.size)
-            if not header:
-                break
-            problem = None
-            if len(header) < _HEADER.size:
-                problem = f"truncated file: record header needs {_HEADER.size} bytes, only {len(header)} left"
-            else:
-                length, len_crc = _HEADER.unpack(header)
-                if masked_crc32c(header[:8]) != len_crc:
-                    problem = f"length CRC mismatch (stored 0x{len_crc:08x}, computed over length field {length})"
-            if problem is None:
-                problem = oversized(length, size - offset - _HEADER.size)
-            if problem is None:
-                body = f.read(length + _FOOTER.size)
-                if len(body) < length + _FOOTER.size:
-                    problem = f"truncated file: record of {length} data bytes needs {length + 4} bytes after its header, only {len(body)} left"
-            sid = RecordRef(path, record, offset).source_id
-            if problem is not None:  # framing lost: nothing after this point can be located
-                err = TFRecordError(problem, path=path, record=record, offset=offset)
-                if damage is None:
-                    errors.append(EpisodeError(f"{sid}+", [f"{err} (this and any later records of the shard are unreadable)"], file=path))
-                else:
-                    errors.append(EpisodeError(f"{sid}+", [f"after damaged record {damage.record}: {err}"], file=path))
-                break
-            if damage is None:
-                (stored,) = _FOOTER.unpack_from(body, length)
-                actual = masked_crc32c(body[:length])
-                if actual != stored:
-                    damage = TFRecordError(
-                        f"data CRC mismatch: expected 0x{stored:08x} (stored), actual 0x{actual:08x} (computed over {length} data bytes)",
-                        path=path, record=record, offset=offset,
-                    )
-                    errors.append(EpisodeError(sid, [str(damage)], file=path))
-                else:
-                    refs.append(RecordRef(path, record, offset))
-            else:
-                errors.append(
-                    EpisodeError(sid, [f"follows damaged record {damage.record} of this shard ({damage.detail}): the rest of the shard is quarantined"], file=path)
-                )
-            record += 1
-            offset += _HEADER.size + length + _FOOTER.size
-    return refs, errors
-
-
-def discover_rlds(source: RldsSource) -> tuple[list[RecordRef], list[EpisodeError]]:
-    refs: list[RecordRef] = []
-    errors: list[EpisodeError] = []
-    for shard in source.shards:
-        try:
-            r, e = scan_shard(shard)
-        except OSError as err:
-            errors.append(EpisodeError(f"{Path(shard).name}/*", [f"unreadable shard ({err})"], file=shard))
-            continue
-        refs += r
-        errors += e
-    return refs, errors
-
-
 # -- RLDS episodes ------------------------------------------------------------------------
-
-
-@functools.lru_cache(maxsize=8)
-def _features(path: str | None) -> dict | None:
-    return load_features_json(path) if path else None
-
-
-def _read_record(ref: RecordRef) -> bytes:
-    with open(ref.shard, "rb") as f:
-        f.seek(ref.offset)
-        header = f.read(_HEADER.size)
-        if len(header) < _HEADER.size:
-            raise TFRecordError("truncated file (changed since it was scanned?)", path=ref.shard, record=ref.record, offset=ref.offset)
-        length, len_crc = _HEADER.unpack(header)
-        too_big = oversized(length, os.fstat(f.fileno()).st_size - ref.offset - _HEADER.size)
-        if masked_crc32c(header[:8]) != len_crc or too_big:
-            raise TFRecordError(f"{too_big or 'length CRC mismatch'} (the file changed since it was scanned?)", path=ref.shard, record=ref.record, offset=ref.offset)
-        body = f.read(length + _FOOTER.size)
-    if masked_crc32c(header[:8]) != len_crc or len(body) < length + 4 or masked_crc32c(body[:length]) != _FOOTER.unpack_from(body, length)[0]:
-        raise TFRecordError("CRC mismatch or truncation (the file changed since it was scanned?)", path=ref.shard, record=ref.record, offset=ref.offset)
-    return body[:length]
 
 
 def _numeric(v: Any) -> np.ndarray | None:
@@ -363,7 +164,7 @@ def load_rlds_episode(features: str | None, ref: RecordRef, mapping: RobotMappin
     """Read one RLDS record into slot space. Raises EpisodeError listing every problem found."""
     sid = ref.source_id
     try:
-        ep = rlds_episode(parse_example(_read_record(ref)), _features(features))
+        ep = rlds_episode(parse_example(read_record(ref)), features_of(features))
     except TFRecordError as err:
         raise EpisodeError(sid, [str(err)], file=ref.shard) from err
     except EpisodeError as err:
@@ -532,7 +333,7 @@ def convert(
     if source.features is None:
         log.warning("%s: no features.json next to the shard; shapes and dtypes are inferred", source.shards[0])
     else:
-        declared = {k: int(np.prod(f["shape"])) for k, f in flatten_features_json(_features(source.features)).items() if f["shape"] is not None}
+        declared = {k: int(np.prod(f["shape"])) for k, f in flatten_features_json(features_of(source.features)).items() if f["shape"] is not None}
         unfit = layout_problems(robot_mapping, declared)
         if unfit:
             raise RhinoVLAError(f"{Path(robot_mapping.path).name} does not fit {source.features}, so nothing was written: " + "; ".join(unfit))

@@ -1,7 +1,7 @@
 """ROS message mechanics shared by the ROS-based converters: time alignment and image decoding.
 
-Nothing here reads a bag; converters (`converters/rosbag.py`, later a Galbot MCAP path) read
-messages with their own reader and hand this module plain arrays:
+Nothing here reads a bag; the bag reader (`rhinovla_data/sources/rosbag.py`, for ROS bags and
+Galbot's protobuf MCAP files) reads messages with its backends and hands this module plain arrays:
 
 - `align(stamps, fps, policy, tolerance_ns, required)` puts asynchronous topics on one frame
   grid at `fps`: the grid runs from the latest first message to the earliest last message of

@@ -12,7 +12,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from converters.fixtures import oxe as fx
 from converters.fixtures.readback import episode_arrays
-from converters.oxe import DATASETS, ROBOTS, convert, dataset_mapping, lerobot_field, scan_shard
+from converters.oxe import DATASETS, ROBOTS, convert, dataset_mapping, lerobot_field
 from rhinovla_cli.convert import main as cli_main
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.mapping import robot_mappings
@@ -20,6 +20,7 @@ from rhinovla_data.contract.schema import slot_space
 from rhinovla_data.contract.sidecar import read_sidecar
 from rhinovla_data.contract.units import apply_conversion
 from rhinovla_data.sources.tfrecord import read_rlds_episodes
+from rhinovla_data.sources.tfrecord.scan import scan_shard
 from rhinovla_data.tools.validate import validate_dataset
 from rhinovla_data.write.shards import RunOptions
 

@@ -512,7 +512,7 @@ def test_a_length_field_is_checked_against_the_file_before_any_read(tmp_path, cl
     import struct
     import tracemalloc
 
-    from converters.oxe import scan_shard
+    from rhinovla_data.sources.tfrecord.scan import scan_shard
     from rhinovla_data.sources.tfrecord import iter_records, masked_crc32c, write_tfrecord
 
     path = tmp_path / "x.tfrecord"
