@@ -8,7 +8,8 @@ field; an OPTIONAL entry that breaks one is masked with a warning naming it inst
 - state fields have one row per frame (N rows);
 - actions sent only at `index_field` frames are held until the next command; whenever an index
   field exists (also with one action row per frame) frames before its first command are masked;
-  more action rows than frames is an error;
+  an index that runs past the frames beside one row per frame is not used (rows row by row, a
+  warning); more action rows than frames is an error;
 - converted values must lie inside the nominal slot limits (a wrong unit shows up here);
 - non-finite raw values are masked frame by frame and reported as warnings;
 - state/action gripper polarity is verified per episode; on disagreement the state slot is
@@ -17,7 +18,8 @@ field; an OPTIONAL entry that breaks one is masked with a warning naming it inst
 - an action entry that is an exact copy of its state is detected and handled by the mapping's
   `action_from` (kept with a warning, derived from the next state, or masked); with
   `derive_missing_actions: true` an action entry not recorded at all is derived from the next
-  state too (a recording form without commands, e.g. Galbot MCAP without teleop targets).
+  state too (a recording form without commands, e.g. Galbot MCAP without teleop targets), and a
+  mapping with `action: []` gets the action of every state entry derived that way.
 Findings of the last two are returned in `SlotArrays.checks` (kept per episode in the sidecar).
 """
 
@@ -136,11 +138,17 @@ def _columns(src: Source, shape: tuple[int, ...], subfields: SubfieldColumns | N
     return cols
 
 
-def _frame_index(src: Source, get: FieldGetter, m: int, n: int, found: list[str]) -> np.ndarray | None:
+FRAME_ALIGNED = np.zeros(0, np.int64)  # _frame_index: the rows are one per frame and the index does not place them
+
+
+def _frame_index(src: Source, get: FieldGetter, m: int, n: int, found: list[str], notes: list[str]) -> np.ndarray | None:
     """The frames `src.index_field` names, checked: integers, strictly increasing, inside [0, n).
 
     With fewer rows than frames (m < n) it must give one frame per row; with one row per frame
-    it only says from which frame on commands exist. None when absent or broken (`found` says why).
+    it only says from which frame on commands exist. An index that runs past the frames beside
+    one row per frame (real AgiBot A2D files: 554 rows, index values 0..570) places nothing: it
+    returns FRAME_ALIGNED (the rows are used row by row) and `notes` says so. None when absent or
+    broken (`found` says why).
     """
     index = get(src.index_field)
     if index is None:
@@ -161,13 +169,26 @@ def _frame_index(src: Source, get: FieldGetter, m: int, n: int, found: list[str]
             found.append(f"field {src.index_field}: frame indices must be integers")
             return None
     index = index.astype(np.int64)
-    if np.any(np.diff(index) <= 0) or index[0] < 0 or index[-1] >= n:
-        found.append(f"field {src.index_field}: frame indices must be strictly increasing within [0, {n})")
+    steps = np.diff(index)
+    if np.any(steps <= 0):
+        k = int(np.argmax(steps <= 0)) + 1
+        found.append(
+            f"field {src.index_field}: frame indices must be strictly increasing: entry {k} is {index[k]} after {index[k - 1]}"
+        )
+        return None
+    if index[0] < 0 or index[-1] >= n:
+        if m == n:
+            notes.append(
+                f"field {src.index_field}: {index.shape[0]} frame indices {index[0]}..{index[-1]} run past the episode's {n} frames, "
+                f"while {src.field} has one row per frame: its rows are used row by row and the index is not used"
+            )
+            return FRAME_ALIGNED
+        found.append(f"field {src.index_field}: frame indices {index[0]}..{index[-1]} are outside the episode's frames [0, {n})")
         return None
     return index
 
 
-def _read_source(kind: str, src: Source, arr: np.ndarray, get: FieldGetter, n: int, found: list[str], subfields, names):
+def _read_source(kind: str, src: Source, arr: np.ndarray, get: FieldGetter, n: int, found: list[str], notes: list[str], subfields, names):
     """(values (n, k) float64 raw, valid (n,) bool, raw columns) of one source, or None (`found` says why)."""
     arr = _as_2d(np.asarray(arr))
     cols = _columns(src, arr.shape, subfields, names, found)
@@ -184,13 +205,15 @@ def _read_source(kind: str, src: Source, arr: np.ndarray, get: FieldGetter, n: i
     if m < n and (kind == "state" or src.index_field is None):
         found.append(f"field {src.field}: {m} rows but the episode has {n} frames and no index field places them")
         return None
-    index = _frame_index(src, get, m, n, found) if src.index_field is not None else None
+    index = _frame_index(src, get, m, n, found, notes) if src.index_field is not None else None
     if m < n:
         if index is None:
             return None
         held, valid = _hold_sparse(values, index, n)
         return held, valid, cols
     valid = np.ones(n, dtype=bool)
+    if index is FRAME_ALIGNED:
+        return values, valid, cols
     if index is not None:  # one row per frame: frames before the first command are not supervised
         valid[: int(index[0]) if index.size else n] = False
     elif src.index_field is not None and found:
@@ -211,7 +234,7 @@ def _read_entry(kind: str, entry: Entry, get: FieldGetter, n: int, problems: lis
             problems.append(f"{kind}[{entry.name}]: required field missing: tried {', '.join(tried)}")
         return None
     found: list[str] = []
-    read = _read_source(kind, src, arr, get, n, found, subfields, names)
+    read = _read_source(kind, src, arr, get, n, found, warnings, subfields, names)
     if read is None:
         if entry.required:
             problems.extend(found)
@@ -413,15 +436,17 @@ def assemble(
     copies = _check_action_copies(mapping, space, converted, state, state_mask, action, action_mask, sources, warnings)
     if copies:
         checks["action_copies"] = copies
-    for entry in unrecorded:
+    implicit = not mapping.action and mapping.derive_missing_actions  # `action: []`: every state entry's action is derived
+    for entry in unrecorded + (list(mapping.state) if implicit else []):
         idx = [space.index(sl) for sl in entry.slots]
         tried = ", ".join(src.field for src in entry.sources)
         if not state_mask[:, idx].any(axis=0).all():  # no state to derive it from
-            if entry.required:
+            if entry.required and not implicit:
                 problems.append(f"action[{entry.name}]: required field missing: tried {tried}, and its state slots are not all recorded to derive it")
             continue
         _next_state(idx, state, state_mask, action, action_mask)
-        warnings.append(f"action[{entry.name}]: not recorded ({tried} absent): derived from the next state (action_from: next_state; last frame masked)")
+        why = f"not recorded ({tried} absent)" if not implicit else f"the mapping lists no action (action: []), state[{entry.name}] is recorded"
+        warnings.append(f"action[{entry.name}]: {why}: derived from the next state (action_from: next_state; last frame masked)")
         checks.setdefault("derived_actions", []).append({"entry": entry.name, "policy": "next_state"})
     if not problems and n > 0 and not state_mask.any() and not action_mask.any():
         problems.append(

@@ -203,3 +203,27 @@ def test_episodes_recording_a_view_as_mp4_and_as_images_all_convert(tmp_path):
     assert len(side["episodes"]) == 2 and validate_dataset(out).ok
     info = json.loads((out / "meta" / "info.json").read_text())
     assert not (info["features"]["observation.images.head_rgb"].get("info") or {}).get("rhinovla.stream_copied")
+
+
+@pytest.mark.parametrize("n_frames, past, layout", [(30, 17, "arrays"), (12, 3, "frames"), (45, 1, "arrays")])
+def test_an_index_running_past_frame_aligned_rows_is_not_used(tmp_path, n_frames, past, layout):
+    """Issue 26 §4 on the A2D layout: action/*/index with one strictly increasing entry per frame
+    whose values run past the frames (real file: 554 rows, 0..570). Every episode was quarantined
+    with a misleading "must be strictly increasing within [0, 554)"; now the rows are used row by
+    row and a warning says the index was not used."""
+    ep = fx.A2DEpisode(900 + past, n_frames=n_frames, index_past=past, h5_layout=layout, action_copy=False, subtasks=())
+    idx = fx.a2d_index(ep)
+    assert len(idx) == n_frames and idx[-1] == n_frames - 1 + past and (np.diff(idx) > 0).all()
+    fx.write_a2d_episode(tmp_path / "raw", ep)
+    out = tmp_path / "out"
+    assert convert_main(["agibot", str(tmp_path / "raw"), "--out", str(out), "--quiet"]) == 0
+    assert validate_dataset(out).ok
+    side = read_sidecar(out, episodes=True)
+    (e,) = side["episodes"]
+    warned = [w for w in e["warnings"] if "run past the episode's" in w]
+    assert any(f"action/joint/index: {n_frames} frame indices 0..{n_frames - 1 + past}" in w and "index is not used" in w for w in warned), e["warnings"]
+    ds = LeRobotDataset("rhinovla/a2d_past", root=out, video_backend="pyav")
+    r = rows(ds, 0)
+    tr = fx.a2d_truth(ep)
+    assert r["mask.action"][:, ARMS].all()  # no prefix masked: the index placed nothing
+    np.testing.assert_allclose(r["action"][:, ARMS], tr["action_joints"], atol=1e-6)

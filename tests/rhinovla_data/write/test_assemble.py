@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from rhinovla_data.contract.mapping import get_robot_mapping
 from rhinovla_data.contract.schema import slot_space
@@ -76,9 +77,114 @@ def test_sparse_index_must_be_increasing_and_inside_the_episode():
     mapping = get_robot_mapping("agibot_g1")
     vals = np.zeros((3, 14))
     _, problems = assemble(mapping, raw(**{"action/joint/position": vals, "action/joint/index": np.array([2, 1, 5])}), N)
-    assert any("action/joint/index: frame indices must be strictly increasing within [0, 10)" in p for p in problems)
+    assert any("action/joint/index: frame indices must be strictly increasing: entry 1 is 1 after 2" in p for p in problems)
+    _, problems = assemble(mapping, raw(**{"action/joint/position": vals, "action/joint/index": np.array([2, 5, 10])}), N)
+    assert any("action/joint/index: frame indices 2..10 are outside the episode's frames [0, 10)" in p for p in problems)
     _, problems = assemble(mapping, raw(**{"action/joint/position": vals}), N)
     assert any("3 rows < 10 frames and action/joint/index is missing" in p for p in problems)
+
+
+# action parts of agibot_g1 with an index field: (position field, index field, width, slots of column 0)
+INDEXED_PARTS = [
+    ("action/joint/position", "action/joint/index", 14, "arm0_joint0"),
+    ("action/effector/position", "action/effector/index", 2, "gripper_0"),
+    ("action/head/position", "action/head/index", 2, "head_yaw"),
+    ("action/waist/position", "action/waist/index", 2, "torso_pitch"),
+]
+
+
+def _part_values(width: int, rows: int, rng) -> np.ndarray:
+    return rng.uniform(0.1, 0.9, (rows, width))  # inside every slot's limits (rad, closed ratio, m)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_index_faults_are_named_for_what_they_are(seed):
+    """Issue 26 §4, as a class: for several parts and sizes, a sparse index that is not increasing
+    and one that is increasing but out of range give different, correct reasons."""
+    rng = np.random.default_rng(seed)
+    field, index_field, width, _ = INDEXED_PARTS[seed % len(INDEXED_PARTS)]
+    n = int(rng.integers(8, 60))
+    m = int(rng.integers(3, n))
+    index = np.sort(rng.choice(n, m, replace=False))
+    mapping = get_robot_mapping("agibot_g1")
+    base = {field: _part_values(width, m, rng)}
+    k = int(rng.integers(1, m))
+    swapped = index.copy()
+    swapped[k], swapped[k - 1] = swapped[k - 1], swapped[k]
+    past = index + (n - index[-1]) + int(rng.integers(0, 5))  # increasing, the last entry >= n
+    below = index - index[0] - 1 - int(rng.integers(0, 3))  # increasing, the first entry < 0
+    for bad, reason in (
+        (swapped, f"{index_field}: frame indices must be strictly increasing: entry {k} is {swapped[k]} after {swapped[k - 1]}"),
+        (past, f"{index_field}: frame indices {past[0]}..{past[-1]} are outside the episode's frames [0, {n})"),
+        (below, f"{index_field}: frame indices {below[0]}..{below[-1]} are outside the episode's frames [0, {n})"),
+    ):
+        arrays, problems = assemble(mapping, lambda key, d={**base, index_field: bad}: _with_state(d, n).get(key), n)
+        text = " ".join(problems + arrays.warnings)
+        assert reason in text, text
+        assert "within [0," not in text
+
+
+def _with_state(fields: dict, n: int) -> dict:
+    t = np.linspace(0, 1, n)
+    return {"state/joint/position": np.tile(np.linspace(-1, 1, 14), (n, 1)), "state/effector/position": np.stack([120 * t, 120 * t[::-1]], axis=1),
+            "action/joint/position": np.tile(np.linspace(-0.5, 0.5, 14), (n, 1)), "action/effector/position": np.stack([t, t[::-1]], axis=1),
+            **fields}
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_frame_aligned_rows_with_an_index_past_the_frames_are_used_row_by_row(seed):
+    """Issue 26 §4: one row per frame and an index of as many strictly increasing entries whose
+    values run past the frames (real A2D: 554 rows, 0..570 with gaps): rows used as they are, a
+    warning says the index was not used; the same index beside fewer rows stays an error."""
+    rng = np.random.default_rng(100 + seed)
+    field, index_field, width, slot = INDEXED_PARTS[seed % len(INDEXED_PARTS)]
+    n = int(rng.integers(10, 80))
+    extra = int(rng.integers(1, 20))
+    index = np.sort(rng.choice(n + extra, n, replace=False))
+    index[-1] = max(index[-1], n)  # runs past the frames
+    values = _part_values(width, n, rng)
+    arrays, problems = assemble(get_robot_mapping("agibot_g1"), lambda key: _with_state({field: values, index_field: index}, n).get(key), n)
+    assert problems == []
+    assert any(f"{index_field}: {n} frame indices {index[0]}..{index[-1]} run past the episode's {n} frames" in w
+               and "rows are used row by row and the index is not used" in w for w in arrays.warnings), arrays.warnings
+    col = S.index(slot)
+    assert arrays.action_mask[:, col].all()  # every frame supervised: the index did not mask a prefix
+    want = values[:, 0]  # each part's listed slot reads column 0 (head: [pitch, yaw] from columns [1, 0])
+    np.testing.assert_allclose(arrays.action[:, col], want, atol=1e-6)
+    _, problems = assemble(get_robot_mapping("agibot_g1"), lambda key: _with_state({field: values[: n // 2], index_field: index[: n // 2] + n}, n).get(key), n)
+    if slot in ("head_yaw", "torso_pitch"):  # optional entries: masked with the reason
+        assert not problems
+    else:
+        assert any("are outside the episode's frames" in p for p in problems), problems
+
+
+@pytest.mark.parametrize("state_entries", [["arm"], ["arm", "finger"]])
+def test_an_empty_action_list_is_derived_from_the_next_state(state_entries):
+    """Issue 26 §2.4: `action: []` + action_from: next_state + derive_missing_actions: true derives
+    action[t] = state[t+1] for every state entry (it wrote no action at all)."""
+    from rhinovla_data.contract.mapping import parse_robot_mapping
+
+    state = [
+        {"name": "arm", "sources": [{"field": "joints", "index": [0, 1]}], "slots": ["arm0_joint0", "arm0_joint1"], "unit": "rad"},
+        {"name": "finger", "sources": [{"field": "grip", "index": [0]}], "slots": ["gripper_0"], "unit": "closed_ratio"},
+    ]
+    doc = {"robot": "derived", "instance_id": 91, "converter": "test", "slot_schema_version": 1, "fps": 10,
+           "action_from": "next_state", "derive_missing_actions": True,
+           "state": [e for e in state if e["name"] in state_entries], "action": [], "views": []}
+    mapping = parse_robot_mapping(doc, "derived.yaml")
+    n = 12
+    rng = np.random.default_rng(len(state_entries))
+    fields = {"joints": rng.uniform(-1, 1, (n, 2)), "grip": rng.uniform(0, 1, (n, 1))}
+    arrays, problems = assemble(mapping, fields.get, n)
+    assert problems == []
+    for name, cols, field in (("arm", [S.index("arm0_joint0"), S.index("arm0_joint1")], "joints"), ("finger", [S.index("gripper_0")], "grip")):
+        if name not in state_entries:
+            assert not arrays.action_mask[:, cols].any()
+            continue
+        np.testing.assert_allclose(arrays.action[:-1, cols], fields[field][1:], atol=1e-6)
+        assert arrays.action_mask[:-1, cols].all() and not arrays.action_mask[-1, cols].any()
+        assert any(f"action[{name}]: the mapping lists no action (action: [])" in w for w in arrays.warnings)
+    assert [d["entry"] for d in arrays.checks["derived_actions"]] == state_entries
 
 
 def _named_mapping():
