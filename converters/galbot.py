@@ -162,7 +162,7 @@ def convert(
         raise RhinoVLAError(f"{src}: does not exist")
     if not is_lerobot_source(src):
         settings.check()
-        refs = discover(src)
+        refs = rosbag.segment_refs(discover(src), mapping, settings)  # a recording with gaps: one episode per segment
         load = functools.partial(rosbag.load_run_episode, settings=settings, mapping=mapping)
         return convert_sharded(refs, load, mapping, out_dir, options, describe=_describe, has_view=rosbag.has_view)
     options.require_in_process("galbot: LeRobot releases convert in one process (the archives are opened once)")

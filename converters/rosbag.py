@@ -28,14 +28,16 @@ from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.mapping import RobotMapping, get_robot_mapping
 from rhinovla_data.contract.sidecar import SIDECAR, iter_episodes
 from rhinovla_data.sources import ros
+from rhinovla_data.sources.bag_read import read_bag, segment_refs
 from rhinovla_data.sources.rosbag import (  # noqa: F401  (re-exported: galbot and the tests use them from here)
+    DEFAULT_MAX_GAP_MS,
     DEFAULT_TOLERANCE_MS,
+    GAP_MODES,
     STAMP_MODES,
     BagRef,
     Settings,
     discover,
     has_view,
-    read_bag,
 )
 from rhinovla_data.write.assemble import assemble
 from rhinovla_data.write.episode import SlotEpisode, View
@@ -82,12 +84,14 @@ def convert(
     """Convert bags (one episode each) into one LeRobot v3.0 dataset at `out_dir`.
 
     `mapping` is a mapping YAML (`converter: rosbag`); a schema error raises before anything is
-    written. `episodes`, when given, receives one row per bag: source, status, grid / kept /
-    dropped frame counts (the alignment report the CLI prints).
+    written. A bag with gaps (`settings.max_gap_ms`) becomes one episode per segment
+    (`settings.on_gap="split"`, read once more for its stamps first) or is quarantined. `episodes`,
+    when given, receives one row per episode: source, status, grid / kept / dropped frame counts
+    (the alignment report the CLI prints).
     """
     settings.check()
     m = load_mapping(mapping)
-    refs = discover(bags)
+    refs = segment_refs(discover(bags), m, settings)
     fps = settings.fps or m.fps
     run_mapping = m if fps == m.fps else dataclasses.replace(m, fps=fps)
     load = functools.partial(load_run_episode, settings=settings, mapping=m)
@@ -133,12 +137,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--align", choices=ros.ALIGN_POLICIES, default="nearest", help="nearest message, or hold the last one at or before (default nearest)")
     p.add_argument("--tolerance-ms", type=float, default=DEFAULT_TOLERANCE_MS, metavar="T", help=f"max |grid time - message stamp| (default {DEFAULT_TOLERANCE_MS:g})")
     p.add_argument("--stamps", choices=STAMP_MODES, default="header", help="header.stamp when present, else log time (default); or log time always")
+    p.add_argument("--max-gap-ms", type=float, default=DEFAULT_MAX_GAP_MS, metavar="G",
+                   help=f"a required topic silent for longer than G ms is a gap: frames are never spliced across it (default {DEFAULT_MAX_GAP_MS:g})")
+    p.add_argument("--on-gap", choices=GAP_MODES, default="split", help="split a bag into one episode per gap-free segment (default), or quarantine it")
     p.add_argument("--task", metavar="TEXT", help="task instruction for every episode (default: the bag's name)")
     p.add_argument("--demo", action="store_true", help="generate small fixture bags (MCAP + sqlite3) and convert them with their mapping")
 
 
 def from_args(args: argparse.Namespace) -> Invocation:
-    settings = Settings(fps=args.fps, align=args.align, tolerance_ms=args.tolerance_ms, stamps=args.stamps, task=args.task)
+    settings = Settings(fps=args.fps, align=args.align, tolerance_ms=args.tolerance_ms, stamps=args.stamps, task=args.task,
+                        max_gap_ms=args.max_gap_ms, on_gap=args.on_gap)
     settings.check()
     if args.mapping:
         load_mapping(args.mapping)  # a schema error stops here, before anything is written

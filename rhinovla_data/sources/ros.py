@@ -37,14 +37,32 @@ DEPTH_MAX_MM = 65535  # uint16 range; 32FC1 depths beyond it (or NaN / inf / <= 
 # -- time alignment -------------------------------------------------------------------------
 
 
-def _grid_span(stamps: Mapping[str, np.ndarray], fps: float) -> tuple[int, int]:
+Window = tuple[int, int]
+"""(start ns, end ns): the part of a recording a grid covers (a segment between gaps)."""
+
+
+def in_window(s: np.ndarray, window: Window | None) -> np.ndarray:
+    """The stamps of `s` inside `window` (all of them for None)."""
+    s = np.asarray(s, np.int64)
+    return s if window is None else s[(s >= window[0]) & (s <= window[1])]
+
+
+def common_range(stamps: Mapping[str, np.ndarray], window: Window | None = None) -> tuple[int, int] | None:
+    """(latest first stamp, earliest last stamp) over the topics, inside `window`; None when a topic has none."""
+    inside = [in_window(s, window) for s in stamps.values()]
+    if not inside or any(len(s) == 0 for s in inside):
+        return None
+    return max(int(s.min()) for s in inside), min(int(s.max()) for s in inside)
+
+
+def _grid_span(stamps: Mapping[str, np.ndarray], fps: float, window: Window | None = None) -> tuple[int, int]:
     """(start ns, frame count) of the grid at `fps` from the latest first to the earliest last stamp."""
     if fps <= 0:
         raise ValueError(f"fps must be > 0, got {fps!r}")
-    if not stamps or any(len(s) == 0 for s in stamps.values()):
+    rng = common_range(stamps, window)
+    if rng is None:
         return 0, 0
-    start = max(int(np.min(s)) for s in stamps.values())
-    end = min(int(np.max(s)) for s in stamps.values())
+    start, end = rng
     if end < start:
         return start, 0
     return start, int(np.floor((end - start) * fps / NS + 1e-9)) + 1
@@ -64,10 +82,18 @@ def time_grid(stamps: Mapping[str, np.ndarray], fps: float) -> np.ndarray:
     return _at(start, fps, np.arange(n))
 
 
+MAX_GRID_FRAMES = 1_000_000  # kept-frame candidates per topic (9.3 h at 30 fps): one bag is one demonstration
+
+
+class GridTooLong(ValueError):
+    """The grid would hold more than MAX_GRID_FRAMES frames (the message says how long and why)."""
+
+
 def _near_frames(s: np.ndarray, start: int, n: int, fps: float, policy: AlignPolicy, tolerance_ns: int) -> np.ndarray:
     """Sorted grid frame indices within tolerance of a message of `s` (a superset by one frame each side).
 
-    Bounded by the messages (each covers 2 * tolerance * fps + 3 frames), not by the time span.
+    Bounded by the grid (the ranges are made disjoint) and by the messages (each covers at most
+    2 * tolerance * fps + 3 frames), not by the time span.
     """
     if n == 0 or len(s) == 0:
         return np.zeros(0, np.int64)
@@ -75,11 +101,16 @@ def _near_frames(s: np.ndarray, start: int, n: int, fps: float, policy: AlignPol
     lo = s - (0 if policy == "hold" else tolerance_ns)
     first = np.maximum(np.floor((lo - start) * fps / NS).astype(np.int64) - 1, 0)
     last = np.minimum(np.ceil((s + tolerance_ns - start) * fps / NS).astype(np.int64) + 1, n - 1)
+    # s is sorted, so both ends are non-decreasing: start each range after the previous one's end,
+    # making the ranges disjoint (a tolerance wider than the message spacing never multiplies the work)
+    first = np.maximum(first, np.r_[first[:1], last[:-1] + 1])
     ok = last >= first
     first, last = first[ok], last[ok]
     if first.size == 0:
         return np.zeros(0, np.int64)
     counts = last - first + 1
+    if int(counts.sum()) > MAX_GRID_FRAMES:  # checked before the frames are built
+        raise GridTooLong(int(counts.sum()))
     steps = np.ones(int(counts.sum()), np.int64)  # expand the ranges [first, last] without a Python loop
     heads = np.cumsum(counts)[:-1]
     steps[0] = first[0]
@@ -156,27 +187,49 @@ def align(
     policy: AlignPolicy,
     tolerance_ns: int,
     required: Collection[str],
+    *,
+    span: Collection[str] = (),
+    window: Window | None = None,
 ) -> Alignment:
     """Align every topic of `stamps` (topic -> (M,) int64 ns) onto one grid at `fps`.
 
     The grid spans the `required` topics (required state/action sources and camera views); a grid
     frame is kept only when every required topic has a message within tolerance. The other
-    topics are sampled on the kept frames and may miss (valid False).
+    topics are sampled on the kept frames and may miss (valid False). With no required topic
+    the grid spans the `span` topics and keeps the frames where any of them has a message.
+    `window`: only messages stamped inside it set the grid's range (a segment between gaps).
+    Raises GridTooLong when more than MAX_GRID_FRAMES frames could be kept (a tolerance that bridges a clock jump).
     """
-    missing = [t for t in required if t not in stamps]
+    grid_topics = list(required) or list(span)
+    missing = [t for t in grid_topics if t not in stamps]
     if missing:
         raise KeyError(f"no stamps for required topic(s) {', '.join(missing)}")
-    start, n = _grid_span({t: stamps[t] for t in required}, fps)
+    start, n = _grid_span({t: stamps[t] for t in grid_topics}, fps, window)
     # Only grid frames near a message of every required topic can be kept: build those, never
     # the whole span (memory follows the messages even across a 20-day clock jump).
-    near = {t: _near_frames(stamps[t], start, n, fps, policy, tolerance_ns) for t in required}
-    frames = np.arange(n) if not required else functools.reduce(np.intersect1d, near.values())
+    near = {}
+    for t in grid_topics:
+        try:
+            near[t] = _near_frames(stamps[t], start, n, fps, policy, tolerance_ns)
+        except GridTooLong as err:
+            k = err.args[0]
+            raise GridTooLong(
+                f"{k} grid frames ({k / fps:.0f} s at {fps:g} fps) lie within the tolerance of a message of {t}, more than "
+                f"{MAX_GRID_FRAMES} (rule: one episode is at most that long; a tolerance that bridges a clock jump would fill it "
+                "with repeated messages)"
+            ) from None
+    if not grid_topics:
+        frames = np.arange(n)
+    else:
+        frames = functools.reduce(np.intersect1d if required else np.union1d, near.values())
     grid = _at(start, fps, frames)
     matched = {t: match(s, grid, policy, tolerance_ns) for t, s in stamps.items()}
-    keep = np.ones(grid.shape[0], bool)
+    if required:
+        keep = np.logical_and.reduce([matched[t][1] for t in required])
+    else:
+        keep = np.logical_or.reduce([matched[t][1] for t in grid_topics]) if grid_topics else np.ones(grid.shape[0], bool)
     dropped_by = {}
     for t in required:
-        keep &= matched[t][1]
         covered = int(match(stamps[t], _at(start, fps, near[t]), policy, tolerance_ns)[1].sum())
         dropped_by[t] = n - covered
     return Alignment(
@@ -189,6 +242,60 @@ def align(
         policy=policy,
         tolerance_ns=int(tolerance_ns),
     )
+
+
+# -- gaps and clock jumps ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Gap:
+    """A silence of one topic: its last message before (`start_ns`) and first after (`end_ns`)."""
+
+    topic: str
+    start_ns: int
+    end_ns: int
+
+
+def find_gaps(stamps: Mapping[str, np.ndarray], max_gap_ns: int, window: Window | None = None) -> list[Gap]:
+    """Every silence longer than `max_gap_ns` of any topic of `stamps`, inside the topics' common
+    range (latest first .. earliest last stamp, within `window`), in time order."""
+    rng = common_range(stamps, window)
+    if rng is None or rng[1] < rng[0]:
+        return []
+    lo, hi = rng
+    gaps = []
+    for t, s in stamps.items():
+        s = np.unique(in_window(s, window))
+        at = np.flatnonzero(np.diff(s) > max_gap_ns)
+        gaps += [Gap(t, int(s[i]), int(s[i + 1])) for i in at if s[i + 1] > lo and s[i] < hi]
+    return sorted(gaps, key=lambda g: (g.start_ns, g.end_ns, g.topic))
+
+
+def between_gaps(gaps: Sequence[Gap], lo: int, hi: int) -> list[Window]:
+    """The windows of [lo, hi] outside every gap (gaps are open intervals; overlapping ones merge)."""
+    pieces, at = [], lo
+    for g in sorted(gaps, key=lambda g: g.start_ns):
+        if g.start_ns >= at:
+            pieces.append((at, min(g.start_ns, hi)))
+        at = max(at, g.end_ns)
+    if at <= hi:
+        pieces.append((at, hi))
+    return [(a, b) for a, b in pieces if a <= b]
+
+
+def backward_jump(stamps: np.ndarray, max_step_ns: int) -> tuple[int, int, int] | None:
+    """The first message stamped more than `max_step_ns` before an earlier message of the same
+    topic, in recording order: (its index, the latest earlier stamp, its stamp); None when the
+    clock only runs forward (small reorderings within `max_step_ns` are jitter, not a jump)."""
+    s = np.asarray(stamps, np.int64)
+    if s.size < 2:
+        return None
+    latest = np.maximum.accumulate(s)
+    back = latest[:-1] - s[1:] > max_step_ns
+    if not back.any():
+        return None
+    i = int(np.argmax(back)) + 1
+    return i, int(latest[i - 1]), int(s[i])
 
 
 def sample(values: np.ndarray, index: np.ndarray, valid: np.ndarray) -> np.ndarray:
