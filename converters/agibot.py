@@ -205,9 +205,9 @@ def _subtasks(ref: EpisodeRef, n: int, warnings: list[str]) -> list[Subtask]:
     return out
 
 
-def _view_source(obs_dir: Path, pattern: str, n: int) -> FrameSource:
-    if "{frame" in pattern:
-        return PngSequence(str(obs_dir), pattern, n)
+def _view_source(obs_dir: Path, pattern: str, n: int, spec: ViewSpec) -> FrameSource:
+    if "{frame" in pattern:  # depth images are millimetres: 16-bit PNGs only (an 8-bit one is refused per frame)
+        return PngSequence(str(obs_dir), pattern, n, bits=16 if spec.modality == "depth" else None)
     return VideoFile(str(obs_dir / pattern))
 
 
@@ -325,7 +325,7 @@ def load_episode(raw_root: str | Path, ref: EpisodeRef, mapping: RobotMapping) -
     for spec in mapping.views:
         found = next((c for c in spec.candidates if _present(obs_dir, c)), None)
         if found is not None:  # else: the writer quarantines the episode, naming the view
-            views.append(View(spec, _view_source(obs_dir, found, n)))
+            views.append(View(spec, _view_source(obs_dir, found, n, spec)))
     info = ref.info or {}
     task, originals = texts(info)
     metadata: dict[str, Any] = {"episode_id": ref.episode_id}

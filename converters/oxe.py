@@ -23,8 +23,10 @@ Per episode:
   `steps/language_instruction_2` / `_3` (DROID); for LeRobot sources the episode's task. No
   task text quarantines the episode.
 - cameras: JPEG / PNG bytes per step, decoded with cv2.imdecode (BGR -> RGB) by
-  rhinovla_data.sources.images.EncodedImages; a frame that does not decode, or whose size differs from
-  the first frame, quarantines the episode with the camera, frame and reason. A mapped camera
+  rhinovla_data.sources.images.EncodedImages after each image's header is checked (a declared
+  size over the cap, other than features.json declares, or other than the first frame's: a
+  decompression bomb is never decoded); a frame that does not decode, or is refused, quarantines
+  the episode with the camera, frame and reason. A mapped camera
   whose sampled frames (first, middle, last) are all one flat colour is a placeholder (RLDS
   datasets store dummy images for absent cameras, e.g. BridgeData V2 `has_image_N = False`):
   the episode is quarantined (`blank_views="quarantine"`, the default) rather than written with
@@ -133,7 +135,8 @@ def _first_text(values: Any) -> str:
     return ""
 
 
-def _views(mapping: RobotMapping, images_of, n: int, where: str, blank_views: str, problems: list[str]) -> list[View]:
+def _views(mapping: RobotMapping, images_of, n: int, where: str, blank_views: str, problems: list[str],
+           declared: dict[str, tuple[int, int]] | None = None) -> list[View]:
     views = []
     for spec in mapping.views:
         images, label = images_of(spec.source)
@@ -143,7 +146,7 @@ def _views(mapping: RobotMapping, images_of, n: int, where: str, blank_views: st
         if len(images) != n:
             problems.append(f"view {spec.key}: {label} has {len(images)} images for {n} steps")
             continue
-        src = EncodedImages(f"{where}:{label}", tuple(images))
+        src = EncodedImages(f"{where}:{label}", tuple(images), (declared or {}).get(spec.source))
         if blank_views == "quarantine" and n:
             try:
                 blank = src.is_blank()
@@ -158,6 +161,14 @@ def _views(mapping: RobotMapping, images_of, n: int, where: str, blank_views: st
                 continue
         views.append(View(spec, src))
     return views
+
+
+@functools.lru_cache(maxsize=8)
+def _image_sizes(features: str | None) -> dict[str, tuple[int, int]]:
+    """(height, width) of every image feature features.json declares with a size (`steps/observation/image_0` -> (64, 64))."""
+    flat = flatten_features_json(features_of(features)) if features else {}
+    return {k: (int(f["shape"][0]), int(f["shape"][1])) for k, f in flat.items()
+            if f["kind"] == "image" and f["shape"] and len(f["shape"]) >= 2 and all(int(d) > 0 for d in f["shape"][:2])}
 
 
 def load_rlds_episode(features: str | None, ref: RecordRef, mapping: RobotMapping, blank_views: str = "quarantine") -> SlotEpisode:
@@ -200,7 +211,7 @@ def load_rlds_episode(features: str | None, ref: RecordRef, mapping: RobotMappin
             return None, f"feature {source!r} is not encoded images"
         return v, source
 
-    views = _views(mapping, images_of, n, f"{ref.shard}#record{ref.record}", blank_views, problems)
+    views = _views(mapping, images_of, n, f"{ref.shard}#record{ref.record}", blank_views, problems, _image_sizes(features))
     if problems:
         raise EpisodeError(sid, problems, file=ref.shard)
     metadata = {"shard": Path(ref.shard).name, "record": ref.record}

@@ -19,6 +19,10 @@ from typing import Protocol, TypeVar
 import numpy as np
 
 from rhinovla_data.contract.lazy import lazy_import
+from rhinovla_data.sources import image_header
+from rhinovla_data.sources.frame_error import FrameSourceError
+
+__all__ = ["FrameSourceError", "FrameSource", "Probe", "VideoFile", "PngSequence", "Resized", "FrameRange", "Checked", "decoded_ahead", "settled"]
 
 av = lazy_import("av")  # imported on first use: `--help` stays fast
 cv2 = lazy_import("cv2")
@@ -27,10 +31,6 @@ T = TypeVar("T")
 # Image files are decoded this many at a time, ahead of the consumer: OpenCV's imread releases the
 # GIL, so a 16-bit depth PNG sequence decodes on every core while the encoder threads work.
 DECODE_THREADS = max(1, min(4, os.cpu_count() or 1))
-
-
-class FrameSourceError(Exception):
-    """A camera source cannot be read; the message names the file and what failed."""
 
 
 @dataclass(frozen=True)
@@ -115,11 +115,17 @@ def settled(stream):
 
 @dataclass(frozen=True)
 class PngSequence:
-    """Numbered images `pattern.format(frame=i)` for i in range(n); 16-bit PNG = depth in mm."""
+    """Numbered images `pattern.format(frame=i)` for i in range(n); 16-bit PNG = depth in mm.
+
+    Each file's header is checked before it is decoded (rhinovla_data.sources.image_header): a
+    declared size over the cap or other than frame 0's, or (`bits`, 16 for a depth view) another
+    bit depth, is refused naming the file.
+    """
 
     directory: str
     pattern: str
     n: int
+    bits: int | None = None  # bits per channel every image must have (16: depth in millimetres)
 
     @property
     def path(self) -> str:
@@ -128,10 +134,17 @@ class PngSequence:
     def _file(self, i: int) -> Path:
         return Path(self.directory) / self.pattern.format(frame=i)
 
-    def _read(self, i: int) -> np.ndarray:
-        img = cv2.imread(str(self._file(i)), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise FrameSourceError(f"{self._file(i)}: image missing or fails to decode")
+    def _bytes(self, i: int) -> bytes:
+        f = self._file(i)
+        if not f.is_file():  # also a FIFO or a directory: never opened (a FIFO would block)
+            raise FrameSourceError(f"{f}: image missing{' (not a regular file)' if f.exists() else ''}")
+        try:
+            return f.read_bytes()
+        except OSError as err:
+            raise FrameSourceError(f"{f}: image unreadable ({err.strerror})") from err
+
+    def _read(self, i: int, expect: tuple[int, int] | None = None) -> np.ndarray:
+        img, _ = image_header.decode(self._bytes(i), str(self._file(i)), bits=self.bits, expect=expect, expected_by="frame 0 of the sequence is")
         if img.ndim == 2:
             img = img[:, :, None]
         elif img.shape[2] == 3:
@@ -149,7 +162,9 @@ class PngSequence:
 
     def frames(self) -> Iterator[np.ndarray]:
         """Frames in order, `DECODE_THREADS` files decoded in parallel ahead of the consumer."""
-        return decoded_ahead(self._read, range(self.n), DECODE_THREADS)
+        head = image_header.check(self._bytes(0), str(self._file(0)), bits=self.bits) if self.n else None
+        expect = (head.height, head.width) if head is not None else None
+        return decoded_ahead(lambda i: self._read(i, expect), range(self.n), DECODE_THREADS)
 
 
 def decoded_ahead(read: Callable[[int], T], items: Iterable[int], threads: int, ahead: int | None = None) -> Iterator[T]:
@@ -213,6 +228,39 @@ class Resized:
                 how = cv2.INTER_AREA if img.shape[0] > self.height else cv2.INTER_LINEAR
             out = cv2.resize(img, size, interpolation=how)
             yield out[:, :, None] if out.ndim == 2 else out
+
+
+@dataclass(frozen=True)
+class Checked:
+    """Another source's frames held to its probe: every frame has the probed (H, W, C) and dtype.
+
+    A frame of another size or type inside one episode (a depth PNG of another size, an 8-bit
+    one among 16-bit ones) is refused naming the frame, never resized or re-typed silently; an
+    episode whose frames all differ from the dataset's size is resized with a warning instead
+    (rhinovla_data.write.writer, README "view rules").
+    """
+
+    inner: FrameSource
+    expected: Probe
+
+    @property
+    def path(self) -> str:
+        return self.inner.path
+
+    def probe(self) -> Probe:
+        return self.expected
+
+    def frames(self) -> Iterator[np.ndarray]:
+        p = self.expected
+        want = (p.height, p.width, p.channels)
+        for i, img in enumerate(self.inner.frames()):
+            if img.shape != want or str(img.dtype) != p.dtype:
+                raise FrameSourceError(
+                    f"{self.path}: frame {i} is {'x'.join(map(str, img.shape))} {img.dtype}, the episode's frames are "
+                    f"{'x'.join(map(str, want))} {p.dtype} (rule: one frame size and type per view and episode; never resized or "
+                    "re-typed silently)"
+                )
+            yield img
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ from typing import Any, Literal
 import numpy as np
 
 from rhinovla_data.contract.lazy import lazy_import
+from rhinovla_data.sources import image_header
 from rhinovla_data.sources.frames import FrameSourceError, Probe
 
 cv2 = lazy_import("cv2")  # imported on first use: `--help` stays fast
@@ -383,6 +384,8 @@ def decode_compressed(fmt: str, data: Any, modality: str, where: str) -> np.ndar
     `format` is e.g. "jpeg", "png", "bgr8; jpeg compressed bgr8", "16UC1; compressedDepth png".
     compressedDepth carries a 12-byte header before the PNG: int32 format, float32 depthQuantA, depthQuantB;
     16UC1 PNGs are millimetres, 32FC1 ones hold quantized inverse depth (depth = A / (v - B) metres).
+    The image header is checked before decoding (rhinovla_data.sources.image_header): a declared
+    size over the cap is refused, and a depth view takes 16-bit PNGs only (an 8-bit one holds no mm).
     """
     buf = np.frombuffer(memoryview(data).cast("B"), np.uint8) if not isinstance(data, np.ndarray) else data.reshape(-1).view(np.uint8)
     quant = None
@@ -391,9 +394,9 @@ def decode_compressed(fmt: str, data: Any, modality: str, where: str) -> np.ndar
             raise FrameSourceError(f"{where}: compressedDepth payload of {buf.size} bytes has no 12-byte header")
         quant = np.frombuffer(buf[4:12].tobytes(), "<f4")
         buf = buf[12:]
-    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
-    if img is None:
-        raise FrameSourceError(f"{where}: compressed image ({fmt!r}, {buf.size} bytes) fails to decode (cv2.imdecode)")
+    # the header first: a declared size over the cap is never decoded; a depth view needs 16 bits
+    img, _ = image_header.decode(buf.tobytes(), where, what=f"compressed image ({fmt!r}, {buf.size} bytes)",
+                                 bits=16 if modality == "depth" else None)
     if quant is not None:
         if "32FC1" in fmt:
             v = img.astype(np.float64)

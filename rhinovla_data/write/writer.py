@@ -49,7 +49,7 @@ from rhinovla_data.contract.sidecar import (
     write_quarantine,
     write_sidecar_doc,
 )
-from rhinovla_data.sources.frames import FrameSourceError, Probe, Resized, VideoFile
+from rhinovla_data.sources.frames import Checked, FrameSourceError, Probe, Resized, VideoFile
 from rhinovla_data.sources.media import depth_encoder, quiet_media_logs, video_backend
 from rhinovla_data.write import language
 from rhinovla_data.write.encoding import ConversionEncoder, RemuxError, StreamSignature, check_remuxable, mark_stream_copied
@@ -312,6 +312,8 @@ class SlotDatasetWriter:
                     f"{view.source.path}: video runs at {p.fps:g} fps, the dataset is {self.mapping.fps} fps (rule: a view's frames "
                     "are the episode's frames; re-encoding would re-time them)"
                 )
+            if not isinstance(view.source, VideoFile):  # (a VideoFile checks its own frames; it may be stream-copied)
+                view = ep.views[k] = View(view.spec, Checked(view.source, p))  # every frame as probed, or refused
             target = self._view_size(view.spec, p)
             if (p.height, p.width) != target:
                 ep.views[k] = View(view.spec, Resized(view.source, *target))
@@ -388,7 +390,7 @@ class SlotDatasetWriter:
                 if key in self._copied_views:
                     raise EpisodeError(ep.source_id, [
                         f"{view.source.path}: view {key} of this dataset holds stream-copied video, and this episode's frames must "
-                        f"be re-encoded ({type(view.source).__name__.lower()}); they cannot join it (fix: declare `size:` for the view "
+                        f"be re-encoded ({type(getattr(view.source, 'inner', view.source) if isinstance(view.source, Checked) else view.source).__name__.lower()}); they cannot join it (fix: declare `size:` for the view "
                         f"in {Path(self.mapping.path).name}, or convert with --reencode)"], file=ep.source_file)
                 continue
             if self._ds is not None and self._ds.meta.total_episodes > 0 and key not in self._copied_views:

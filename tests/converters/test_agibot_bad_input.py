@@ -121,7 +121,7 @@ def test_an_image_that_fails_mid_episode_quarantines_only_that_episode(tmp_path)
     assert summary.episodes == 2
     [q] = summary.quarantined
     assert q.episode == "task_327/episode_4501"
-    assert "head_depth_000005.png: image missing or fails to decode" in q.reasons[0]
+    assert "head_depth_000005.png: image fails to decode: not a PNG or JPEG (9 bytes" in q.reasons[0]
     report = validate_dataset(tmp_path / "out")
     assert report.ok, report.format()
 
@@ -156,3 +156,59 @@ def test_hdf5_datasets_declaring_more_than_the_file_holds_are_not_read(tmp_path)
     side = read_sidecar(tmp_path / "out", episodes=True)
     [ep] = [e for e in side["episodes"] if e["source"] == "task_327/episode_4601"]
     assert any("field state/head/position: declares shape (100000000, 2)" in w for w in ep["warnings"]), ep["warnings"]
+
+
+# -- depth PNGs: bombs, 8-bit files, frames of another size (issue 29) -------------------------
+
+
+def _depth(raw: Path, eid: int, frame: int) -> Path:
+    return raw / f"observations/327/{eid}/depth/head_depth_{frame:06d}.png"
+
+
+def _odd_depth_pngs():
+    import cv2
+    import numpy as np
+
+    from converters.fixtures.images import png_declaring
+
+    def png(img) -> bytes:
+        return cv2.imencode(".png", img)[1].tobytes()
+
+    return [  # (frame, bytes written instead, reason)
+        (5, png_declaring(30000, 30000, bits=16, colour=0), "the PNG header declares 30000x30000 = 900 Mpx"),
+        (0, png_declaring(20000, 20000, bits=16, colour=0), "the PNG header declares 20000x20000 = 400 Mpx"),
+        (3, png(np.full((48, 64), 200, np.uint8)), "a 48x64 8-bit PNG, a 16-bit image is needed (rule: depth in millimetres is 16-bit"),
+        (0, png(np.full((48, 64), 90, np.uint8)), "a 48x64 8-bit PNG, a 16-bit image is needed"),
+        (7, png(np.full((24, 32), 700, np.uint16)), "the PNG header declares 24x32, frame 0 of the sequence is 48x64"),
+        (2, png(np.full((96, 128), 700, np.uint16)), "the PNG header declares 96x128, frame 0 of the sequence is 48x64"),
+    ]
+
+
+def test_odd_depth_pngs_quarantine_their_episode_undecoded(tmp_path):
+    """Depth PNGs are read header first (rhinovla_data.sources.image_header): a decompression
+    bomb, an 8-bit PNG (no millimetres in it) and a frame of another size than the episode's are
+    refused naming the file; the other episodes convert and validate."""
+    odd = _odd_depth_pngs()
+    eps = [small(4600 + k) for k in range(len(odd))] + [small(4699)]
+    raw = write_raw_tree(tmp_path / "raw", eps)
+    for k, (frame, data, _) in enumerate(odd):
+        _depth(raw, 4600 + k, frame).write_bytes(data)
+    summary = convert_tree(raw, tmp_path / "out", options=RunOptions(progress=False))
+    assert summary.episodes == 1
+    q = {e.episode: " ".join(e.reasons) for e in summary.quarantined}
+    for k, (frame, _, reason) in enumerate(odd):
+        text = q[f"task_327/episode_{4600 + k}"]
+        assert f"head_depth_{frame:06d}.png: image: {reason}" in text, text
+    assert validate_dataset(tmp_path / "out").ok
+
+
+def test_a_depth_view_of_another_size_in_every_frame_is_resized_with_a_warning(tmp_path):
+    """The README's view rule: an episode whose frames all have another size than the dataset's
+    is resized (nearest neighbour for depth: no value that was not measured) with a warning."""
+    eps = [small(4700), small(4701, height=96, width=128)]
+    raw = write_raw_tree(tmp_path / "raw", eps)
+    out = tmp_path / "out"
+    assert convert_main(["agibot", str(raw), "--out", str(out), "--quiet", "--reencode"]) == 0
+    side = read_sidecar(out, episodes=True)
+    assert len(side["episodes"]) == 2 and validate_dataset(out).ok
+    assert any("head_depth_{frame:06d}.png: frame size 96x128 differs from the dataset's 48x64" in w for w in side["episodes"][1]["warnings"])

@@ -264,7 +264,7 @@ def test_missing_view_topic(bad_result):
 def test_corrupt_jpeg(bad_result):
     r = bad_result[1]["corrupt_jpeg"]
     assert "bag corrupt_jpeg: topic /wrist/image/compressed message 4 (stamp " in r
-    assert "compressed image ('jpeg', 10 bytes) fails to decode (cv2.imdecode)" in r
+    assert "compressed image ('jpeg', 10 bytes) fails to decode: a JPEG whose header is cut short or damaged (10 bytes)" in r
 
 
 @pytest.fixture(scope="module")

@@ -138,14 +138,6 @@ def test_a_malformed_message_names_bag_topic_index_and_rule(tmp_path, topic, eve
     assert not ep.arrays.state_mask[:, G0].any() and ep.arrays.state_mask[:, ARM].all()
 
 
-def test_a_malformed_optional_topic_does_not_stop_a_conversion(tmp_path):
-    bags = [write_bag(tmp_path / "bags", FixtureBag(n, seed=s, malformed=(("/gripper/width", 2),))) for n, s in (("a", 61), ("b", 62))]
-    out = tmp_path / "out"
-    summary = rosbag.convert(bags, out, write_mapping(tmp_path / "m.yaml"), options=RunOptions(progress=False))
-    assert summary.episodes == 2 and not summary.quarantined
-    assert validate_dataset(out).ok
-
-
 # -- mappings: every entry optional, `action: []` ----------------------------------------------
 
 
@@ -320,3 +312,48 @@ def test_a_forward_clock_jump_is_a_gap_and_a_tolerance_bridging_it_is_bounded(tm
     finally:
         tracemalloc.stop()
     assert peak < 200 << 20, f"{peak / 2**20:.0f} MiB"
+
+
+# -- images: decompression bombs and depth bit depth ------------------------------------------
+
+DEPTH_VIEW = {"camera": "/depth/compressed", "source": "/depth/compressed", "role": "front", "modality": "depth"}
+
+
+@pytest.mark.parametrize("size", [(30000, 30000), (9000, 9000), (40000, 1700)])
+def test_a_compressed_image_bomb_is_refused_undecoded(tmp_path, size):
+    """Issue 29 (unbounded): a CompressedImage declaring 30000x30000 (>3 GB decoded) was decoded.
+    Its PNG header is read first and the view refuses it naming topic, message and rule."""
+    m = _mapping(tmp_path)
+    (ep,) = _load_all(write_bag(tmp_path, FixtureBag("bomb", seed=96, compressed_size=size)), m)[1]
+    with pytest.raises(Exception) as err:
+        ep.views[1].source.probe()
+    text = str(err.value)
+    assert "bag bomb: topic /wrist/image/compressed message 0" in text
+    assert f"the PNG header declares {size[0]}x{size[1]}" in text and "a decompression bomb is not decoded" in text
+
+
+def test_one_run_converts_a_masked_bag_and_quarantines_only_the_bomb(tmp_path):
+    bags = [write_bag(tmp_path / "bags", FixtureBag("masked", seed=95, malformed=(("/gripper/width", 2),))),
+            write_bag(tmp_path / "bags", FixtureBag("bomb", seed=96, compressed_size=(30000, 30000)))]
+    summary = rosbag.convert(bags, tmp_path / "out", write_mapping(tmp_path / "m.yaml"), options=RunOptions(progress=False))
+    assert summary.episodes == 1 and [q.episode for q in summary.quarantined] == ["bomb"]
+    assert "a decompression bomb is not decoded" in " ".join(summary.quarantined[0].reasons)
+    assert validate_dataset(tmp_path / "out").ok
+    (e,) = read_sidecar(tmp_path / "out", episodes=True)["episodes"]
+    assert e["source"] == "masked" and any("/gripper/width message 0: does not decode" in w for w in e["warnings"])
+
+
+@pytest.mark.parametrize("seed", [97, 98])
+def test_a_depth_view_takes_16_bit_millimetres_and_refuses_8_bit_pngs(tmp_path, seed):
+    """Issue 29: an 8-bit PNG in a depth view was read as millimetres. compressedDepth / PNG
+    depth must be 16-bit; the 16-bit one converts to the recorded millimetres."""
+    from converters.fixtures.rosbag import depth_truth
+
+    m = _mapping(tmp_path, views=[DEPTH_VIEW])
+    (ep,) = _load_all(write_bag(tmp_path / "a", FixtureBag("d16", seed=seed, depth_png="16UC1")), m)[1]
+    frames = list(ep.views[0].source.frames())
+    assert all(f.dtype == np.uint16 and f.shape[2] == 1 for f in frames)
+    assert {int(f[0, 0, 0]) for f in frames} <= {depth_truth(k) for k in range(40)}
+    (ep8,) = _load_all(write_bag(tmp_path / "b", FixtureBag("d8", seed=seed, depth_png="8bit")), m)[1]
+    with pytest.raises(Exception, match=r"compressed image \('16UC1; compressedDepth png', \d+ bytes\): a 24x32 8-bit PNG, a 16-bit image is needed"):
+        ep8.views[0].source.probe()

@@ -19,6 +19,7 @@ import numpy as np
 
 from rhinovla_data.contract.errors import EpisodeError
 from rhinovla_data.sources.tfrecord.example import read_examples
+from rhinovla_data.sources.tfrecord.records import TFRecordError
 
 __all__ = ["load_features_json", "flatten_features_json", "rlds_episode", "read_rlds_episodes"]
 
@@ -26,12 +27,31 @@ _IMAGE_MAGIC = (b"\xff\xd8\xff", b"\x89PNG")
 
 
 def load_features_json(path: str | os.PathLike) -> dict:
-    """Load a TFDS ``features.json`` (a file, or a dataset version folder holding one)."""
+    """Load a TFDS ``features.json`` (a file, or a dataset version folder holding one).
+
+    Raises TFRecordError naming the file for one that is not a regular file, not UTF-8, not JSON,
+    or not a JSON object whose feature tree `flatten_features_json` can walk.
+    """
     p = Path(path)
     if p.is_dir():
         p = p / "features.json"
-    with open(p, encoding="utf-8") as f:
-        return json.load(f)
+    if p.exists() and not p.is_file():
+        raise TFRecordError("not a regular file (rule: features.json is a JSON file TFDS writes)", path=p)
+    try:
+        doc = json.loads(p.read_bytes().decode("utf-8"))
+    except OSError as err:
+        raise TFRecordError(f"unreadable ({err.strerror})", path=p) from err
+    except UnicodeDecodeError as err:
+        raise TFRecordError(f"not UTF-8 text (byte {err.start}) (rule: features.json is a JSON file TFDS writes)", path=p) from err
+    except json.JSONDecodeError as err:
+        raise TFRecordError(f"not JSON ({err.msg} at line {err.lineno} column {err.colno}) (rule: features.json is a JSON file TFDS writes)", path=p) from err
+    if not isinstance(doc, dict):
+        raise TFRecordError(f"a JSON {type(doc).__name__}, not an object with a feature tree (rule: TFDS features.json layout)", path=p)
+    try:
+        flatten_features_json(doc)
+    except (AttributeError, TypeError, KeyError, ValueError) as err:
+        raise TFRecordError(f"its feature tree does not have the TFDS layout ({type(err).__name__}: {err})", path=p) from err
+    return doc
 
 
 def _dims(tensor: Mapping) -> tuple[int, ...]:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 import os
 import re
+import stat
 import struct
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,19 +47,38 @@ class RldsSource:
     shards: tuple[str, ...]
 
 
+def _kind(p: Path) -> str:
+    """'fifo', 'socket', 'device', ... for a path that is neither a regular file nor a directory."""
+    m = p.stat().st_mode
+    for test, name in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device")):
+        if test(m):
+            return name
+    return "not a regular file"
+
+
 def find_rlds(src: str | Path, split: str | None = None) -> RldsSource:
-    """The features.json and shards of SRC (version dir, dataset dir with one version, or one shard)."""
+    """The features.json and shards of SRC (version dir, dataset dir with one version, or one shard).
+
+    Nothing that is not a regular file is ever opened (a FIFO would block the reader): SRC or its
+    features.json being one is refused; a shard-named entry that is one is listed as a shard and
+    quarantined by `scan_shard` with its kind.
+    """
     p = Path(src)
+    if p.exists() and not p.is_file() and not p.is_dir():
+        raise RhinoVLAError(f"{p}: {_kind(p)}, not a shard or a directory (rule: sources are regular files)")
     if p.is_file():
         feats = p.parent / "features.json"
+        _regular_or_absent(feats)
         return RldsSource(str(feats) if feats.is_file() else None, (str(p),))
+    _regular_or_absent(p / "features.json")
     if not (p / "features.json").is_file():
-        versions = sorted(c for c in p.iterdir() if c.is_dir() and (c / "features.json").is_file())
+        versions = sorted(c for c in p.iterdir() if c.is_dir() and (c / "features.json").exists())
         if len(versions) != 1:
             what = f"{len(versions)} version directories ({', '.join(v.name for v in versions)})" if versions else "no features.json"
             raise RhinoVLAError(f"{p}: not a TFDS version directory ({what}); give e.g. .../bridge_dataset/1.0.0 or one shard")
         p = versions[0]
-    shards = sorted(str(c) for c in p.iterdir() if c.is_file() and _SHARD_RE.search(c.name))
+        _regular_or_absent(p / "features.json")
+    shards = sorted(str(c) for c in p.iterdir() if not c.is_dir() and _SHARD_RE.search(c.name))
     if split:
         shards = [s for s in shards if f"-{split}.tfrecord" in Path(s).name]
     if not shards:
@@ -66,19 +86,32 @@ def find_rlds(src: str | Path, split: str | None = None) -> RldsSource:
     return RldsSource(str(p / "features.json"), tuple(shards))
 
 
+def _regular_or_absent(path: Path) -> None:
+    if path.exists() and not path.is_file():
+        raise RhinoVLAError(f"{path}: {_kind(path) if not path.is_dir() else 'a directory'}, not a features.json file (rule: sources are regular files)")
+
+
 def scan_shard(path: str | Path) -> tuple[list[RecordRef], list[EpisodeError]]:
     """Frame one shard, checking both CRCs of every record.
 
     Returns (good records, quarantined): the first damaged record and every record after it are
     quarantined with the damage as reason; when the framing itself is broken (length CRC,
-    truncation) the unreadable rest of the shard is one quarantine entry.
+    truncation) the unreadable rest of the shard is one quarantine entry. An empty (0-byte) shard,
+    or one that is not a regular file, is one quarantine entry `<shard>/*` naming it.
     """
     path = str(path)
     refs: list[RecordRef] = []
     errors: list[EpisodeError] = []
     damage: TFRecordError | None = None
+    name = Path(path).name
+    if not Path(path).is_file():  # stat only: a FIFO is never opened (it would block)
+        return [], [EpisodeError(f"{name}/*", [f"{path}: {_kind(Path(path))}, not a shard: not read (rule: shards are regular files)"], file=path)]
     with open(path, "rb") as f:
         size = os.fstat(f.fileno()).st_size
+        if size == 0:
+            errors.append(EpisodeError(f"{name}/*", [f"{path}: empty shard (0 bytes): its episodes are missing (rule: a TFRecord shard "
+                                                      "holds at least one record; re-copy or re-download it)"], file=path))
+            return refs, errors
         record = offset = 0
         while True:
             header = f.read(_HEADER.size)
