@@ -1,7 +1,9 @@
 """ROS 1 bags, ROS 2 bags (sqlite3 .db3 and MCAP) and protobuf MCAP files -> LeRobot v3.0 in the 72-D slot contract.
 
-One bag (a ROS 1 `.bag` file, a ROS 2 bag directory with metadata.yaml, or a bare `.mcap` file
-whose channels are protobuf-encoded, as Galbot records them) is one episode.
+One bag (a ROS 1 `.bag` file, a ROS 2 bag directory with metadata.yaml, or a bare `.mcap` / `.db3`
+file: ROS 2 CDR channels, or protobuf ones as Galbot records them) is one episode, or one per
+segment when a required topic falls silent for longer than --max-gap-ms (or it is quarantined,
+--on-gap quarantine): frames are never spliced across a gap.
 The mapping is an ordinary robot mapping (`converter: rosbag`, same schema as
 schemas/robots/*.yaml) whose source fields name a topic and a message field:
 
@@ -10,8 +12,9 @@ schemas/robots/*.yaml) whose source fields name a topic and a message field:
     {field: /odom/twist/twist/linear/x, index: [0]}             any numeric field path below the topic
     views: [{camera: /cam/image_raw, source: /cam/image_raw, role: head, modality: rgb}]
 
-Reading (discovery, backends, alignment onto the frame grid, image messages) is
-rhinovla_data.sources.rosbag; this module is the mapping and the command line around it.
+Reading (discovery and backends: rhinovla_data.sources.rosbag; one bag onto the frame grid, faults,
+gaps and segments: rhinovla_data.sources.bag_read) lives in rhinovla_data; this module is the
+mapping and the command line around it.
 """
 
 from __future__ import annotations
@@ -131,7 +134,7 @@ def alignment_rows(summary: WriteSummary, refs: list[BagRef]) -> list[dict[str, 
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("bags", nargs="*", metavar="BAG", help="ROS 1 .bag file, ROS 2 bag directory (sqlite3 or MCAP), protobuf .mcap file, or a directory of them")
+    p.add_argument("bags", nargs="*", metavar="BAG", help="ROS 1 .bag file, ROS 2 bag directory (sqlite3 or MCAP), bare .mcap (ROS 2 or protobuf) or .db3 file, or a directory of them")
     p.add_argument("--mapping", metavar="MAP.yaml", help="robot mapping with `converter: rosbag` (fields are /topic/field); see configs/rosbag/")
     p.add_argument("--fps", type=int, metavar="N", help="target frame rate of the grid (default: the mapping's fps)")
     p.add_argument("--align", choices=ros.ALIGN_POLICIES, default="nearest", help="nearest message, or hold the last one at or before (default nearest)")

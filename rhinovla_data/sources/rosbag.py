@@ -250,22 +250,27 @@ class _RosbagsBackend:
     def close(self) -> None:
         self._reader.close()
 
-    def messages(self, topics: set[str], decode: set[str]):
-        """(topic, log ns, message index in its topic, message / Malformed / None when not decoded), in bag order."""
+    def _raw(self, topics: set[str]):
+        """(connection, log ns, message index in its topic, serialized bytes), in bag order."""
         conns = [c for t in topics for c in self._conns[t]]
         counters = dict.fromkeys(topics, 0)
         # (rosbags reads EVERY connection when given an empty list)
         for conn, log_ns, raw in self._reader.messages(connections=conns) if conns else ():
+            i = counters[conn.topic]
+            counters[conn.topic] += 1
+            yield conn, int(log_ns), i, raw
+
+    def messages(self, topics: set[str], decode: set[str]):
+        """(topic, log ns, message index in its topic, message / Malformed / None when not decoded), in bag order."""
+        for conn, log_ns, i, raw in self._raw(topics):
             t = conn.topic
-            i = counters[t]
-            counters[t] += 1
             msg = None
             if t in decode:
                 try:
                     msg = self._reader.deserialize(raw, conn.msgtype)
                 except Exception as err:  # rosbags raises several types for a malformed message
                     msg = Malformed(conn.msgtype, f"{type(err).__name__}: {err}")
-            yield t, int(log_ns), i, msg
+            yield t, log_ns, i, msg
 
     def header_stamps(self, topics: set[str]):
         """(topic, log ns, message index, header stamp ns or None) in bag order, without deserializing:
@@ -273,26 +278,22 @@ class _RosbagsBackend:
         (CDR: after the 4-byte encapsulation; ROS 1: after the uint32 seq); a type without a
         header field has none. Other types are deserialized. Used to find gaps before converting."""
         layout = {t: self._header_layout(self._type[t]) for t in topics}
-        conns = [c for t in topics for c in self._conns[t]]
-        counters = dict.fromkeys(topics, 0)
-        for conn, log_ns, raw in self._reader.messages(connections=conns) if conns else ():
+        for conn, log_ns, i, raw in self._raw(topics):
             t = conn.topic
-            i = counters[t]
-            counters[t] += 1
             how = layout[t]
             if how == "none":
-                yield t, int(log_ns), i, None
+                yield t, log_ns, i, None
             elif how == "first" and len(raw) >= 12:
                 if self._reader.is2:  # CDR encapsulation: byte 1 is 1 for little endian
                     sec, nsec = struct.unpack_from("<iI" if raw[1] == 1 else ">iI", raw, 4)
                 else:
                     sec, nsec = struct.unpack_from("<II", raw, 4)
-                yield t, int(log_ns), i, int(sec) * ros.NS + int(nsec)
+                yield t, log_ns, i, int(sec) * ros.NS + int(nsec)
             else:
                 try:
-                    yield t, int(log_ns), i, ros_stamp(self._reader.deserialize(raw, conn.msgtype))
+                    yield t, log_ns, i, ros_stamp(self._reader.deserialize(raw, conn.msgtype))
                 except Exception:  # a malformed message: the load reports it; here it only has its log time
-                    yield t, int(log_ns), i, None
+                    yield t, log_ns, i, None
 
     def _header_layout(self, msgtype: str) -> str:
         """"first": a std_msgs/Header is the first field; "none": no field named header; "other": deserialize."""

@@ -48,8 +48,8 @@ def _load_all(path: Path, mapping, settings=rosbag.Settings()):
 
 
 def _frame_times(ep) -> np.ndarray:
-    """Grid times (ns) of an episode's kept frames, recovered from the joint values (joint_truth is
-    invertible on these short bags only through the aligned stamps, so use the metadata grid)."""
+    """Every grid time (ns) of an episode from its metadata (first kept frame, grid size, fps): the
+    kept frames are a subset, found by the test's own tolerance rule."""
     md = ep.metadata
     return md["start_ns"] + np.round(np.arange(md["grid_frames"]) * 1e9 / md["fps"]).astype(np.int64)
 

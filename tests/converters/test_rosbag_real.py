@@ -75,23 +75,30 @@ def _nearest_grid(stamps: dict[str, np.ndarray], fps: int, lo: int, hi: int) -> 
     return grid[ok], {t: i[ok] for t, i in picks.items()}
 
 
-@pytest.fixture(scope="module")
-def prismax(real_data, tmp_path_factory):
-    src = real_data / "prismax_airbot_mcap"
-    out = tmp_path_factory.mktemp("prismax") / "out"
-    rc = convert_main(["rosbag", str(src), "--mapping", str(DATA / "prismax_airbot.yaml"), "--task", "assemble a work station",
-                       "--out", str(out), "--quiet"])
+def _convert(src: Path, out: Path, mapping: str, task: str) -> tuple[Path, Path, int]:
+    """The command a new user runs: rhinovla-convert rosbag SRC --mapping MAP --task TEXT --out OUT."""
+    rc = convert_main(["rosbag", str(src), "--mapping", str(DATA / mapping), "--task", task, "--out", str(out), "--quiet"])
     return src, out, rc
 
 
-def test_prismax_bare_mcap_files_convert_and_validate(prismax):
-    src, out, rc = prismax
+def _written(converted: tuple[Path, Path, int]) -> list[dict]:
+    """The sidecar episodes of a conversion that exited 0 and whose dataset validates."""
+    _, out, rc = converted
     assert rc == 0
     report = validate_dataset(out)
     assert report.ok, report.format()
-    side = read_sidecar(out, episodes=True)
-    assert sorted(e["source"] for e in side["episodes"]) == ["0", "100", "50"]
-    for e in side["episodes"]:
+    return read_sidecar(out, episodes=True)["episodes"]
+
+
+@pytest.fixture(scope="module")
+def prismax(real_data, tmp_path_factory):
+    return _convert(real_data / "prismax_airbot_mcap", tmp_path_factory.mktemp("prismax") / "out", "prismax_airbot.yaml", "assemble a work station")
+
+
+def test_prismax_bare_mcap_files_convert_and_validate(prismax):
+    eps = _written(prismax)
+    assert sorted(e["source"] for e in eps) == ["0", "100", "50"]
+    for e in eps:
         lead = [w for w in e["warnings"] if "_lead/joint_states message 0: does not decode as sensor_msgs/msg/JointState" in w]
         assert len(lead) == 2 and all("CDR message size mismatch" in w and "the action derived from the next state" in w for w in lead)
         assert e["metadata"]["dropped_frames"] == 0
@@ -127,20 +134,11 @@ def test_prismax_slots_are_the_follow_messages(prismax):
 
 @pytest.fixture(scope="module")
 def cdrr(real_data, tmp_path_factory):
-    src = real_data / "cdrr_ros2_db3"
-    out = tmp_path_factory.mktemp("cdrr") / "out"
-    rc = convert_main(["rosbag", str(src), "--mapping", str(DATA / "cdrr_rehab.yaml"), "--task", "follow the reference trajectory",
-                       "--out", str(out), "--quiet"])
-    return src, out, rc
+    return _convert(real_data / "cdrr_ros2_db3", tmp_path_factory.mktemp("cdrr") / "out", "cdrr_rehab.yaml", "follow the reference trajectory")
 
 
 def test_cdrr_sqlite3_bag_is_split_at_its_gaps(cdrr):
-    src, out, rc = cdrr
-    assert rc == 0
-    report = validate_dataset(out)
-    assert report.ok, report.format()
-    side = read_sidecar(out, episodes=True)
-    eps = side["episodes"]
+    eps = _written(cdrr)
     assert [e["source"] for e in eps] == [f"cdrr_2025_01_12/segment_{k:02d}" for k in range(8)]
     assert all(e["metadata"]["segment"]["count"] == 8 for e in eps)
     assert "split at 7 gap(s) longer than --max-gap-ms 500 (longest 1.97 s)" in eps[0]["warnings"][0]

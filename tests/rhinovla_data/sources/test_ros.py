@@ -125,6 +125,48 @@ def test_a_clock_jump_does_not_grow_the_grid():
     assert al.dropped_by["/camera"] == al.n_grid - al.n_frames
 
 
+@pytest.mark.parametrize("seed", range(5))
+def test_gaps_are_the_silences_longer_than_the_limit_and_segments_lie_between_them(seed):
+    """find_gaps / between_gaps against a brute-force reading of generated streams."""
+    rng = np.random.default_rng(seed)
+    stamps = {}
+    for t in ("/a", "/b", "/c")[: int(rng.integers(1, 4))]:
+        s = np.cumsum(rng.uniform(5, 60, 200)) * MS  # 5-60 ms apart
+        holes = rng.choice(200, int(rng.integers(0, 4)), replace=False)
+        for h in holes:
+            s[h:] += int(rng.uniform(0.2, 2.0) * 1e9)  # a silence after message h - 1
+        stamps[t] = s.astype(np.int64)
+    limit = 500 * MS
+    gaps = ros.find_gaps(stamps, limit)
+    lo = max(int(s[0]) for s in stamps.values())
+    hi = min(int(s[-1]) for s in stamps.values())
+    want = sorted((t, int(a), int(b)) for t, s in stamps.items() for a, b in zip(s[:-1], s[1:]) if b - a > limit and b > lo and a < hi)
+    assert sorted((g.topic, g.start_ns, g.end_ns) for g in gaps) == want
+    pieces = ros.between_gaps(gaps, lo, hi)
+    for a, b in pieces:  # no piece overlaps a silence, and each stream's steps inside it are short
+        assert a <= b and not any(g.start_ns < b and g.end_ns > a for g in gaps)
+        for s in stamps.values():
+            inside = s[(s >= a) & (s <= b)]
+            assert (np.diff(inside) <= limit).all()
+    assert len(pieces) <= len(gaps) + 1 and (gaps or pieces == [(lo, hi)])
+
+
+def test_backward_jumps_are_found_in_recording_order():
+    assert ros.backward_jump(ms(0, 10, 20, 15, 30), 100 * MS) is None  # 5 ms of reordering is jitter
+    assert ros.backward_jump(ms(0, 10, 20, 1000, 30, 40), 100 * MS) == (4, 1000 * MS, 30 * MS)
+    assert ros.backward_jump(ms(5), 0) is None
+
+
+def test_a_window_sets_the_grid_range_and_no_required_topic_keeps_any_frame():
+    stamps = {"/a": ms(0, 100, 200, 300, 5000, 5100, 5200), "/b": ms(0, 50, 100, 150, 200, 250, 300, 5000, 5100, 5200)}
+    al = ros.align(stamps, 10, "nearest", 20 * MS, ["/a"], window=(4000 * MS, 6000 * MS))
+    assert al.grid_ns.tolist() == ms(5000, 5100, 5200).tolist()
+    opt = ros.align(stamps, 10, "nearest", 20 * MS, [], span=["/a", "/b"], window=(0, 400 * MS))
+    assert opt.grid_ns.tolist() == ms(0, 100, 200, 300).tolist() and opt.dropped_by == {}
+    with pytest.raises(ros.GridTooLong, match="lie within the tolerance of a message of /a"):
+        ros.align({"/a": ms(0, 10**8)}, 30, "nearest", 10**8 * MS, ["/a"])  # 3e6 frames within tolerance
+
+
 def test_unknown_policy_is_rejected():
     with pytest.raises(ValueError, match="align policy 'linear'; known: nearest, hold"):
         ros.match(ms(0), ms(0), "linear", 0)
