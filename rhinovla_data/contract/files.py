@@ -44,9 +44,14 @@ def read_vector_columns(root: Path, columns: list[str]) -> dict[str, np.ndarray]
 def iter_vector_batches(root: Path, columns: list[str], batch_rows: int = 65536) -> Iterator[tuple[Path, int, dict[str, np.ndarray]]]:
     """(file, first row in file, {column: (n, D) array}) per record batch; bounded memory."""
     for f in data_files(root):
-        row = 0
-        names = _names(f, columns)
-        for batch in pq.ParquetFile(f).iter_batches(batch_size=batch_rows, columns=list(names.values())):
-            cols = {c: _flat(batch.column(names[c])) for c in columns}
+        for row, cols in vector_batches(f, columns, batch_rows):
             yield f, row, cols
-            row += batch.num_rows
+
+
+def vector_batches(f: Path, columns: list[str], batch_rows: int = 65536) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+    """(first row, {column: (n, D) array in the column's value type}) per record batch of one data file."""
+    row = 0
+    names = _names(f, columns)
+    for batch in pq.ParquetFile(f).iter_batches(batch_size=batch_rows, columns=list(names.values())):
+        yield row, {c: _flat(batch.column(names[c])) for c in columns}
+        row += batch.num_rows
