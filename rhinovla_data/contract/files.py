@@ -25,6 +25,12 @@ def _flat(col) -> np.ndarray:
     return flat.reshape(len(col), -1) if len(col) else flat.reshape(0, 0)
 
 
+def flat_vectors(table, columns: list[str]) -> dict[str, np.ndarray]:
+    """{column: (n, D) array} of fixed-size list columns of an arrow table (legacy mask names read too)."""
+    names = resolve(columns, table.column_names)
+    return {c: _flat(table.column(names[c])) for c in columns}
+
+
 def _names(f: Path, columns: list[str]) -> dict[str, str]:
     """Column to read for each wanted column of file `f` (legacy mask names resolved)."""
     return resolve(columns, pq.ParquetFile(f).schema_arrow.names)

@@ -52,6 +52,7 @@ from rhinovla_data.contract.atomic import recover_swap, staging_dir, swap_into_p
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.contract.mapping import RobotMapping, ViewSpec
 from rhinovla_data.contract.sidecar import (
+    EPISODES,
     SIDECAR,
     Quarantined,
     iter_episodes,
@@ -66,7 +67,7 @@ from rhinovla_data.write.episode import SlotEpisode
 from rhinovla_data.write.faults import disk_failure, tree_size
 from rhinovla_data.write.lock import output_lock
 from rhinovla_data.write.output import check_output
-from rhinovla_data.write.summary import WriteSummary, summarize_checks
+from rhinovla_data.write.summary import ChecksTally, WriteSummary, summarize_checks
 from rhinovla_data.write.threads import run_scope, submit
 from rhinovla_data.write.workers import LocalPool, RayPool, module_of
 
@@ -197,7 +198,16 @@ def _run_shard(task: ShardTask) -> WriteSummary:
             convert_one(writer, ahead.next, sid)
     task.marker.unlink(missing_ok=True)
     heap.trim()  # what the shard freed, so the next shard in this process starts low (contract/heap.py)
-    return writer.summary
+    return _with_facts(writer.summary, Path(task.shard_dir))
+
+
+def _with_facts(summary: WriteSummary, shard: Path) -> WriteSummary:
+    """The shard's merge facts read here, where the shard was written (the driver never reads a shard)."""
+    from rhinovla_data.write.merge import shard_facts
+
+    if (shard / SIDECAR).exists():
+        summary.facts = shard_facts(shard)
+    return summary
 
 
 class _Loader:
@@ -378,12 +388,10 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
         for i, s in enumerate(range(0, len(refs), shard_size))
     ]
     results: dict[int, WriteSummary] = {}
-    todo = []
-    for t in tasks:
-        if Path(t.shard_dir).exists():  # renamed into place only when finalized
-            results[t.index] = _summary_of_finished_shard(Path(t.shard_dir), mapping.robot)
-        else:
-            todo.append(t)
+    todo = [t for t in tasks if not Path(t.shard_dir).exists()]  # a shard is renamed into place only when finalized
+    kept = [t for t in tasks if Path(t.shard_dir).exists()]
+    for t, summary in zip(kept, _runner(pool)([_FinishedShard(t.shard_dir, mapping.robot) for t in kept]), strict=True):
+        results[t.index] = summary
     if results:
         log.warning("resuming: %d of %d shards already finished, %d to do", len(results), len(tasks), len(todo))
     bar = tqdm(total=len(refs), initial=sum(len(tasks[i].refs) for i in results), desc=f"convert {mapping.robot}", unit="ep", disable=not progress)
@@ -409,7 +417,7 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
             shutil.rmtree(t.shard_dir, ignore_errors=True)
     bar.close()
     try:
-        summary = _merge(out, work, [results[t.index] for t in tasks], [Path(t.shard_dir) for t in tasks], mapping, pre_quarantined, overwrite)
+        summary = _merge(out, work, [results[t.index] for t in tasks], [Path(t.shard_dir) for t in tasks], mapping, pre_quarantined, overwrite, _runner(pool))
     except BaseException as err:
         for note in recover_swap(out):  # a half-built OUT must not hold the disk space a --resume needs
             log.info("%s: %s", out, note)
@@ -432,22 +440,57 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
     return summary
 
 
-def _summary_of_finished_shard(shard: Path, robot: str) -> WriteSummary:
-    s = WriteSummary(out_dir=str(shard), robot=robot)
-    s.quarantined = read_quarantine(shard)
-    if (shard / SIDECAR).exists():
-        for e in iter_episodes(shard):
-            s.episodes += 1
-            s.frames += e["length"]
-    return s
+@dataclass
+class _FinishedShard:
+    """The summary of a shard an earlier run finished (--resume), with its merge facts: a job for the pool."""
+
+    shard_dir: str
+    robot: str
+
+    def __call__(self) -> WriteSummary:
+        shard = Path(self.shard_dir)
+        s = WriteSummary(out_dir=str(shard), robot=self.robot)
+        s.quarantined = read_quarantine(shard)
+        _with_facts(s, shard)
+        if s.facts is not None:
+            s.episodes, s.frames = s.facts.episodes, s.facts.frames
+        return s
 
 
-def _copied_views(shards: list[Path], mapping: RobotMapping) -> list[str]:
-    """The views the shards stream-copied (read once from their info.json). Shards must hold each
-    view the same way (all copied or all encoded) to merge; a disagreement is refused with the fix."""
+@dataclass
+class _Job:
+    index: int
+    job: Callable[[], Any]
+
+
+def _call(task: _Job) -> Any:
+    return task.job()
+
+
+def _runner(pool: LocalPool | RayPool) -> Callable[[Sequence[Callable[[], Any]]], list[Any]]:
+    """Run jobs (picklable callables) on the run's pool (in this process when it has one worker);
+    their results in order. A job whose worker died runs once more, alone."""
+
+    def run(jobs: Sequence[Callable[[], Any]]) -> list[Any]:
+        results: list[Any] = [None] * len(jobs)
+
+        def done(t: _Job, result: Any) -> None:
+            results[t.index] = result
+
+        for t in pool.run([_Job(i, j) for i, j in enumerate(jobs)], _call, done):
+            if pool.run([t], _call, done, isolate=True):
+                raise RhinoVLAError(f"{type(t.job).__name__} of the merge keeps crashing its worker")
+        return results
+
+    return run
+
+
+def _copied_views(facts: list[Any], mapping: RobotMapping) -> list[str]:
+    """The views the shards stream-copied (from their info.json, in their facts). Shards must hold
+    each view the same way (all copied or all encoded) to merge; a disagreement is refused with the fix."""
     copied: dict[str, set[bool]] = {}
-    for p in shards:
-        for k, ft in json.loads((p / "meta" / "info.json").read_text())["features"].items():
+    for f in facts:
+        for k, ft in f.info["features"].items():
             if ft.get("dtype") == "video":
                 copied.setdefault(k, set()).add(bool((ft.get("info") or {}).get("rhinovla.stream_copied")))
     mixed = sorted(k for k, modes in copied.items() if len(modes) > 1)
@@ -461,33 +504,35 @@ def _copied_views(shards: list[Path], mapping: RobotMapping) -> list[str]:
     return sorted(k for k, modes in copied.items() if True in modes)
 
 
-def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Path], mapping: RobotMapping, pre: Sequence[EpisodeError], overwrite: bool) -> WriteSummary:
+def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Path], mapping: RobotMapping, pre: Sequence[EpisodeError],
+           overwrite: bool, run: Callable[[Sequence[Callable[[], Any]]], list[Any]] | None = None) -> WriteSummary:
+    """The finish: the shards' summaries joined, their datasets merged into OUT (write/merge.py: every
+    output file written by a job of its own, run by `run`, the run's pool; the sidecar's statistics
+    from the jobs' partials), the gate, the swap."""
+    from rhinovla_data.check.validate import require_valid
     from rhinovla_data.write.encoding import mark_stream_copied
     from rhinovla_data.write.language import has_language_columns, write_language_columns
-    from rhinovla_data.write.merge import merge_shards
-    from rhinovla_data.check.validate import require_valid
+    from rhinovla_data.write.merge import run_here
 
-    with_data = [p for p in shards if (p / SIDECAR).exists()]
+    run = run or run_here
+    finished = [(p, s.facts) for p, s in zip(shards, summaries, strict=True) if s.facts is not None]
     total = WriteSummary(out_dir=str(out), robot=mapping.robot)
     total.quarantined = [Quarantined(e.episode, e.file, e.reasons) for e in pre] + [q for s in summaries for q in s.quarantined]
     total.warnings = sum(s.warnings for s in summaries)
-    if not with_data:  # nothing converted: OUT_DIR is neither created nor replaced
+    if not finished:  # nothing converted: OUT_DIR is neither created nor replaced
         total.quarantine_file = str(write_quarantine_file(quarantine_beside(out), total.quarantined))
         log.error("no episode converted; %s %s; quarantine report: %s", out, "left unchanged" if out.exists() else "not created", total.quarantine_file)
         return total
     quarantine_beside(out).unlink(missing_ok=True)  # the report of an earlier run that wrote nothing
-    copied = _copied_views(with_data, mapping)
+    copied = _copied_views([f for _, f in finished], mapping)
     tmp = staging_dir(out)
-    sources = [tmp] if len(with_data) == 1 else with_data
 
     def episodes() -> Iterator[dict[str, Any]]:
-        """Every sidecar entry, renumbered in merge order, streamed from the shards' episode files."""
-        for i, e in enumerate(e for p in sources for e in iter_episodes(p)):
-            e["episode_index"] = i
-            yield e
+        """The one shard's sidecar entries (it is the dataset; see below)."""
+        yield from iter_episodes(tmp)
 
-    if len(with_data) == 1:
-        os.rename(with_data[0], tmp)  # the work dir goes away anyway
+    if len(finished) == 1:
+        os.rename(finished[0][0], tmp)  # the work dir goes away anyway
         if has_language_columns(tmp):
             # one shard of the file-level writer is the dataset already: its info.json marks the copied views,
             # its data holds the language columns, its sidecar the same episodes; only the quarantine count
@@ -500,18 +545,102 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
             if copied:
                 mark_stream_copied(tmp / "meta" / "info.json", copied)
             write_language_columns(tmp, list(episodes()), mapping.fps)  # sub-tasks where lerobot's language tooling sees them
-            side = write_sidecar(tmp, mapping, episodes(), len(total.quarantined))
-    else:  # one streaming pass: every file written once, videos hard-linked, language columns with the data
-        stats = merge_shards(with_data, tmp, f"rhinovla/{out.name}", write_stats=False, copied=copied)
-        heap.trim()  # the merge's row groups, before the sidecar's statistics pass
-        side = write_sidecar(tmp, mapping, episodes(), len(total.quarantined), lerobot_stats=stats)
+            side = write_sidecar(tmp, mapping, list(episodes()), len(total.quarantined))
+        total.frames = sum(e["length"] for e in episodes())
+        total.checks = summarize_checks(episodes())
+    else:
+        side, total.frames, total.checks = _merge_parallel([f for _, f in finished], tmp, work, out.name, mapping, copied, len(total.quarantined), run)
     total.episodes = side["episode_count"]
-    total.frames = sum(e["length"] for e in episodes())
     total.active_state_slots = side["active_state_slots"]
     total.active_action_slots = side["active_action_slots"]
-    total.checks = summarize_checks(episodes())
     write_quarantine(tmp, total.quarantined)
-    heap.trim()  # the sidecar's statistics pass, before the validation gate (when OUT is replaced)
+    heap.trim()  # the merge's and the statistics' buffers, before the validation gate (when OUT is replaced)
     total.validation = require_valid(tmp, out)  # an existing OUT_DIR is replaced only by a valid dataset
     swap_into_place(tmp, out)
     return total
+
+
+def _merge_parallel(facts: list[Any], tmp: Path, work: Path, name: str, mapping: RobotMapping, copied: list[str], quarantined: int,
+                    run: Callable[[Sequence[Callable[[], Any]]], list[Any]]) -> tuple[dict, int, dict]:
+    """Merge several shards into `tmp` with jobs run by `run`: the output data, meta/episodes and
+    video files (merge.MergePlan.jobs), each run of shards' sidecar entries renumbered into a part
+    of the episodes file (_EpisodesPart), then the sidecar's exact statistics from the data jobs'
+    partials and selection passes over the output files (check/stats.py). Returns (sidecar, frames, checks)."""
+    from functools import reduce
+
+    from rhinovla_data.check.stats import LEROBOT_QUANTILES, ScanResult, exact_stats, file_batches
+    from rhinovla_data.write.merge import RUN, plan_merge
+
+    plan = plan_merge(facts, tmp, f"rhinovla/{name}", copied=copied)
+    parts = work / "episodes"
+    shutil.rmtree(parts, ignore_errors=True)  # a killed merge's
+    parts.mkdir(parents=True)
+    tallies = [_EpisodesPart(r.roots, plan.shifts[k * RUN].episodes, str(parts / f"part-{k:05d}.jsonl")) for k, r in enumerate(plan.runs)]
+    results = run([*plan.jobs, *tallies])
+    lerobot_stats, partial = plan.finish(results[: len(plan.jobs)], write_stats=False)
+    heap.trim()  # the jobs' results, before the selection passes
+    files = [job.dst for job in plan.data]
+
+    def scan(question) -> ScanResult:
+        return reduce(lambda a, b: a.merge(b), run([_Scan(f, question) for f in files]))
+
+    full = exact_stats(partial, scan, where=str(tmp), quantiles=LEROBOT_QUANTILES)
+    n = _join_episode_parts(tmp, [t.dst for t in tallies])
+    side = write_sidecar(tmp, mapping, n, quarantined, lerobot_stats=lerobot_stats, norm_stats=full)
+    checks = reduce(lambda a, b: a.merge(b), results[len(plan.jobs):]).summary()
+    return side, plan.frames, checks
+
+
+@dataclass
+class _EpisodesPart:
+    """A run of shards' sidecar entries, renumbered from `first`, into one part of the episodes file;
+    returns their ChecksTally."""
+
+    roots: list[str]
+    first: int
+    dst: str
+
+    def __call__(self) -> ChecksTally:
+        tally, index = ChecksTally(), self.first
+        with open(self.dst, "w", encoding="utf-8") as f:
+            for root in self.roots:
+                for e in iter_episodes(root):
+                    e["episode_index"] = index
+                    index += 1
+                    tally.add(e)
+                    f.write(json.dumps(e, separators=(",", ":")) + "\n")
+        return tally
+
+
+@dataclass
+class _Scan:
+    """One selection pass of the sidecar's statistics over one output data file."""
+
+    file: str
+    question: Any
+
+    def __call__(self) -> Any:
+        from rhinovla_data.check.stats import file_batches
+
+        return self.question.run(file_batches([Path(self.file)])())
+
+
+def _join_episode_parts(root: Path, parts: list[str]) -> int:
+    """meta/rhinovla_episodes.jsonl as the parts' lines, in order (atomic); returns the number of entries."""
+    path = root / EPISODES
+    tmp = staging_dir(path, "tmp")
+    n = 0
+    try:
+        with tmp.open("wb") as out:
+            for part in parts:
+                with open(part, "rb") as f:
+                    for line in f:
+                        out.write(line)
+                        n += 1
+            out.flush()
+            os.fsync(out.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return n

@@ -29,6 +29,7 @@ class WriteSummary:
     quarantine_file: str | None = None  # where the quarantine report went when no dataset was written
     dropped_views: list[str] = field(default_factory=list)  # optional views absent from every episode
     validation: Any = None  # the ValidationReport that let this output replace an existing dataset (None: not replacing)
+    facts: Any = None  # a finished shard's merge.ShardFacts (read by the worker that wrote it), for the merge plan
 
 
 def summarize_checks(episodes: Iterable[dict[str, Any]]) -> dict[str, Any]:
@@ -38,32 +39,53 @@ def summarize_checks(episodes: Iterable[dict[str, Any]]) -> dict[str, Any]:
     |closed ratio(state) - closed ratio(action)|, its maximum, and how many episodes exceed the bound;
     action_copies: per action entry, how many episodes had it as an exact copy of the state, and the policy.
     """
-    per_slot: dict[str, list[dict[str, Any]]] = {}
-    copies: Counter[str] = Counter()
-    policy: dict[str, str] = {}
+    tally = ChecksTally()
     for ep in episodes:
+        tally.add(ep)
+    return tally.summary()
+
+
+@dataclass
+class ChecksTally:
+    """What summarize_checks needs of each episode, gathered part by part (`merge` adds another part's,
+    in episode order): a parallel merge tallies its shards in its workers."""
+
+    per_slot: dict[str, list[tuple[float, float]]] = field(default_factory=dict)  # slot -> (median_abs_diff, max) per episode
+    copies: Counter = field(default_factory=Counter)
+    policy: dict[str, str] = field(default_factory=dict)
+
+    def add(self, ep: dict[str, Any]) -> None:
         checks = ep.get("checks") or {}
         for slot, c in (checks.get("gripper_agreement") or {}).items():
             if "median_abs_diff" in c:
-                per_slot.setdefault(slot, []).append(c)
+                self.per_slot.setdefault(slot, []).append((c["median_abs_diff"], c["max"]))
         for c in checks.get("action_copies") or []:
-            copies[c["entry"]] += 1
-            policy[c["entry"]] = c["policy"]
-    out: dict[str, Any] = {}
-    if per_slot:
-        out["gripper_agreement"] = {
-            slot: {
-                "episodes": len(rows),
-                "median_abs_diff": round(float(np.median([r["median_abs_diff"] for r in rows])), 4),
-                "max_abs_diff": round(float(max(r["median_abs_diff"] for r in rows)), 4),
-                "episodes_over_max": sum(r["median_abs_diff"] > r["max"] for r in rows),
-                "max": rows[0]["max"],
+            self.copies[c["entry"]] += 1
+            self.policy[c["entry"]] = c["policy"]
+
+    def merge(self, other: ChecksTally) -> ChecksTally:
+        for slot, rows in other.per_slot.items():
+            self.per_slot.setdefault(slot, []).extend(rows)
+        self.copies.update(other.copies)
+        self.policy.update(other.policy)
+        return self
+
+    def summary(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        if self.per_slot:
+            out["gripper_agreement"] = {
+                slot: {
+                    "episodes": len(rows),
+                    "median_abs_diff": round(float(np.median([r[0] for r in rows])), 4),
+                    "max_abs_diff": round(float(max(r[0] for r in rows)), 4),
+                    "episodes_over_max": sum(r[0] > r[1] for r in rows),
+                    "max": rows[0][1],
+                }
+                for slot, rows in sorted(self.per_slot.items())
             }
-            for slot, rows in sorted(per_slot.items())
-        }
-    if copies:
-        out["action_copies"] = {e: {"episodes": k, "policy": policy[e]} for e, k in sorted(copies.items())}
-    return out
+        if self.copies:
+            out["action_copies"] = {e: {"episodes": k, "policy": self.policy[e]} for e, k in sorted(self.copies.items())}
+        return out
 
 
 def describe_checks(checks: dict[str, Any]) -> list[str]:

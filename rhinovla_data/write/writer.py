@@ -129,7 +129,8 @@ def contract_features(mapping: RobotMapping, probes: dict[str, Probe]) -> dict[s
 
 
 def write_sidecar(
-    root: Path, mapping: RobotMapping, episodes: Iterable[dict[str, Any]], quarantined: int, lerobot_stats: dict | None = None,
+    root: Path, mapping: RobotMapping, episodes: Iterable[dict[str, Any]] | int, quarantined: int, lerobot_stats: dict | None = None,
+    norm_stats: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Write `meta/rhinovla.json` and its episodes file (streamed from `episodes`, in episode order)
     for a finalized dataset at `root`; returns the sidecar document.
@@ -137,14 +138,16 @@ def write_sidecar(
     Active slots and the masked statistics are computed from the written data, so the sidecar
     always describes exactly what is on disk; the same pass makes lerobot's own meta/stats.json
     mask-aware for state and action (SPEC section 3). `lerobot_stats`: lerobot's stats.json
-    document when the writer has not written it (it is written once, here).
+    document when the writer has not written it (it is written once, here). A parallel merge
+    passes `norm_stats` (check.stats.dataset_norm_stats of the data, computed by its workers: the
+    same numbers) and `episodes` as the number of entries it already wrote into the episodes file.
     """
     space, registry = slot_space(), view_registry()
     info = json.loads((Path(root) / "meta" / "info.json").read_text())
-    full = dataset_norm_stats(Path(root))
+    full = norm_stats if norm_stats is not None else dataset_norm_stats(Path(root))
     write_masked_lerobot_stats(Path(root), full, base=lerobot_stats)
     stats = sidecar_stats(full)
-    n_episodes = write_episodes(root, episodes)
+    n_episodes = episodes if isinstance(episodes, int) else write_episodes(root, episodes)
     doc = {
         "format": SIDECAR_FORMAT,
         "slot_schema_version": space.version,
