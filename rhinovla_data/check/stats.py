@@ -278,10 +278,11 @@ class Partial:
             if k.dtype != o.dtype:
                 raise StatsError(f"{KINDS.get(kind, (kind,))[0]} is stored as {o.dtype} in one part and as {k.dtype} in another "
                                  "(rule: a column has one type in every file)")
-            k.count += o.count
+            # new arrays, not in place: a part's arrays may be read-only (Ray hands results over without copying)
+            k.count = k.count + o.count
             k.vmin, k.vmax = np.minimum(k.vmin, o.vmin), np.maximum(k.vmax, o.vmax)
             k.sums.merge(o.sums)
-            k.hist += o.hist
+            k.hist = k.hist + o.hist
         return self
 
 

@@ -75,10 +75,8 @@ class _VideoFile:
 
 
 def next_indices(chunk: int, file: int, chunks_size: int) -> tuple[int, int]:
-    """lerobot's `update_chunk_file_indices`: the next (chunk, file)."""
-    from lerobot.datasets.utils import update_chunk_file_indices
-
-    return update_chunk_file_indices(chunk, file, chunks_size)
+    """lerobot's `update_chunk_file_indices`: the next (chunk, file) (tests/rhinovla_data/write/test_layout_compat.py)."""
+    return (chunk + 1, 0) if file == chunks_size - 1 else (chunk, file + 1)
 
 
 def concat_mp4(segments: list[Path], dst: Path) -> None:

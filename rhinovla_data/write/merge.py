@@ -67,6 +67,7 @@ from rhinovla_data.write.frame_columns import with_columns
 SHIFTED_STATS = ("min", "max", "mean", "q01", "q10", "q50", "q90", "q99")  # lerobot's update_meta_data
 TASK_QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
 META_ROWS_PER_GROUP = 100
+STATS_ROWS = 4096  # rows per statistics batch of a data job (its fixed costs are per batch, not per row)
 RUN = 64  # shards per ShardRunJob: ~1,000 jobs for AgiBot World Beta's ~63,000 shards of 16 episodes
 # The data files' size limit of a merge whose caller gives none (None: lerobot's 100 MB). Tests and
 # bench/merge.py lower it so that a small run has several output files, the unit of the parallel merge.
@@ -96,10 +97,7 @@ class ShardFacts:
     data: list[tuple[int, int, float, bool]]  # (chunk, file, MB as lerobot measures it, has the language columns), as its episodes name them
     meta: list[tuple[str, float]]  # meta/episodes files (path relative to root, MB), sorted
     videos: dict[str, list[tuple[int, int]]]  # video key -> (chunk, file) its episodes name, sorted
-
-    @property
-    def features_digest(self) -> str:
-        return hashlib.sha256(json.dumps(self.info["features"], sort_keys=True).encode()).hexdigest()
+    features_digest: str = ""  # sha256 of its features (the plan compares digests, not features)
 
 
 def shard_facts(root: str | Path) -> ShardFacts:
@@ -124,6 +122,7 @@ def shard_facts(root: str | Path) -> ShardFacts:
         tasks=_task_names(root), data=data,
         meta=[(str(f.relative_to(root)), get_parquet_file_size_in_mb(f)) for f in meta_files],
         videos={k: _pairs(refs, f"videos/{k}") for k in video_keys},
+        features_digest=hashlib.sha256(json.dumps(info["features"], sort_keys=True).encode()).hexdigest(),
     )
 
 
@@ -194,29 +193,36 @@ class DataFileJob:
     dst: str
     schema: bytes  # the arrow schema, serialized: every job rebuilds it the same way (the file's footer keeps its bytes)
     fps: int
-    sources: list[tuple[str, str, _Shift, bool]] = field(default_factory=list)  # (shard root, file, shift, has language)
+    sources: list[tuple[str, int, int, _Shift, bool]] = field(default_factory=list)  # (shard root, chunk, file, shift, has language)
 
     def __call__(self):
+        from lerobot.datasets.utils import DEFAULT_DATA_PATH
+
         from rhinovla_data.check.stats import Partial
         from rhinovla_data.contract.files import flat_vectors
         from rhinovla_data.contract.norm_stats import KINDS
 
         partial = Partial()
+        vectors = [c for pair in KINDS.values() for c in pair]
         schema = pa.ipc.read_schema(pa.py_buffer(self.schema))
         path = Path(self.dst)
         path.parent.mkdir(parents=True, exist_ok=True)
         subtasks: dict[str, dict] = {}
         with pq.ParquetWriter(path, schema, compression="snappy", use_dictionary=True) as writer:
-            for root, src, shift, has_language in self.sources:
+            for root, chunk, file, shift, has_language in self.sources:
+                src = f"{root}/{DEFAULT_DATA_PATH.format(chunk_index=chunk, file_index=file)}"
                 if not has_language and root not in subtasks:
                     subtasks[root] = _subtasks(Path(root))  # a shard of lerobot's writer: no language columns yet
-                pf, row = pq.ParquetFile(src), 0
+                pf, row, pending = pq.ParquetFile(src), 0, []
                 for g in range(pf.num_row_groups):
                     table = _shift_data(pf.read_row_group(g), shift, None if has_language else subtasks[root], self.fps)
                     table = _conform(table, schema, f"{src} row group {g}")
-                    cols = flat_vectors(table, [c for pair in KINDS.values() for c in pair])
-                    partial.add({kind: (cols[v], cols[m].astype(bool)) for kind, (v, m) in KINDS.items()}, src, row)
-                    row += table.num_rows
+                    pending.append(table.select(vectors))
+                    if sum(t.num_rows for t in pending) >= STATS_ROWS or g == pf.num_row_groups - 1:  # a few episodes per stats batch
+                        batch = pa.concat_tables(pending)
+                        cols = flat_vectors(batch, vectors)
+                        partial.add({kind: (cols[v], cols[m].astype(bool)) for kind, (v, m) in KINDS.items()}, src, row)
+                        row, pending = row + batch.num_rows, []
                     for part in _by_episode(table):
                         writer.write_table(part, row_group_size=max(part.num_rows, 1))
         return partial
@@ -252,14 +258,17 @@ class ShardRunJob:
     aggregate_stats, all at once); returns the aggregate (None when no shard has stats)."""
 
     roots: list[str]
-    links: list[tuple[str, str]]  # (shard mp4, output mp4)
+    dst: str
+    links: list[tuple[int, str, int, int, int, int]] = field(default_factory=list)  # (shard of roots, key, chunk, file, output chunk, file)
 
     def __call__(self) -> dict | None:
         from lerobot.datasets.compute_stats import aggregate_stats
         from lerobot.datasets.io_utils import load_stats
+        from lerobot.datasets.utils import DEFAULT_VIDEO_PATH
 
-        for src, dst in self.links:
-            _place(Path(src), Path(dst))
+        for shard, key, chunk, file, out_chunk, out_file in self.links:
+            _place(Path(self.roots[shard]) / DEFAULT_VIDEO_PATH.format(video_key=key, chunk_index=chunk, file_index=file),
+                   Path(self.dst) / DEFAULT_VIDEO_PATH.format(video_key=key, chunk_index=out_chunk, file_index=out_file))
         stats = [s for s in (load_stats(Path(r)) for r in self.roots) if s is not None]
         return aggregate_stats(stats) if len(stats) > 1 else (stats[0] if stats else None)
 
@@ -280,8 +289,9 @@ class MergePlan:
 
     @property
     def jobs(self) -> list[Callable[[], Any]]:
-        """Every job; independent of each other (they write different files)."""
-        return [*self.data, *self.meta, *self.runs]
+        """Every job; independent of each other (they write different files). The meta/episodes jobs
+        first: there are few of them and each takes many shards (a run's longest jobs start first)."""
+        return [*self.meta, *self.data, *self.runs]
 
     def finish(self, results: list[Any], *, write_stats: bool = True) -> tuple[dict | None, Any]:
         """Write tasks, info.json (and meta/stats.json unless `write_stats` is False) from the jobs'
@@ -296,9 +306,9 @@ class MergePlan:
         from rhinovla_data.check.stats import Partial
 
         partial = Partial()
-        for p in results[: len(self.data)]:
+        for p in results[len(self.meta): len(self.meta) + len(self.data)]:
             partial.merge(p)
-        runs = [s for s in results[len(self.data) + len(self.meta):] if s is not None]
+        runs = [s for s in results[len(self.meta) + len(self.data):] if s is not None]
         stats = aggregate_stats(runs) if len(runs) > 1 else (runs[0] if runs else None)
         if stats is not None:  # lerobot's order is a set's (it changes with the process); here: the features' order
             order = [k for k in self.info.features if k in stats]
@@ -350,37 +360,40 @@ def plan_merge(
     runs: list[ShardRunJob] = []
     shifts: list[_Shift] = []
     episodes = frames = 0
-    for n, f in enumerate(facts):
-        root = Path(f.root)
+    out = str(dst)
+    data_path, meta_path = DEFAULT_DATA_PATH.format, DEFAULT_EPISODES_PATH.format
+    video_keys = list(meta.video_keys)
+    for n, f in enumerate(facts):  # strings, not Paths: this loop runs once per shard on the driver (63,000 for AgiBot World Beta)
+        root = f.root
         for task in f.tasks:  # the union in first-appearance order (a shard's relabelling needs only the shards before it)
             tasks.setdefault(task, len(tasks))
         shift = _Shift(episodes, frames, np.array([tasks[t] for t in f.tasks], dtype=np.int64), {t: tasks[t] for t in f.tasks})
         shifts.append(shift)
         if n % RUN == 0:
-            runs.append(ShardRunJob([], []))
-        runs[-1].roots.append(str(root))
+            runs.append(ShardRunJob([], out))
+        run = runs[-1]
+        run.roots.append(root)
         video_dst: dict[str, dict[tuple[int, int], tuple[int, int]]] = {}
-        for key in meta.video_keys:
+        for key in video_keys:
             video_dst[key] = {}
             for src in f.videos.get(key, []):
                 at = videos[key]
                 at = (0, 0) if at is None else next_indices(*at, meta.chunks_size)
                 videos[key] = at
-                runs[-1].links.append((str(root / DEFAULT_VIDEO_PATH.format(video_key=key, chunk_index=src[0], file_index=src[1])),
-                                       str(dst / DEFAULT_VIDEO_PATH.format(video_key=key, chunk_index=at[0], file_index=at[1]))))
+                run.links.append((len(run.roots) - 1, key, *src, *at))
                 video_dst[key][src] = at
         data_dst: dict[tuple[int, int], tuple[int, int]] = {}
         for chunk, file, size_mb, has_language in f.data:
             at, new = data_roll.target(size_mb)
             if new:
-                data_jobs.append(DataFileJob(str(dst / DEFAULT_DATA_PATH.format(chunk_index=at[0], file_index=at[1])), data_schema, first["fps"]))
-            data_jobs[-1].sources.append((str(root), str(root / DEFAULT_DATA_PATH.format(chunk_index=chunk, file_index=file)), shift, has_language))
+                data_jobs.append(DataFileJob(f"{out}/{data_path(chunk_index=at[0], file_index=at[1])}", data_schema, first["fps"]))
+            data_jobs[-1].sources.append((root, chunk, file, shift, has_language))
             data_dst[(chunk, file)] = at
         for rel, size_mb in f.meta:
             at, new = meta_roll.target(size_mb)
             if new:
-                meta_jobs.append(MetaFileJob(str(dst / DEFAULT_EPISODES_PATH.format(chunk_index=at[0], file_index=at[1])), at, meta_schema))
-            meta_jobs[-1].sources.append((str(root / rel), shift, data_dst, video_dst))
+                meta_jobs.append(MetaFileJob(f"{out}/{meta_path(chunk_index=at[0], file_index=at[1])}", at, meta_schema))
+            meta_jobs[-1].sources.append((f"{root}/{rel}", shift, data_dst, video_dst))
         episodes += f.episodes
         frames += f.frames
     return MergePlan(dst, meta.info, tasks, episodes, frames, data_jobs, meta_jobs, runs, shifts)
@@ -515,6 +528,7 @@ def _by_episode(table: pa.Table) -> list[pa.Table]:
 def _shift_meta(table: pa.Table, shift: _Shift, at: tuple[int, int], data_dst: dict, video_dst: dict) -> pa.Table:
     """lerobot's update_meta_data on one source meta/episodes file, in arrow."""
     n = table.num_rows
+    position = {name: i for i, name in enumerate(table.column_names)}  # once: hundreds of stats columns
     cols: dict[str, pa.Array | pa.ChunkedArray] = {
         "episode_index": pc.add(table.column("episode_index"), shift.episodes),
         "dataset_from_index": pc.add(table.column("dataset_from_index"), shift.frames),
@@ -528,20 +542,21 @@ def _shift_meta(table: pa.Table, shift: _Shift, at: tuple[int, int], data_dst: d
     for name, offset in (("episode_index", shift.episodes), ("index", shift.frames)):
         for stat in SHIFTED_STATS:
             col = f"stats/{name}/{stat}"
-            if col in table.column_names:
+            if col in position:
                 cols[col] = _map_lists(table.column(col), lambda flat, _lengths, o=offset: flat + o)
-    if any(c.startswith("stats/task_index/") for c in table.column_names):
+    if any(c.startswith("stats/task_index/") for c in position):
         ids = [np.array([shift.task_index[t] for t in tasks], dtype=np.float64) for tasks in table.column("tasks").to_pylist()]
         for stat in ("min", "max", "mean", "std", *TASK_QUANTILES):
             col = f"stats/task_index/{stat}"
-            if col in table.column_names:
+            if col in position:
                 values = np.array([_task_stat(i, stat) for i in ids])
                 cols[col] = _map_lists(table.column(col), lambda _flat, lengths, x=values: np.repeat(x, lengths))  # np.full_like per cell
+    columns = list(table.columns)  # one new table, not one per replaced column
     for name, column in cols.items():
-        i = table.column_names.index(name)
+        i = position[name]
         typ = table.schema.field(i).type
-        table = table.set_column(i, table.schema.field(i), column if column.type == typ else column.cast(typ, safe=False))
-    return table
+        columns[i] = column if column.type == typ else column.cast(typ, safe=False)
+    return pa.Table.from_arrays(columns, schema=table.schema)
 
 
 def _remapped(table: pa.Table, prefix: str, mapping: dict[tuple[int, int], tuple[int, int]]) -> dict[str, pa.Array]:
@@ -564,6 +579,8 @@ def _map_lists(column: pa.ChunkedArray, fn) -> pa.Array:
 
 def _task_stat(ids: np.ndarray, stat: str) -> float:
     """lerobot's _task_stat: a statistic of the episode's task indices (one per task it lists)."""
+    if len(ids) == 1:  # the usual episode: one task; every statistic is its index (std 0), as numpy's are
+        return 0.0 if stat == "std" else ids[0]
     if stat == "min":
         return ids.min()
     if stat == "max":

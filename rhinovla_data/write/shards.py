@@ -634,9 +634,9 @@ def _join_episode_parts(root: Path, parts: list[str]) -> int:
         with tmp.open("wb") as out:
             for part in parts:
                 with open(part, "rb") as f:
-                    for line in f:
-                        out.write(line)
-                        n += 1
+                    while block := f.read(1 << 22):
+                        out.write(block)
+                        n += block.count(b"\n")  # one entry per line, every line ended
             out.flush()
             os.fsync(out.fileno())
         os.replace(tmp, path)

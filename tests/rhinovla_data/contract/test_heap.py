@@ -29,7 +29,7 @@ def test_trim_returns_pages_freed_below_live_blocks():
 
 def test_a_sharded_conversion_trims_between_its_phases(tmp_path, monkeypatch):
     """9 episodes in 3 in-process shards: the heap is trimmed after the view sizes are pinned,
-    after every shard, after the merge and after the sidecar's statistics pass; the validator,
+    after every shard, after the merge's jobs (before the statistics' selection passes) and before the gate; the validator,
     every TRIM_EVERY frames it decodes through LeRobotDataset (18 first/last frames: once)."""
     import inspect
 
@@ -43,7 +43,7 @@ def test_a_sharded_conversion_trims_between_its_phases(tmp_path, monkeypatch):
     monkeypatch.setattr(heap, "trim", lambda: callers.append(inspect.stack()[1].function) or True)
     summary = convert(raw, tmp_path / "out", options=RunOptions(progress=False, shard_size=3))
     assert summary.shards == 3 and summary.episodes == 9
-    assert callers == ["_convert_locked", "_run_shard", "_run_shard", "_run_shard", "_merge", "_merge"]
+    assert callers == ["_convert_locked", "_run_shard", "_run_shard", "_run_shard", "_merge_parallel", "_merge"]
     callers.clear()
     assert validation.TRIM_EVERY == 16 and validation.validate_dataset(tmp_path / "out").ok
     assert callers == ["validate_dataset"]
