@@ -143,7 +143,7 @@ def child_finish(method: str, shards_dir: str, out: str, data_mb: str) -> dict:
     passes = [0]
 
     def timed_here(batch):
-        if any(type(j).__name__ == "_Scan" for j in batch):
+        if any(type(j).__name__ == "_Scan" for j in batch):  # a selection pass
             passes[0] += 1
         results = []
         for j in batch:
@@ -308,7 +308,7 @@ def finish_rates(tmp: Path, n: int, episodes: int, frames: int, data_mb: float, 
     return rows
 
 
-PER_SHARD, PER_EPISODE = ("MetaFileJob", "ShardRunJob"), ("_EpisodesPart",)  # what each kind of job's time grows with (else: frames)
+PER_SHARD, PER_EPISODE = ("MetaPartJob", "ShardRunJob"), ("MetaFileJob", "_EpisodesPart")  # what each job's time grows with (else: frames)
 
 
 def project_finish(rows: dict, storage_gbps: float, data_file_mb: float = 100.0) -> dict:
@@ -327,14 +327,16 @@ def project_finish(rows: dict, storage_gbps: float, data_file_mb: float = 100.0)
     cpu = {k: rate[k] * beta[k] for k in rate}  # core-seconds at Beta's size
     longest = {  # the one job of each kind that takes longest at Beta's size
         "DataFileJob": rate.get("DataFileJob", 0) * frames_per_file,
-        "MetaFileJob": rate.get("MetaFileJob", 0) * shards / meta_files,
+        "MetaPartJob": rate.get("MetaPartJob", 0) * 64,
         "ShardRunJob": rate.get("ShardRunJob", 0) * 64,
         "_EpisodesPart": rate.get("_EpisodesPart", 0) * 64 * SHARD_EPISODES,
     }
-    first_wave = max(max(longest.values()), sum(v for k, v in cpu.items() if k != "_Scan") / cores)
+    first_wave = max(max(longest.values()), sum(v for k, v in cpu.items() if k not in ("_Scan", "MetaFileJob")) / cores)
     passes = max(1, s["passes"])
-    scan_wave = passes * max(rate.get("_Scan", 0) / passes * frames_per_file, cpu.get("_Scan", 0) / passes / cores)
-    tasks = data_files * (1 + passes) + meta_files + runs * 2
+    per_pass = max(rate.get("_Scan", 0) / passes * frames_per_file, cpu.get("_Scan", 0) / passes / cores)
+    longest["MetaFileJob"] = rate.get("MetaFileJob", 0) * BETA_EPISODES / meta_files  # the second wave, beside the first pass
+    scan_wave = max(per_pass, longest["MetaFileJob"]) + (passes - 1) * per_pass
+    tasks = data_files * (1 + passes) + meta_files + shards / 64 * 2 + runs
     ray_s = tasks * rows.get("ray", {}).get("ray_task_cpu_s", 0.0)
     per_result = {k: s["sizes"][k] / s["counts"][k] for k in s["sizes"]}
     result_bytes = (per_result.get("DataFileJob", 0) + per_result.get("_Scan", 0) * passes) * data_files + per_result.get("ShardRunJob", 0) * runs
@@ -467,10 +469,11 @@ def report(args, started: str, rows: list, finish: dict, proj: dict) -> str:
         "",
         "| part | seconds |",
         "|---|---:|",
-        f"| jobs: data, meta/episodes, videos, episode parts: one wave, the longest of (" + ", ".join(
-            f"{k} {v:.0f} s" for k, v in proj["longest_job_s"].items()) + f", all jobs' CPU / {NODES * CORES} cores "
-        f"{sum(v for k, v in proj['cpu_core_s'].items() if k != '_Scan') / (NODES * CORES):.0f} s) | {proj['jobs_first_wave_s']:.1f} |",
-        f"| jobs: {proj['passes']} selection pass(es) over the output files | {proj['jobs_passes_s']:.1f} |",
+        f"| jobs, first wave (data files, meta/episodes parts, video links + stats, episode parts): the longest job (" + ", ".join(
+            f"{k} {v:.1f} s" for k, v in proj["longest_job_s"].items() if k != "MetaFileJob") + f") or all their CPU / {NODES * CORES} cores "
+        f"({sum(v for k, v in proj['cpu_core_s'].items() if k not in ('_Scan', 'MetaFileJob')) / (NODES * CORES):.1f} s) | {proj['jobs_first_wave_s']:.1f} |",
+        f"| jobs: {proj['passes']} selection pass(es) over the output files, the meta/episodes writers "
+        f"(MetaFileJob {proj['longest_job_s']['MetaFileJob']:.1f} s each) beside the first | {proj['jobs_passes_s']:.1f} |",
         *(f"| driver: {k} | {v:.1f} |" for k, v in proj["driver"].items()),
         f"| shared storage: {proj['io_tb']:.2f} TB read + written at {args.storage_gbps:g} GB/s (assumed) | {proj['storage_s']:.1f} |",
         f"| **the finish** | **{proj['total_s']:.0f}** |",

@@ -20,12 +20,11 @@ then written by a job of its own (`MergePlan.jobs`), which any worker can run:
   without lerobot's language columns get them from their sidecar's sub-tasks (write/language.py).
   The job also returns the pass-1 statistics of the rows it wrote (check/stats.py `Partial`), so
   the sidecar's exact statistics need no serial pass over the merged data;
-- meta/episodes (`MetaFileJob`, one per output file): each source file's rows with lerobot's
-  `update_meta_data` changes made in arrow: indices and data/video file indices remapped,
-  `stats/episode_index` and `stats/index` shifted, `stats/task_index` recomputed from the
-  episode's tasks as lerobot does; written in row groups of 100 episodes (lerobot's merge: one
-  per file, its writer: one per 10), since an open writer holds every row group's footer entry
-  (hundreds of stats columns);
+- meta/episodes (`MetaPartJob` per 64 source files, then `MetaFileJob` per output file): each
+  source file's rows with lerobot's `update_meta_data` changes made in arrow: indices and
+  data/video file indices remapped, `stats/episode_index` and `stats/index` shifted,
+  `stats/task_index` recomputed from the episode's tasks as lerobot does; written in row groups
+  of 1,000 episodes (META_ROWS_PER_GROUP);
 - `ShardRunJob` (one per RUN consecutive shards): their videos placed, and lerobot's
   `aggregate_stats` of their meta/stats.json at once (as lerobot's merge aggregates all of its
   inputs at once); the driver aggregates the runs' results the same way (one run: nothing more);
@@ -66,7 +65,10 @@ from rhinovla_data.write.frame_columns import with_columns
 
 SHIFTED_STATS = ("min", "max", "mean", "q01", "q10", "q50", "q90", "q99")  # lerobot's update_meta_data
 TASK_QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
-META_ROWS_PER_GROUP = 100
+# meta/episodes row groups of at least 1,000 episodes (lerobot's merge: one per file, its writer: one per
+# 10): ~1.8x faster to write than 100 (hundreds of stats columns, a cost per column chunk), and the open
+# writer holds a footer entry per row group. The rows come memory-mapped from the parts, not copied.
+META_ROWS_PER_GROUP = 1000
 STATS_ROWS = 4096  # rows per statistics batch of a data job (its fixed costs are per batch, not per row)
 RUN = 64  # shards per ShardRunJob: ~1,000 jobs for AgiBot World Beta's ~63,000 shards of 16 episodes
 # The data files' size limit of a merge whose caller gives none (None: lerobot's 100 MB). Tests and
@@ -229,13 +231,35 @@ class DataFileJob:
 
 
 @dataclass
-class MetaFileJob:
-    """Write one output meta/episodes file from its source files, rows gathered 100 per row group."""
+class MetaPartJob:
+    """lerobot's update_meta_data on up to RUN source meta/episodes files of one output file, into one
+    Arrow IPC part (`part`, in the merge's scratch directory); returns each source's row count. Reading
+    a source file costs ~15 ms (hundreds of columns), so this runs beside the data jobs, 64 sources each."""
 
-    dst: str
+    part: str
     at: tuple[int, int]
     schema: bytes  # serialized, as DataFileJob's
     sources: list[tuple[str, _Shift, dict, dict]] = field(default_factory=list)  # (file, shift, data_dst, video_dst)
+
+    def __call__(self) -> list[int]:
+        schema = pa.ipc.read_schema(pa.py_buffer(self.schema))
+        tables = [_conform(_shift_meta(pq.read_table(src), shift, self.at, data_dst, video_dst), schema, src)
+                  for src, shift, data_dst, video_dst in self.sources]
+        Path(self.part).parent.mkdir(parents=True, exist_ok=True)
+        with pa.OSFile(self.part, "wb") as sink, pa.ipc.new_file(sink, schema) as writer:
+            for table in tables:
+                writer.write_table(table)
+        return [t.num_rows for t in tables]
+
+
+@dataclass
+class MetaFileJob:
+    """Write one output meta/episodes file from its parts (MetaPartJob), the rows of successive source
+    files gathered into row groups of at least META_ROWS_PER_GROUP episodes (a group ends where a source file does)."""
+
+    dst: str
+    schema: bytes
+    parts: list[tuple[str, list[int]]]  # (part, rows of each of its source files)
 
     def __call__(self) -> None:
         path = Path(self.dst)
@@ -243,12 +267,16 @@ class MetaFileJob:
         schema = pa.ipc.read_schema(pa.py_buffer(self.schema))
         pending: list[pa.Table] = []
         with pq.ParquetWriter(path, schema, compression="snappy", use_dictionary=True) as writer:
-            for src, shift, data_dst, video_dst in self.sources:
-                table = _conform(_shift_meta(pq.read_table(src), shift, self.at, data_dst, video_dst), schema, src)
-                pending.append(table)
-                if sum(t.num_rows for t in pending) >= META_ROWS_PER_GROUP:
-                    _write_gathered(writer, pending)
-                    pending = []
+            for part, rows in self.parts:
+                with pa.memory_map(part) as source:
+                    table = pa.ipc.open_file(source).read_all()
+                at = 0
+                for n in rows:
+                    pending.append(table.slice(at, n))
+                    at += n
+                    if sum(t.num_rows for t in pending) >= META_ROWS_PER_GROUP:
+                        _write_gathered(writer, pending)
+                        pending = []
             _write_gathered(writer, pending)
 
 
@@ -283,15 +311,21 @@ class MergePlan:
     episodes: int
     frames: int
     data: list[DataFileJob]
-    meta: list[MetaFileJob]
+    meta: list[MetaPartJob]
     runs: list[ShardRunJob]
     shifts: list[_Shift]  # per shard, in order
+    scratch: Path  # the meta/episodes parts (removed by `close`)
+    meta_files: list[tuple[str, list[int]]] = field(default_factory=list)  # output file -> its parts (indices into meta)
 
     @property
     def jobs(self) -> list[Callable[[], Any]]:
-        """Every job; independent of each other (they write different files). The meta/episodes jobs
-        first: there are few of them and each takes many shards (a run's longest jobs start first)."""
+        """The first wave of jobs, independent of each other (they write different files)."""
         return [*self.meta, *self.data, *self.runs]
+
+    def writers(self, results: list[Any]) -> list[MetaFileJob]:
+        """The second wave: one job per output meta/episodes file, from the first wave's `results`."""
+        rows = results[: len(self.meta)]
+        return [MetaFileJob(dst, self.meta[parts[0]].schema, [(self.meta[k].part, rows[k]) for k in parts]) for dst, parts in self.meta_files]
 
     def finish(self, results: list[Any], *, write_stats: bool = True) -> tuple[dict | None, Any]:
         """Write tasks, info.json (and meta/stats.json unless `write_stats` is False) from the jobs'
@@ -323,12 +357,18 @@ class MergePlan:
             write_lerobot_stats(stats, self.dst)
         return (None if stats is None else serialize_dict(stats)), partial
 
+    def close(self) -> None:
+        """Remove the scratch parts (after the writers ran)."""
+        shutil.rmtree(self.scratch, ignore_errors=True)
+
 
 def plan_merge(
     facts: list[ShardFacts], dst: Path, repo_id: str, *, copied: Sequence[str] = (), data_files_size_in_mb: float | None = None,
+    scratch: Path | None = None,
 ) -> MergePlan:
     """The merge of the shards of `facts`, in order, into a new dataset at `dst` (created, with its
-    info.json; nothing else is written until the jobs run). Costs a few dict operations per shard."""
+    info.json; nothing else is written until the jobs run). Costs a few dict operations per shard.
+    scratch: where the meta/episodes parts go (default: `.DST.merge-parts` beside `dst`)."""
     from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
     from lerobot.datasets.utils import DEFAULT_CHUNK_SIZE, DEFAULT_DATA_FILE_SIZE_IN_MB, DEFAULT_DATA_PATH, DEFAULT_EPISODES_PATH, DEFAULT_VIDEO_PATH
 
@@ -347,16 +387,17 @@ def plan_merge(
     )
     dst = Path(dst)
     data_roll = _Roll(meta.data_files_size_in_mb, meta.chunks_size)
-    # lerobot's limits for meta/episodes, whatever the data's; rows gathered into row groups of 100 episodes:
-    # the open writer holds every row group's footer entry (hundreds of stats columns: ~25 KB on disk, ~0.3 MB
-    # in memory), and gathered rows cost ~0.3 MB each until written (measured), so both stay near 30 MB
+    # lerobot's limits for meta/episodes, whatever the data's
     meta_roll = _Roll(META_FILES_SIZE_IN_MB or DEFAULT_DATA_FILE_SIZE_IN_MB, DEFAULT_CHUNK_SIZE)
     data_schema = _data_schema(facts[0]).serialize().to_pybytes()
     meta_schema = pq.read_schema(Path(facts[0].root) / facts[0].meta[0][0]).serialize().to_pybytes()
     tasks: dict[str, int] = {}
     videos: dict[str, tuple[int, int] | None] = {k: None for k in meta.video_keys}
     data_jobs: list[DataFileJob] = []
-    meta_jobs: list[MetaFileJob] = []
+    meta_jobs: list[MetaPartJob] = []
+    meta_files: list[tuple[str, list[int]]] = []
+    scratch = Path(scratch) if scratch is not None else dst.parent / f".{dst.name}.merge-parts"
+    shutil.rmtree(scratch, ignore_errors=True)  # a killed merge's
     runs: list[ShardRunJob] = []
     shifts: list[_Shift] = []
     episodes = frames = 0
@@ -392,11 +433,14 @@ def plan_merge(
         for rel, size_mb in f.meta:
             at, new = meta_roll.target(size_mb)
             if new:
-                meta_jobs.append(MetaFileJob(f"{out}/{meta_path(chunk_index=at[0], file_index=at[1])}", at, meta_schema))
+                meta_files.append((f"{out}/{meta_path(chunk_index=at[0], file_index=at[1])}", []))
+            if new or len(meta_jobs[-1].sources) == RUN:
+                meta_files[-1][1].append(len(meta_jobs))
+                meta_jobs.append(MetaPartJob(str(scratch / f"part-{len(meta_jobs):06d}.arrow"), at, meta_schema))
             meta_jobs[-1].sources.append((f"{root}/{rel}", shift, data_dst, video_dst))
         episodes += f.episodes
         frames += f.frames
-    return MergePlan(dst, meta.info, tasks, episodes, frames, data_jobs, meta_jobs, runs, shifts)
+    return MergePlan(dst, meta.info, tasks, episodes, frames, data_jobs, meta_jobs, runs, shifts, scratch, meta_files)
 
 
 def merge_shards(
@@ -412,7 +456,10 @@ def merge_shards(
     run: what runs the jobs (default: this process, one by one)."""
     facts = run([_FactsJob(str(r)) for r in roots])
     plan = plan_merge(facts, Path(dst), repo_id, copied=copied, data_files_size_in_mb=data_files_size_in_mb)
-    stats, _ = plan.finish(run(plan.jobs), write_stats=write_stats)
+    results = run(plan.jobs)
+    run(plan.writers(results))
+    stats, _ = plan.finish(results, write_stats=write_stats)
+    plan.close()
     return stats
 
 

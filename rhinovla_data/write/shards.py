@@ -568,23 +568,28 @@ def _merge_parallel(facts: list[Any], tmp: Path, work: Path, name: str, mapping:
     partials and selection passes over the output files (check/stats.py). Returns (sidecar, frames, checks)."""
     from functools import reduce
 
-    from rhinovla_data.check.stats import LEROBOT_QUANTILES, ScanResult, exact_stats, file_batches
+    from rhinovla_data.check.stats import LEROBOT_QUANTILES, ScanResult, exact_stats
     from rhinovla_data.write.merge import RUN, plan_merge
 
-    plan = plan_merge(facts, tmp, f"rhinovla/{name}", copied=copied)
+    plan = plan_merge(facts, tmp, f"rhinovla/{name}", copied=copied, scratch=work / "meta-parts")
     parts = work / "episodes"
     shutil.rmtree(parts, ignore_errors=True)  # a killed merge's
     parts.mkdir(parents=True)
     tallies = [_EpisodesPart(r.roots, plan.shifts[k * RUN].episodes, str(parts / f"part-{k:05d}.jsonl")) for k, r in enumerate(plan.runs)]
     results = run([*plan.jobs, *tallies])
+    writers = plan.writers(results)  # the second wave (meta/episodes files): run with the first selection pass
     lerobot_stats, partial = plan.finish(results[: len(plan.jobs)], write_stats=False)
     heap.trim()  # the jobs' results, before the selection passes
     files = [job.dst for job in plan.data]
 
     def scan(question) -> ScanResult:
-        return reduce(lambda a, b: a.merge(b), run([_Scan(f, question) for f in files]))
+        found = run([*writers, *(_Scan(f, question) for f in files)])[len(writers):]
+        writers.clear()
+        return reduce(lambda a, b: a.merge(b), found)
 
     full = exact_stats(partial, scan, where=str(tmp), quantiles=LEROBOT_QUANTILES)
+    run(writers)  # when no selection pass was needed
+    plan.close()
     n = _join_episode_parts(tmp, [t.dst for t in tallies])
     side = write_sidecar(tmp, mapping, n, quarantined, lerobot_stats=lerobot_stats, norm_stats=full)
     checks = reduce(lambda a, b: a.merge(b), results[len(plan.jobs):]).summary()
