@@ -1,7 +1,8 @@
 """Video output for conversion: stream-copy (remux) source mp4s, or encode frames without loss.
 
-lerobot's StreamingVideoEncoder is built for live recording: when its queue is full it DROPS
-frames. A converter must never drop a frame, so `ConversionEncoder` blocks instead. It also
+lerobot's StreamingVideoEncoder (restated in write/stream_encoder.py) is built for live recording:
+when its queue is full it DROPS frames. A converter must never drop a frame, so `ConversionEncoder`
+blocks instead. It also
 stream-copies views whose source is already an mp4 lerobot can decode, so the common case
 (AgiBot's AV1 camera files) is written without decoding or re-encoding a single frame; lerobot
 still concatenates the per-episode files into its v3.0 shared mp4s and records the
@@ -28,11 +29,11 @@ from pathlib import Path
 
 import av
 import numpy as np
-from lerobot.datasets.compute_stats import RunningQuantileStats, auto_downsample_height_width
-from lerobot.datasets.video_utils import StreamingVideoEncoder
 
 from rhinovla_data.sources.frames import settled
 from rhinovla_data.write.image_stats import DownsampledRGB, Uint8ChannelStats
+from rhinovla_data.write.lerobot_format import RunningQuantileStats, auto_downsample_height_width
+from rhinovla_data.write.stream_encoder import StreamingEncoder
 from rhinovla_data.write.threads import submit
 
 # Codecs lerobot's decoders (PyAV / torchcodec) read; a stream in one of these can be copied.
@@ -152,8 +153,9 @@ class CopiedStreamCheck:
             self.stats = tracker.get_statistics()
 
 
-class ConversionEncoder(StreamingVideoEncoder):
-    """StreamingVideoEncoder that never drops frames and stream-copies the views set by `remux_next`."""
+class ConversionEncoder(StreamingEncoder):
+    """lerobot's streaming encoder (write/stream_encoder.py) that never drops frames and stream-copies
+    the views set by `remux_next`."""
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)

@@ -15,8 +15,9 @@ that holds the q x n-th smallest value, so sorting each column once gives the sa
 min, max, mean and std use lerobot's own expressions on the same dtype. The result is
 equal, to the bit, to `compute_episode_stats` (tests/rhinovla_data/write/test_episode_stats.py
 compares the two on random, constant, near-constant, integer, boolean, tied, 1-D and 1-frame
-columns). Finite numeric (N,) and (N, D) columns with N >= 2 are computed here; anything else
-(images, strings, 1-frame episodes, columns holding an inf or nan) goes to lerobot's own function.
+columns). Finite numeric (N,) and (N, D) columns are computed here (1-frame episodes with lerobot's
+`_compute_basic_stats` rules, write/lerobot_format.basic_stats); anything else (images, strings,
+columns holding an inf or nan) goes to lerobot's own function, imported only then (it imports torch).
 """
 
 from __future__ import annotations
@@ -26,8 +27,9 @@ import math
 import numpy as np
 
 from rhinovla_data.contract.lazy import lazy_import
+from rhinovla_data.write.lerobot_format import DEFAULT_QUANTILES, basic_stats
 
-compute_stats = lazy_import("lerobot.datasets.compute_stats")
+compute_stats = lazy_import("lerobot.datasets.compute_stats")  # only for columns lerobot alone computes
 
 BINS = 5000  # RunningQuantileStats' num_quantile_bins
 
@@ -37,12 +39,15 @@ def episode_stats(episode_data: dict[str, np.ndarray], features: dict) -> dict[s
 
     (lerobot's RunningQuantileStats always uses DEFAULT_QUANTILES, whatever quantile_list
     compute_episode_stats is given, so this takes none.)"""
-    quantiles = list(compute_stats.DEFAULT_QUANTILES)
+    quantiles = list(DEFAULT_QUANTILES)
     fast = {k for k, v in episode_data.items() if _vectorizable(v, features[k])}
-    rest = compute_stats.compute_episode_stats({k: v for k, v in episode_data.items() if k not in fast}, features)
+    others = {k: v for k, v in episode_data.items() if k not in fast}
+    rest = compute_stats.compute_episode_stats(others, features) if others else {}
     out = {}
     for key, values in episode_data.items():
-        if key in fast:
+        if key in fast and len(values) < 2:
+            out[key] = basic_stats(values)
+        elif key in fast:
             out[key] = column_stats(values.reshape(len(values), -1), quantiles)  # (N,) as lerobot's (N, 1): (1,) stats
         elif key in rest:
             out[key] = rest[key]
@@ -54,7 +59,7 @@ def _vectorizable(values, feature: dict) -> bool:
         feature["dtype"] not in {"string", "language", "image", "video"}
         and isinstance(values, np.ndarray)
         and values.ndim in (1, 2)
-        and values.shape[0] >= 2
+        and values.shape[0] >= 1
         and (values.ndim == 1 or values.shape[1] >= 1)
         and (values.dtype.kind in "biuf")
         and bool(np.isfinite(values).all())  # lerobot's histograms of inf / nan are its own; left to it

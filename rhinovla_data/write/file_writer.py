@@ -43,6 +43,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from rhinovla_data.contract.errors import RhinoVLAError
+from rhinovla_data.write import lerobot_format as lf
 from rhinovla_data.write.episode_stats import episode_stats
 
 MB = 1024**2  # lerobot's get_file_size_in_mb
@@ -74,9 +75,7 @@ class _VideoFile:
     duration: float = 0.0  # seconds so far (lerobot's from_timestamp of the next episode)
 
 
-def next_indices(chunk: int, file: int, chunks_size: int) -> tuple[int, int]:
-    """lerobot's `update_chunk_file_indices`: the next (chunk, file) (tests/rhinovla_data/write/test_layout_compat.py)."""
-    return (chunk + 1, 0) if file == chunks_size - 1 else (chunk, file + 1)
+next_indices = lf.next_indices  # lerobot's `update_chunk_file_indices`: the next (chunk, file)
 
 
 def concat_mp4(segments: list[Path], dst: Path) -> None:
@@ -128,9 +127,7 @@ def _stream_duration(stream, container) -> Fraction:
 
 def video_duration_s(path: Path) -> float:
     """lerobot's `get_video_duration_in_s` (the to_timestamp - from_timestamp of an episode)."""
-    from lerobot.datasets.video_utils import get_video_duration_in_s
-
-    return get_video_duration_in_s(path)
+    return lf.video_duration_s(path)
 
 
 class FileLevelDataset:
@@ -150,17 +147,17 @@ class FileLevelDataset:
     ):
         """frame_columns: name -> (info.json feature, arrow type) of columns lerobot's features do not
         type (its language columns), declared after lerobot's own, as set_frame_columns declares them."""
-        from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
-        from lerobot.datasets.feature_utils import get_hf_features_from_features
-
         from rhinovla_data.write.frame_columns import hf_metadata
 
         self.root = Path(root)
-        self.meta = LeRobotDatasetMetadata.create(repo_id, fps=fps, features=features, robot_type=robot_type, root=self.root, use_videos=True)
+        self.meta = lf.DatasetMeta.create(self.root, fps, features, robot_type)
         self.encoders = encoders
-        hf = get_hf_features_from_features(self.meta.features)
-        self._schema = hf.arrow_schema
-        self._columns = list(hf)
+        self._schema = lf.hf_schema(self.meta.features)
+        if self._schema is None:  # a feature our writer does not type (not one of the slot contract's): lerobot's own
+            from lerobot.datasets.feature_utils import get_hf_features_from_features
+
+            self._schema = get_hf_features_from_features(self.meta.features).arrow_schema
+        self._columns = list(self._schema.names)
         extra = frame_columns or {}
         if extra:
             schema = pa.schema([*self._schema, *(pa.field(n, t) for n, (_, t) in extra.items())])
@@ -223,7 +220,7 @@ class FileLevelDataset:
         check (lerobot's streaming-encoder format), True when the mp4 is a temp file to remove);
         prepared: `prepare(length, tasks, columns)`, used when nothing was added since.
         """
-        from lerobot.utils.utils import flatten_dict
+        flatten_dict = lf.flatten_dict
 
         if prepared is None or prepared.at != self._position() or prepared.length != length or prepared.tasks != tasks:
             prepared = self.prepare(length, tasks, columns)
@@ -246,7 +243,7 @@ class FileLevelDataset:
     def _episode_stats(self, numeric: dict[str, dict], videos) -> dict[str, dict]:
         """lerobot's episode statistics: compute_episode_stats' numbers on the non-video columns (in
         the features' order, as lerobot's episode buffer holds them; `prepare`), then the views' image stats."""
-        from lerobot.datasets.compute_stats import aggregate_stats
+        aggregate_stats = lf.aggregate_stats
 
         stats = dict(numeric)
         for key in self.meta.video_keys:
@@ -337,9 +334,7 @@ class FileLevelDataset:
             for k, v in r.items():
                 combined.setdefault(k, []).append(v.tolist() if isinstance(v, np.ndarray) else v)
         chunk, file = self._meta_at
-        from lerobot.datasets.utils import DEFAULT_EPISODES_PATH
-
-        path = self.root / DEFAULT_EPISODES_PATH.format(chunk_index=chunk, file_index=file)
+        path = self.root / lf.DEFAULT_EPISODES_PATH.format(chunk_index=chunk, file_index=file)
         path.parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(pa.Table.from_pydict(combined), path, compression="snappy", use_dictionary=True)
         self._meta_rows, self._meta_bytes = [], 0
@@ -351,10 +346,6 @@ class FileLevelDataset:
         copied: video keys marked as stream-copied in info.json (encoding.mark_copied_features) as
         it is written; write_stats=False leaves meta/stats.json to a caller that rewrites it anyway
         (it gets lerobot's document from `stats_document()`)."""
-        import pandas as pd
-        from lerobot.datasets.io_utils import write_info, write_tasks
-        from lerobot.datasets.io_utils import write_stats as write_lerobot_stats
-
         from rhinovla_data.write.encoding import mark_copied_features
 
         if self._finalized:
@@ -365,22 +356,20 @@ class FileLevelDataset:
                 self._mux(key, vf)
         self._flush_meta()
         meta = self.meta
-        write_tasks(pd.DataFrame({"task_index": list(self._tasks.values())}, index=pd.Index(list(self._tasks), name="task")), self.root)
+        lf.write_tasks(list(self._tasks), self.root)  # insertion order: the task_index values 0, 1, ...
         meta.info.total_tasks = len(self._tasks)
         meta.info.splits = {"train": f"0:{self._episodes}"}
         for key in meta.video_keys:
             meta.update_video_info(key, video_encoder=self.encoders.get(key))
         mark_copied_features(meta.info.features, list(copied))
-        write_info(meta.info, self.root)
+        lf.write_info(meta.info, self.root)
         if self._stats is not None and write_stats:
-            write_lerobot_stats(self._stats, self.root)
+            lf.write_stats(self._stats, self.root)
         self._finalized = True
 
     def stats_document(self) -> dict | None:
         """meta/stats.json as lerobot's write_stats would write it (None before any episode)."""
-        from lerobot.datasets.utils import serialize_dict
-
-        return None if self._stats is None else serialize_dict(self._stats)
+        return None if self._stats is None else lf.serialize_dict(self._stats)
 
     def abort(self) -> None:
         """Release the open data file (the caller removes the directory)."""

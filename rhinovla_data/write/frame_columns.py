@@ -42,14 +42,15 @@ def with_columns(table: pa.Table, new: dict[str, pa.Array]) -> pa.Table:
 
 
 def hf_metadata(meta: dict | None, schema: pa.Schema, new: list[str]) -> dict | None:
-    """The file's `huggingface` schema metadata (written by datasets) with the new columns' features added."""
-    import datasets
+    """The file's `huggingface` schema metadata (written by datasets) with the new columns' features
+    added (`datasets.Features.from_arrow_schema(...).to_dict()`, restated in write/lerobot_format.hf_feature)."""
+    from rhinovla_data.write.lerobot_format import hf_feature
 
     if not meta or b"huggingface" not in meta:
         return meta
     doc = json.loads(meta[b"huggingface"])
     feats = doc.setdefault("info", {}).setdefault("features", {})
-    feats.update(datasets.Features.from_arrow_schema(pa.schema([schema.field(n) for n in new])).to_dict())
+    feats.update({n: hf_feature(schema.field(n).type) for n in new})
     return {**meta, b"huggingface": json.dumps(doc).encode()}
 
 

@@ -19,7 +19,8 @@ import av
 import cv2
 import numpy as np
 from av.video.reformatter import VideoReformatter
-from lerobot.datasets.compute_stats import DEFAULT_QUANTILES, auto_downsample_height_width
+
+from rhinovla_data.write.lerobot_format import DEFAULT_QUANTILES, auto_downsample_height_width
 
 SUBSAMPLED_420 = frozenset({"yuv420p", "yuvj420p"})
 

@@ -50,7 +50,6 @@ import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -60,7 +59,8 @@ import pyarrow.parquet as pq
 
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.write import language
-from rhinovla_data.write.file_writer import next_indices
+from rhinovla_data.write import lerobot_format as lf
+from rhinovla_data.write.lerobot_format import next_indices
 from rhinovla_data.write.frame_columns import with_columns
 
 SHIFTED_STATS = ("min", "max", "mean", "q01", "q10", "q50", "q90", "q99")  # lerobot's update_meta_data
@@ -104,8 +104,7 @@ class ShardFacts:
 
 def shard_facts(root: str | Path) -> ShardFacts:
     """The facts of the finished shard at `root` (a few small reads: info.json, tasks, meta/episodes refs, footers)."""
-    from lerobot.datasets.io_utils import get_parquet_file_size_in_mb
-    from lerobot.datasets.utils import DEFAULT_DATA_PATH
+    get_parquet_file_size_in_mb, DEFAULT_DATA_PATH = lf.parquet_size_mb, lf.DEFAULT_DATA_PATH
 
     root = Path(root)
     info = _info(root)
@@ -134,9 +133,7 @@ def _info(root: Path) -> dict:
 
 def _task_names(root: Path) -> list[str]:
     """The shard's tasks by task_index (lerobot's load_tasks index: a task's position is its index)."""
-    from lerobot.datasets.utils import DEFAULT_TASKS_PATH
-
-    return pq.read_table(Path(root) / DEFAULT_TASKS_PATH, columns=["task"]).column("task").to_pylist()
+    return pq.read_table(Path(root) / lf.DEFAULT_TASKS_PATH, columns=["task"]).column("task").to_pylist()
 
 
 def _ref_columns(path: Path, have: list[str], video_keys: list[str]) -> list[str]:
@@ -198,8 +195,6 @@ class DataFileJob:
     sources: list[tuple[str, int, int, _Shift, bool]] = field(default_factory=list)  # (shard root, chunk, file, shift, has language)
 
     def __call__(self):
-        from lerobot.datasets.utils import DEFAULT_DATA_PATH
-
         from rhinovla_data.check.stats import Partial
         from rhinovla_data.contract.files import flat_vectors
         from rhinovla_data.contract.norm_stats import KINDS
@@ -212,7 +207,7 @@ class DataFileJob:
         subtasks: dict[str, dict] = {}
         with pq.ParquetWriter(path, schema, compression="snappy", use_dictionary=True) as writer:
             for root, chunk, file, shift, has_language in self.sources:
-                src = f"{root}/{DEFAULT_DATA_PATH.format(chunk_index=chunk, file_index=file)}"
+                src = f"{root}/{lf.DEFAULT_DATA_PATH.format(chunk_index=chunk, file_index=file)}"
                 if not has_language and root not in subtasks:
                     subtasks[root] = _subtasks(Path(root))  # a shard of lerobot's writer: no language columns yet
                 pf, row, pending = pq.ParquetFile(src), 0, []
@@ -290,15 +285,12 @@ class ShardRunJob:
     links: list[tuple[int, str, int, int, int, int]] = field(default_factory=list)  # (shard of roots, key, chunk, file, output chunk, file)
 
     def __call__(self) -> dict | None:
-        from lerobot.datasets.compute_stats import aggregate_stats
-        from lerobot.datasets.io_utils import load_stats
-        from lerobot.datasets.utils import DEFAULT_VIDEO_PATH
-
+        video = lf.DEFAULT_VIDEO_PATH.format
         for shard, key, chunk, file, out_chunk, out_file in self.links:
-            _place(Path(self.roots[shard]) / DEFAULT_VIDEO_PATH.format(video_key=key, chunk_index=chunk, file_index=file),
-                   Path(self.dst) / DEFAULT_VIDEO_PATH.format(video_key=key, chunk_index=out_chunk, file_index=out_file))
-        stats = [s for s in (load_stats(Path(r)) for r in self.roots) if s is not None]
-        return aggregate_stats(stats) if len(stats) > 1 else (stats[0] if stats else None)
+            _place(Path(self.roots[shard]) / video(video_key=key, chunk_index=chunk, file_index=file),
+                   Path(self.dst) / video(video_key=key, chunk_index=out_chunk, file_index=out_file))
+        stats = [s for s in (lf.load_stats(Path(r)) for r in self.roots) if s is not None]
+        return lf.aggregate_stats(stats) if len(stats) > 1 else (stats[0] if stats else None)
 
 
 @dataclass
@@ -306,7 +298,7 @@ class MergePlan:
     """The merged dataset's metadata and the jobs that write its files (`plan_merge`)."""
 
     dst: Path
-    info: Any  # lerobot's DatasetInfo of the merged dataset (written by `finish`)
+    info: Any  # lerobot_format.Info of the merged dataset (written by `finish`)
     tasks: dict[str, int]
     episodes: int
     frames: int
@@ -331,31 +323,25 @@ class MergePlan:
         """Write tasks, info.json (and meta/stats.json unless `write_stats` is False) from the jobs'
         results (in `jobs` order). Returns (meta/stats.json as lerobot's write_stats writes it,
         the pass-1 statistics Partial of every row written)."""
-        import pandas as pd
-        from lerobot.datasets.compute_stats import aggregate_stats
-        from lerobot.datasets.io_utils import write_info, write_tasks
-        from lerobot.datasets.io_utils import write_stats as write_lerobot_stats
-        from lerobot.datasets.utils import serialize_dict
-
         from rhinovla_data.check.stats import Partial
 
         partial = Partial()
         for p in results[len(self.meta): len(self.meta) + len(self.data)]:
             partial.merge(p)
         runs = [s for s in results[len(self.meta) + len(self.data):] if s is not None]
-        stats = aggregate_stats(runs) if len(runs) > 1 else (runs[0] if runs else None)
+        stats = lf.aggregate_stats(runs) if len(runs) > 1 else (runs[0] if runs else None)
         if stats is not None:  # lerobot's order is a set's (it changes with the process); here: the features' order
             order = [k for k in self.info.features if k in stats]
             stats = {k: stats[k] for k in order + sorted(set(stats) - set(order))}
-        write_tasks(pd.DataFrame({"task_index": list(self.tasks.values())}, index=pd.Index(list(self.tasks), name="task")), self.dst)
+        lf.write_tasks(list(self.tasks), self.dst)  # insertion order: the task_index values 0, 1, ...
         self.info.total_tasks = len(self.tasks)
         self.info.total_episodes = self.episodes
         self.info.total_frames = self.frames
         self.info.splits = {"train": f"0:{self.episodes}"}
-        write_info(self.info, self.dst)
+        lf.write_info(self.info, self.dst)
         if stats is not None and write_stats:
-            write_lerobot_stats(stats, self.dst)
-        return (None if stats is None else serialize_dict(stats)), partial
+            lf.write_stats(stats, self.dst)
+        return (None if stats is None else lf.serialize_dict(stats)), partial
 
     def close(self) -> None:
         """Remove the scratch parts (after the writers ran)."""
@@ -369,9 +355,6 @@ def plan_merge(
     """The merge of the shards of `facts`, in order, into a new dataset at `dst` (created, with its
     info.json; nothing else is written until the jobs run). Costs a few dict operations per shard.
     scratch: where the meta/episodes parts go (default: `.DST.merge-parts` beside `dst`)."""
-    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
-    from lerobot.datasets.utils import DEFAULT_CHUNK_SIZE, DEFAULT_DATA_FILE_SIZE_IN_MB, DEFAULT_DATA_PATH, DEFAULT_EPISODES_PATH, DEFAULT_VIDEO_PATH
-
     from rhinovla_data.write.encoding import mark_copied_features
 
     if not facts:
@@ -381,14 +364,11 @@ def plan_merge(
     mark_copied_features(features, list(copied))
     if data_files_size_in_mb is None:
         data_files_size_in_mb = DATA_FILES_SIZE_IN_MB
-    meta = LeRobotDatasetMetadata.create(
-        repo_id, fps=first["fps"], features=features, robot_type=first["robot_type"], root=dst, use_videos=True,
-        data_files_size_in_mb=data_files_size_in_mb,
-    )
     dst = Path(dst)
+    meta = lf.DatasetMeta.create(dst, first["fps"], features, first["robot_type"], data_files_size_in_mb=data_files_size_in_mb)
     data_roll = _Roll(meta.data_files_size_in_mb, meta.chunks_size)
     # lerobot's limits for meta/episodes, whatever the data's
-    meta_roll = _Roll(META_FILES_SIZE_IN_MB or DEFAULT_DATA_FILE_SIZE_IN_MB, DEFAULT_CHUNK_SIZE)
+    meta_roll = _Roll(META_FILES_SIZE_IN_MB or lf.DEFAULT_DATA_FILE_SIZE_IN_MB, lf.DEFAULT_CHUNK_SIZE)
     data_schema = _data_schema(facts[0]).serialize().to_pybytes()
     meta_schema = pq.read_schema(Path(facts[0].root) / facts[0].meta[0][0]).serialize().to_pybytes()
     tasks: dict[str, int] = {}
@@ -402,7 +382,7 @@ def plan_merge(
     shifts: list[_Shift] = []
     episodes = frames = 0
     out = str(dst)
-    data_path, meta_path = DEFAULT_DATA_PATH.format, DEFAULT_EPISODES_PATH.format
+    data_path, meta_path = lf.DEFAULT_DATA_PATH.format, lf.DEFAULT_EPISODES_PATH.format
     video_keys = list(meta.video_keys)
     for n, f in enumerate(facts):  # strings, not Paths: this loop runs once per shard on the driver (63,000 for AgiBot World Beta)
         root = f.root
@@ -475,9 +455,6 @@ def _merged_features(facts: list[ShardFacts]) -> dict:
     """lerobot's validate_all_metadata and merge_video_feature_info_for_aggregate, over the distinct
     shard infos; the language columns are declared whether or not a shard has them (the merge
     writes them into every file)."""
-    from lerobot.datasets.aggregate import merge_video_feature_info_for_aggregate
-    from lerobot.datasets.feature_utils import features_equal_for_merge
-
     first = facts[0].info
     base = {k: v for k, v in first["features"].items() if k not in language.FEATURES}
     variants: dict[str, dict] = {}  # the distinct video infos, in order of first appearance
@@ -492,12 +469,12 @@ def _merged_features(facts: list[ShardFacts]) -> dict:
             continue
         seen.add(digest)
         own = {k: v for k, v in info["features"].items() if k not in language.FEATURES}
-        if not features_equal_for_merge(base, own):
+        if not lf.features_equal_for_merge(base, own):
             diff = sorted(set(base) ^ set(own)) or sorted(k for k in base if base[k] != own.get(k))
             raise RhinoVLAError(f"{f.root}: its features differ from the first shard's ({', '.join(diff)}); shards of one dataset have the same features")
         videos = {k: v.get("info") for k, v in own.items() if v.get("dtype") == "video"}
         variants.setdefault(json.dumps(videos, sort_keys=True), own)
-    features = merge_video_feature_info_for_aggregate([SimpleNamespace(features=f) for f in variants.values()])
+    features = lf.merge_video_feature_info(list(variants.values()))
     features.update(language.FEATURES)
     return features
 
@@ -505,10 +482,8 @@ def _merged_features(facts: list[ShardFacts]) -> dict:
 def _data_schema(first: ShardFacts) -> pa.Schema:
     """The arrow schema of every output data file: the first shard's, with the language columns when
     it has none (what shifting its first row group gives)."""
-    from lerobot.datasets.utils import DEFAULT_DATA_PATH
-
     chunk, file, _, has_language = first.data[0]
-    schema = pq.read_schema(Path(first.root) / DEFAULT_DATA_PATH.format(chunk_index=chunk, file_index=file))
+    schema = pq.read_schema(Path(first.root) / lf.DEFAULT_DATA_PATH.format(chunk_index=chunk, file_index=file))
     if has_language:
         return schema
     empty = schema.empty_table()

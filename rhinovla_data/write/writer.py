@@ -30,7 +30,6 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-import datasets
 import numpy as np
 
 from rhinovla_data.contract.atomic import staging_dir, swap_into_place
@@ -50,7 +49,7 @@ from rhinovla_data.contract.sidecar import (
     write_sidecar_doc,
 )
 from rhinovla_data.sources.frames import FrameSourceError, Probe, Resized, VideoFile
-from rhinovla_data.sources.media import depth_encoder, quiet_media_logs, video_backend
+from rhinovla_data.sources.media import depth_encoder, quiet_media_logs, rgb_encoder, video_backend
 from rhinovla_data.write import language
 from rhinovla_data.write.encoding import ConversionEncoder, RemuxError, StreamSignature, check_remuxable, mark_stream_copied
 from rhinovla_data.write.episode import SlotEpisode, View
@@ -78,6 +77,7 @@ def _no_noop_image_embedding():
     episode write. Our datasets store cameras as videos, so the pass is skipped; the parquet
     bytes are identical (tests/rhinovla_data/write/test_shards.py compares them with lerobot's own path).
     """
+    import datasets
     import lerobot.datasets.dataset_writer as dw
 
     if not SKIP_NOOP_IMAGE_EMBEDDING:
@@ -338,13 +338,11 @@ class SlotDatasetWriter:
         return probe.height, probe.width
 
     def _dataset(self, probes: dict[str, Probe]):
-        if self._ds is None and self.engine == "file":
-            from lerobot.configs.video import rgb_encoder_defaults
-
+        if self._ds is None and self.engine == "file":  # lerobot's format without importing lerobot (write/lerobot_format.py)
             from rhinovla_data.write.file_writer import FileLevelDataset
 
             self._features = contract_features(self.mapping, probes)
-            encoders = {k: depth_encoder() if ft.get("info", {}).get("is_depth_map") else rgb_encoder_defaults()
+            encoders = {k: depth_encoder() if ft.get("info", {}).get("is_depth_map") else rgb_encoder()
                         for k, ft in self._features.items() if ft["dtype"] == "video"}
             types = language.arrow_types()
             self._ds = FileLevelDataset(
@@ -364,7 +362,7 @@ class SlotDatasetWriter:
                 root=self._tmp,
                 robot_type=self.mapping.robot,
                 use_videos=True,
-                depth_encoder=depth_encoder(),
+                depth_encoder=depth_encoder().to_lerobot(),
                 video_backend=video_backend(),
             )
             # lerobot's writer runs its streaming path with our encoder: no dropped frames, stream copy
