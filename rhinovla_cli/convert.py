@@ -114,13 +114,11 @@ def finish_conversion(summary: WriteSummary, args: argparse.Namespace) -> int:
         print(f"quarantined {q.episode}: " + "; ".join(q.reasons), file=sys.stderr if summary.episodes == 0 else sys.stdout)
     for line in describe_checks(summary.checks):
         print(f"check: {line}")
-    valid = "skipped"
+    valid, validation = "skipped", None
     if summary.validation is not None:  # the gate that let it replace the old dataset already validated it
         valid = "VALID"
     elif summary.episodes and not args.no_validate:
-        from rhinovla_data.check.validate import validate_dataset  # pyarrow: imported only to validate
-
-        report = validate_dataset(summary.out_dir)
+        validation, report = _timed_validation(summary.out_dir)
         valid = "VALID" if report.ok else "INVALID"
         if not report.ok:
             print(report.format())
@@ -143,6 +141,8 @@ def finish_conversion(summary: WriteSummary, args: argparse.Namespace) -> int:
             ]],
         )
     )
+    if validation is not None:
+        print(validation)
     if summary.episodes == 0:
         where = f" (also written to {summary.quarantine_file}; {summary.out_dir} was not created)" if summary.quarantine_file else ""
         print(f"error: no episode was converted; see the quarantine list above{where}", file=sys.stderr)
@@ -150,6 +150,28 @@ def finish_conversion(summary: WriteSummary, args: argparse.Namespace) -> int:
     if valid == "INVALID" or (args.strict and summary.quarantined):
         return 1
     return 0
+
+
+def _timed_validation(out: str):
+    """Validate the output; returns (what the seconds were spent on, the report). `seconds` in the
+    summary is the conversion alone: it imports none of lerobot, torch, transformers or datasets.
+    Validation reads the dataset once through lerobot's LeRobotDataset, which imports them all; that
+    import is timed apart here."""
+    import sys
+    import time
+
+    t0 = time.perf_counter()
+    imported = 0.0
+    if "lerobot.datasets.lerobot_dataset" not in sys.modules:
+        import lerobot.datasets.lerobot_dataset  # noqa: F401  (what the LeRobotDataset check imports)
+
+        imported = time.perf_counter() - t0
+    from rhinovla_data.check.validate import validate_dataset
+
+    report = validate_dataset(out)
+    total = time.perf_counter() - t0
+    note = f" ({imported:.1f} s of it importing lerobot, torch, transformers and datasets for its LeRobotDataset check)" if imported else ""
+    return f"validation: {total:.1f} s{note}; the summary's seconds are the conversion's alone", report
 
 
 def _list() -> int:

@@ -23,6 +23,7 @@ import json
 import os
 import queue
 import tempfile
+import threading
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -161,23 +162,45 @@ class ConversionEncoder(StreamingEncoder):
         super().__init__(*args, **kwargs)
         self._remux: dict[str, str] = {}
         self._checks: dict[str, CopiedStreamCheck] = {}
+        self._early: dict[tuple[str, str, int], CopiedStreamCheck] = {}  # (episode, mp4, frames) -> a check started ahead
+        self._early_lock = threading.Lock()
         self._temp_dir: Path | None = None
         self._first: dict[str, np.ndarray | None] = {}  # frame 0 of each encoded view, while it is the only one
         # True: copied views come back as their source mp4 (the file-level writer muxes them once);
         # False: as a remuxed temp copy (lerobot's writer moves or concatenates it)
         self.copy_in_place = False
 
-    def remux_next(self, sources: dict[str, str], n_frames: int | None) -> None:
+    def anticipate(self, episode: str, sources: dict[str, str], n_frames: int) -> None:
+        """Start the decoding checks of a coming episode's mp4s now (any thread: the loader's calls
+        it), so they run while the episode before it is finished and saved; `remux_next` for that
+        episode takes over those of the files it copies and drops the rest."""
+        threads = check_threads(len(sources))
+        with self._early_lock:
+            for src in sources.values():
+                if (episode, src, n_frames) not in self._early:
+                    check = self._early[episode, src, n_frames] = CopiedStreamCheck(src, n_frames, threads)
+                    check.start()
+
+    def remux_next(self, sources: dict[str, str], n_frames: int | None, episode: str | None = None) -> None:
         """Views of the next episode to copy from these mp4 files instead of encoding frames.
 
-        Their decoding check starts now, in parallel with the frames fed for the other views;
-        `n_frames=None` copies unchecked and without image statistics (benchmarks of plain copying).
+        Their decoding check starts now (or started when the episode was loaded: `anticipate`), in
+        parallel with the frames fed for the other views; `n_frames=None` copies unchecked and
+        without image statistics (benchmarks of plain copying).
         """
         self._remux = dict(sources)
         threads = check_threads(len(self._remux))
-        self._checks = {k: CopiedStreamCheck(src, n_frames, threads) for k, src in self._remux.items()} if n_frames is not None else {}
-        for t in self._checks.values():
-            t.start()
+        with self._early_lock:  # this episode's checks started ahead; the unused ones are dropped (they finish unread)
+            early = {(s, n): c for (e, s, n), c in self._early.items() if e == episode}
+            self._early = {k: c for k, c in self._early.items() if k[0] != episode}
+        self._checks = {}
+        if n_frames is not None:
+            for k, src in self._remux.items():
+                check = early.pop((src, n_frames), None)
+                if check is None:
+                    check = CopiedStreamCheck(src, n_frames, threads)
+                    check.start()
+                self._checks[k] = check
 
     def verify_copies(self) -> list[str]:
         """Wait for the decoding checks of this episode's copied views; returns their problems."""

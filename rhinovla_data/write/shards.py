@@ -189,7 +189,7 @@ def _run_shard(task: ShardTask) -> WriteSummary:
     wanted = [(ref, task.describe(ref)) for ref in task.refs]
     loads = [i for i, (_, sid) in enumerate(wanted) if sid not in task.exclude]
     with run_scope(), SlotDatasetWriter(task.shard_dir, mapping, reencode=task.reencode, engine=task.writer) as writer, \
-            _Loader(task, [wanted[i][0] for i in loads]) as ahead:
+            _Loader(task, [wanted[i][0] for i in loads], writer.anticipate) as ahead:
         for ref, sid in wanted:
             if sid in task.exclude:
                 writer.quarantine(EpisodeError(sid, [task.exclude[sid]]))
@@ -213,11 +213,12 @@ def _with_facts(summary: WriteSummary, shard: Path) -> WriteSummary:
 class _Loader:
     """`next()` loads the shard's episodes in order; with `task.prefetch`, the one after it is
     loaded on the run's load thread meanwhile (HDF5 and media reads overlap the writing and the
-    copy checks). Used inside a threads.run_scope, whose single load thread runs one load at a
-    time, so a loader never runs concurrently with itself."""
+    copy checks), and handed to `loaded` (the writer's `anticipate`: its copy checks start at once).
+    Used inside a threads.run_scope, whose single load thread runs one load at a time, so a loader
+    never runs concurrently with itself."""
 
-    def __init__(self, task: ShardTask, refs: list[Any]):
-        self.task, self.refs, self.at = task, refs, 0
+    def __init__(self, task: ShardTask, refs: list[Any], loaded: Callable[[SlotEpisode], None] | None = None):
+        self.task, self.refs, self.at, self.loaded = task, refs, 0, loaded
         self._prefetch = task.prefetch and len(refs) > 1
         self._ahead: cf.Future | None = None
 
@@ -232,13 +233,22 @@ class _Loader:
     def _load(self, ref: Any) -> SlotEpisode:
         return self.task.load(ref, self.task.mapping)
 
+    def _load_ahead(self, ref: Any) -> SlotEpisode:
+        ep = self._load(ref)
+        if self.loaded is not None:
+            try:
+                self.loaded(ep)
+            except Exception:  # noqa: BLE001 - a speculation; the episode is planned and checked again when written
+                log.debug("starting the checks of %s ahead failed", getattr(ep, "source_id", ref), exc_info=True)
+        return ep
+
     def next(self) -> SlotEpisode:
         ref, self.at = self.refs[self.at], self.at + 1
         current, self._ahead = self._ahead, None
         if self._prefetch and self.at < len(self.refs):
             if current is None:
                 current = submit("load", self._load, ref)
-            self._ahead = submit("load", self._load, self.refs[self.at])
+            self._ahead = submit("load", self._load_ahead, self.refs[self.at])
         return current.result() if current is not None else self._load(ref)
 
 

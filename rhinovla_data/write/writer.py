@@ -25,6 +25,7 @@ import dataclasses
 import json
 import logging
 import shutil
+import threading
 import time
 from collections.abc import Iterable
 from pathlib import Path
@@ -254,6 +255,10 @@ class SlotDatasetWriter:
         self._ds = None  # LeRobotDataset or FileLevelDataset, created on the first valid episode (frame sizes come from it)
         self._features: dict[str, dict] | None = None
         self._episodes: list[dict[str, Any]] = []
+        self._anticipation = threading.Lock()  # `anticipate` runs on the load thread
+        self._copyable: frozenset[str] | None = None  # the views copied so far or planned: what a coming episode may copy
+        self._waiting: SlotEpisode | None = None  # an episode loaded before the first plan
+        self._writing: SlotEpisode | None = None
         self.summary = WriteSummary(out_dir=str(self.out_dir), robot=mapping.robot)
         self._t0 = 0.0
 
@@ -404,6 +409,30 @@ class SlotDatasetWriter:
             self._signatures.setdefault(key, sig)
         return plan
 
+    def anticipate(self, ep: SlotEpisode) -> None:
+        """A coming episode (just loaded, any thread): start the decoding checks of the mp4s it may
+        copy (the views this dataset copies), so they run while the episodes before it are saved.
+        Before the first episode has planned its copies, the episode waits for that plan. Speculative:
+        `write` plans the copies for real and uses the checks of the views it copies."""
+        if self.reencode or ep.n_frames == 0:
+            return
+        with self._anticipation:
+            if self._copyable is None:
+                self._waiting = ep
+                return
+        sources = {v.spec.key: v.source.path for v in ep.views
+                   if v.spec.modality == "rgb" and isinstance(v.source, VideoFile) and v.spec.key in self._copyable}
+        if sources:
+            self._encoder.anticipate(ep.source_id, sources, ep.n_frames)
+
+    def _planned(self, copies: dict[str, str]) -> None:
+        """This episode's copies are planned: the views an episode after it may copy are known."""
+        with self._anticipation:
+            self._copyable = frozenset(self._copied_views | set(copies))
+            waiting, self._waiting = self._waiting, None
+        if waiting is not None and waiting is not self._writing:
+            self.anticipate(waiting)
+
     def write(self, ep: SlotEpisode) -> int:
         """Append one episode; returns its episode_index. Raises EpisodeError (nothing written) on bad views."""
         if ep.n_frames == 0:
@@ -429,7 +458,9 @@ class SlotDatasetWriter:
                 **{k: [None] * n for k in video_keys},
             }
         )
-        self._encoder.remux_next(copies, n)
+        self._encoder.remux_next(copies, n, ep.source_id)
+        self._writing = ep
+        self._planned(copies)
         self._encoder.start_episode(video_keys=video_keys, temp_dir=self._tmp, depth_video_keys=list(ds.meta.depth_keys))
         try:
             # frames of all encoded views in lockstep, so every view's encoder thread stays busy

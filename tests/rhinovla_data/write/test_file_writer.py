@@ -173,12 +173,12 @@ def test_copied_view_image_stats_are_exact_and_agree_with_lerobots_running_estim
 
 
 def test_small_file_limits_roll_over_to_new_files_and_chunks_as_lerobot_does(pair, tmp_path, monkeypatch):
-    import lerobot.datasets.feature_utils as feature_utils
+    from rhinovla_data.write import lerobot_format  # the file-level writer's copy of lerobot's defaults
 
     raw, _, ours = pair
-    monkeypatch.setattr(feature_utils, "DEFAULT_CHUNK_SIZE", 2)
-    monkeypatch.setattr(feature_utils, "DEFAULT_DATA_FILE_SIZE_IN_MB", 0.01)
-    monkeypatch.setattr(feature_utils, "DEFAULT_VIDEO_FILE_SIZE_IN_MB", 0.001)
+    monkeypatch.setattr(lerobot_format, "DEFAULT_CHUNK_SIZE", 2)
+    monkeypatch.setattr(lerobot_format, "DEFAULT_DATA_FILE_SIZE_IN_MB", 0.01)
+    monkeypatch.setattr(lerobot_format, "DEFAULT_VIDEO_FILE_SIZE_IN_MB", 0.001)
     out = tmp_path / "small_files"
     convert(raw, out, options=RunOptions(progress=False, shard_size=100))
     info = json.loads((out / "meta/info.json").read_text())

@@ -57,8 +57,9 @@ def test_one_load_thread_runs_the_prefetches_in_order():
 
 
 def test_a_sharded_conversion_checks_every_copied_view_on_the_runs_threads(tmp_path, monkeypatch):
-    """6 episodes in 3 in-process shards, 3 copied views each: the checks share at most 3 threads
-    (as many as run at once), the loads one, and no helper thread outlives the run."""
+    """6 episodes in 3 in-process shards, 3 copied views each: the checks share at most 6 threads
+    (as many as run at once: an episode's, and the next one's, started when it is loaded), the loads
+    one, and no helper thread outlives the run."""
     from converters.agibot import convert
     from converters.fixtures.agibot import small_episode, write_raw_tree
     from rhinovla_data.write.shards import RunOptions
@@ -74,5 +75,42 @@ def test_a_sharded_conversion_checks_every_copied_view_on_the_runs_threads(tmp_p
     monkeypatch.setattr(encoding.CopiedStreamCheck, "run", run)
     summary = convert(raw, tmp_path / "out", options=RunOptions(progress=False, shard_size=2))
     assert summary.shards == 3 and summary.episodes == 6
-    assert list(used) == ["rhinovla-check"] and 1 <= len(used["rhinovla-check"]) <= 3
+    assert list(used) == ["rhinovla-check"] and 1 <= len(used["rhinovla-check"]) <= 6
     assert _helpers() == []
+
+
+def test_the_next_episodes_copy_checks_start_before_this_one_is_saved(tmp_path, monkeypatch):
+    """With prefetching, episode k+1's mp4s are being decoded while episode k is saved: the checks
+    started ahead are the ones used (each mp4 decoded once), whatever the order they end in; an
+    episode whose view cannot be copied drops the check started for it."""
+    from converters.agibot import convert
+    from converters.fixtures.agibot import small_episode, write_raw_tree
+    from rhinovla_data.write import file_writer
+    from rhinovla_data.write.shards import RunOptions
+
+    eps = [small_episode(7300 + i, n_frames=6) for i in range(4)] + [small_episode(7304, n_frames=6, height=40, width=56)]
+    raw = write_raw_tree(tmp_path / "raw", eps)  # the last one's frames are another size: its views are re-encoded
+    events: list[tuple[str, str]] = []
+    real_start, real_run, real_add = encoding.CopiedStreamCheck.start, encoding.CopiedStreamCheck.run, file_writer.FileLevelDataset.add_episode
+    runs: list[str] = []
+
+    def start(self):
+        events.append(("check", self.path.split("/observations/")[1].split("/")[1]))
+        return real_start(self)
+
+    def run(self):
+        runs.append(self.path)
+        return real_run(self)
+
+    def add(self, *a, **k):
+        events.append(("saved", str(self.total_episodes)))
+        return real_add(self, *a, **k)
+
+    monkeypatch.setattr(encoding.CopiedStreamCheck, "start", start)
+    monkeypatch.setattr(encoding.CopiedStreamCheck, "run", run)
+    monkeypatch.setattr(file_writer.FileLevelDataset, "add_episode", add)
+    summary = convert(raw, tmp_path / "out", options=RunOptions(progress=False, shard_size=100))
+    assert summary.episodes == 4 and len(summary.quarantined) == 1  # a copied view cannot take re-encoded frames
+    first_saved = events.index(("saved", "0"))
+    assert ("check", "7301") in events[:first_saved]  # episode 1's checks started before episode 0 was saved
+    assert len(runs) == len(set(runs))  # no mp4 decoded twice
