@@ -22,7 +22,13 @@ validated. Ours also decodes every copied frame to verify it (issue 17 item 1); 
 floor do not. Peak RSS is the largest resident set of the method's processes (the process or a
 worker). Bytes written are /proc/self/io write_bytes of the bench process around each method's
 process (Linux adds a reaped child's I/O, workers included, to its parent's).
-The README demo (`rhinovla-convert agibot --demo`) is timed as a whole command, start-up included.
+The README demo (`rhinovla-convert agibot --demo`) is timed as a whole command, start-up included,
+and its conversion by the seconds its summary prints (issue 27: <= 2 s on 2 idle cores).
+
+Targets (issue 27, the decisions on issue 14: copies stay verified by decoding, lerobot's image
+statistics stay exact, so f1 is measured against the verified floors of the same run):
+f1 <= 1.3x cfloor, f1 <= 2.2x dfloor, bytes written <= 1.5x the output. The issue-14 targets
+against the lerobot loop, any4lerobot and the unverified floor are printed as references.
 """
 
 from __future__ import annotations
@@ -272,14 +278,20 @@ def tree_bytes(root: Path) -> int:
     return sum(p.stat().st_size for p in Path(root).rglob("*") if p.is_file())
 
 
-def demo_wall(tmp: Path) -> tuple[list[str], float, int]:
-    """The README demo as a newcomer runs it: the whole command, interpreter start included."""
+def demo_wall(tmp: Path) -> dict:
+    """The README demo as a newcomer runs it: the whole command, interpreter start included, and the
+    conversion's seconds as its summary table prints them (validation apart, on its own line)."""
     uv = shutil.which("uv")
     cmd = [uv, "run", "rhinovla-convert", "agibot", "--demo", "--out", str(tmp / "agibot_demo"), "--quiet"] if uv else [
         sys.executable, "-m", "rhinovla_cli.convert", "agibot", "--demo", "--out", str(tmp / "agibot_demo"), "--quiet"]
     t0 = time.perf_counter()
     r = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
-    return cmd, time.perf_counter() - t0, r.returncode
+    wall = time.perf_counter() - t0
+    header = next(line for line in r.stdout.splitlines() if "| robot" in line)
+    row = next(line for line in r.stdout.splitlines() if "| agibot_g1" in line)
+    cells = dict(zip([c.strip() for c in header.split("|")], [c.strip() for c in row.split("|")], strict=True))
+    validation = next((line for line in r.stdout.splitlines() if line.startswith("validation:")), "validation: (no line)")
+    return {"cmd": cmd, "wall_s": wall, "rc": r.returncode, "summary_s": float(cells["seconds"]), "validation": validation}
 
 
 def main() -> None:
@@ -365,25 +377,28 @@ def main() -> None:
         )
     f1 = rows.get("f1")
     if f1:
-        lines += ["", "Targets (issue 14) for f1, the file-level writer at 1 worker:", ""]
+        lines += ["", "Targets (issue 27) for f1, the file-level writer at 1 worker (measured / target; <= 1.00 is met):", "",
+                  "| target | measured | target | measured / target | |", "|---|---:|---:|---:|---|"]
         checks = []
-        if base:
-            checks.append((">= 100x the lerobot loop", base["seconds"] / f1["seconds"], 100, True))
-        if any4:
-            checks.append((">= 5x the any4lerobot-style loop", any4["seconds"] / f1["seconds"], 5, True))
-        if floor:
-            checks.append(("within 3x of the floor (time / floor time)", f1["seconds"] / floor["seconds"], 3, False))
-        checks.append(("bytes written <= 1.5x the output size", f1["written"] / max(f1["output"], 1), 1.5, False))
-        for what, got, want, higher in checks:
-            ok = got >= want if higher else got <= want
-            lines.append(f"- {what}: {got:.2f} -> {'met' if ok else 'MISSED'}")
-        for m in ("dfloor", "cfloor"):
+        for m, want in (("cfloor", 1.3), ("dfloor", 2.2)):
             if m in rows:
-                lines.append(f"- not a target: f1 time / {m} ({METHODS[m]}) time: {f1['seconds'] / rows[m]['seconds']:.2f}")
+                checks.append((f"f1 time <= {want}x {m} ({METHODS[m]})", f1["seconds"] / rows[m]["seconds"], want))
+        checks.append(("bytes written <= 1.5x the output size", f1["written"] / max(f1["output"], 1), 1.5))
+        if demo:
+            checks.append(("the demo's conversion (its summary seconds) <= 2 s", demo["summary_s"], 2.0))
+        for what, got, want in checks:
+            lines.append(f"| {what} | {got:.2f} | {want:g} | {got / want:.2f} | {'met' if got <= want else 'MISSED'} |")
+        lines += ["", "References (issue 14's targets, restated by issue 27 against the verified floors above):", ""]
+        if base:
+            lines.append(f"- f1 vs the lerobot loop: {base['seconds'] / f1['seconds']:.1f}x faster (issue 14 asked 100x)")
+        if any4:
+            lines.append(f"- f1 vs the any4lerobot-style loop: {any4['seconds'] / f1['seconds']:.1f}x faster (issue 14 asked 5x)")
+        if floor:
+            lines.append(f"- f1 time / the unverified floor: {f1['seconds'] / floor['seconds']:.1f} (issue 14 asked 3)")
     if demo:
-        cmd, secs, rc = demo
-        shown = "uv run rhinovla-convert agibot --demo --out DIR --quiet" if cmd[0].endswith("uv") else " ".join(cmd)
-        lines += ["", f"README demo, whole command (`{shown}`, start-up, demo generation, conversion and validation): {secs:.1f} s, exit {rc}."]
+        shown = "uv run rhinovla-convert agibot --demo --out DIR --quiet" if demo["cmd"][0].endswith("uv") else " ".join(demo["cmd"])
+        lines += ["", f"README demo (`{shown}`): whole command {demo['wall_s']:.1f} s (start-up, demo generation, conversion, "
+                  f"validation), exit {demo['rc']}; its summary: conversion {demo['summary_s']:.1f} s; {demo['validation']}."]
     Path(args.results).write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

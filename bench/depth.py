@@ -1,4 +1,4 @@
-"""Depth views at speed: 16-bit depth PNG sequence -> lerobot's 12-bit HEVC depth mp4 (issue 14 item 2).
+"""Depth views at speed: 16-bit depth PNG sequence -> lerobot's 12-bit HEVC depth mp4 (issues 14 and 27).
 
     uv run python bench/depth.py                       # 200 frames 480x640, writes bench/results/depth.md
     uv run python bench/depth.py --frames 1990 --out /tmp/depth.md
@@ -12,7 +12,8 @@ Methods, on the same generated PNG frames, in the same run:
   after     the same with rhinovla_data.sources.media.depth_encoder() (ultrafast + DEPTH_X265_PARAMS:
             16x16 coding units only, rd=1, one reference, one merge candidate)
   encoder   the `after` encoder alone, fed frames already in memory: the encoder's own ceiling
-Each encoded mp4 is decoded back through lerobot's reader (decode_video_frames, is_depth=True)
+Target (issue 27): `after` >= 0.8x `encoder` in frames/s, in the same run (lossless 12-bit HEVC stays:
+lerobot's DepthEncoderConfig default). Each encoded mp4 is decoded back through lerobot's reader (decode_video_frames, is_depth=True)
 and dequantized with lerobot's dequantize_depth: the table states the max error in mm over the
 pixels inside lerobot's quantization range [depth_min, depth_max], and what a 0 (no reading)
 pixel comes back as. Every encoder is lossless on the 12-bit codes (max code error 0), so the
@@ -136,9 +137,10 @@ def main() -> None:
         seq = write_pngs(tmp / "png", a.frames, a.height, a.width)
         png_kb = sum(f.stat().st_size for f in (tmp / "png").iterdir()) / a.frames / 1024
         n = a.frames
-        rows, out = [], {}
+        rows, out, cpu_of = [], {}, {}
 
         def row(name: str, what: str, wall: float, cpu: float, mp4: Path | None = None, cfg=None) -> None:
+            cpu_of[name] = cpu
             err = decode_error(mp4, seq, cfg) if mp4 else None
             size = f"{mp4.stat().st_size / n / 1024:.0f}" if mp4 else "-"
             rows.append([name, what, f"{n / wall:.1f}", f"{n / cpu:.1f}", size,
@@ -163,6 +165,8 @@ def main() -> None:
         w, c = timed(lambda: res.__setitem__("encoder", encode(iter(frames), after_cfg, tmp)))
         row("encoder", "the 'after' encoder alone (frames in memory)", w, c, res["encoder"], after_cfg)
         err = out["after"][1]
+        ratio = out["encoder"][0] / out["after"][0]  # throughput after / throughput of the encoder alone
+        cpu_ratio = cpu_of["after"] and cpu_of["encoder"] / cpu_of["after"]
         lines = [
             "# Depth conversion throughput (issue 14 item 2)",
             "",
@@ -175,6 +179,9 @@ def main() -> None:
             "|---|---|---|---|---|---|---|",
             *("| " + " | ".join(r) + " |" for r in rows),
             "",
+            f"- **target (issue 27): the depth conversion (`after`) >= 0.8x the x265 lossless encoder alone on the same frames "
+            f"(`encoder`)**: {ratio:.2f}x in frames/s (measured / target {ratio / 0.8:.2f}, {'met' if ratio >= 0.8 else 'MISSED'}); "
+            f"{cpu_ratio:.2f}x in frames per CPU-second.",
             f"- after / before: {out['before'][0] / out['after'][0]:.2f}x; after / ultrafast: {out['ultrafast'][0] / out['after'][0]:.2f}x; after / floor-{DECODE_THREADS}: "
             f"{out['after'][0] / out[f'floor-{DECODE_THREADS}'][0]:.1f}x slower than decoding the PNGs alone.",
             f"- codec: HEVC (libx265) Main 12, gray12le, lossless=1 on lerobot's log-quantized 12-bit codes "

@@ -15,6 +15,11 @@ Measured in ONE run, each configuration in its own process on the same generated
   rates   CPU seconds of the 1-worker run (all its threads): frames per core-second for rgb and
           for rgb + head depth (PNG frames -> lerobot's depth encoder), the merge's share, peak
           RSS, output bytes per frame; they feed the AgiBot World Beta projection.
+  depth   the rgb + head depth tree converted with 1 and with 2 workers (depth is encoded in the
+          workers, shard by shard, so it spreads over cores like the rest).
+  finish  bench/merge.py's finish of --finish-shards shards (serial, a 2-worker pool, a 2-node Ray
+          cluster) and its projection to AgiBot World Beta, in this run, beside the conversion's:
+          target (issue 27) the finish <= 10% of the wall time on 64 nodes x 32 cores.
 """
 
 from __future__ import annotations
@@ -170,6 +175,10 @@ def main() -> None:
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--depth-episodes", type=int, default=2)
+    p.add_argument("--finish-shards", type=int, default=32, help="shards of the finish measurement (bench/merge.py)")
+    p.add_argument("--finish-data-mb", type=float, default=1.0, help="its data file size limit (several output files)")
+    p.add_argument("--finish-methods", default="serial,pool,ray")
+    p.add_argument("--storage-gbps", type=float, default=10.0, help="shared storage bandwidth assumed for the finish (GB/s)")
     p.add_argument("--results", default=str(ROOT / "bench" / "results" / "workers.md"))
     p.add_argument("--child", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -213,12 +222,20 @@ def main() -> None:
         depth = run_child("convert", str(depth_tree), str(out), str(dep), "1", "auto", str(args.depth_episodes))
         depth["valid"] = validate_dataset(out).ok
         print("depth", depth, flush=True)
-    Path(args.results).write_text(report(args, gen_s, start, rows, depth))
+        depth2 = run_child("convert", str(depth_tree), str(tmp / "out_depth2"), str(dep), "2", "auto", str(args.depth_episodes))
+        depth2["valid"] = validate_dataset(tmp / "out_depth2").ok
+        print("depth, 2 workers", depth2, flush=True)
+        from bench.merge import finish_rates, project_finish
+
+        finish = finish_rates(tmp / "finish", args.finish_shards, 2, args.frames, args.finish_data_mb, tuple(args.finish_methods.split(",")))
+        proj = project_finish(finish, args.storage_gbps)
+    Path(args.results).write_text(report(args, gen_s, start, rows, depth, depth2, finish, proj))
     print(Path(args.results).read_text())
 
 
-def report(args, gen_s: float, start: dict, rows: list, depth: dict) -> str:
-    cmd = f"uv run python bench/workers.py --sizes {args.sizes} --frames {args.frames} --height {args.height} --width {args.width} --depth-episodes {args.depth_episodes}"
+def report(args, gen_s: float, start: dict, rows: list, depth: dict, depth2: dict, finish: dict, proj: dict) -> str:
+    cmd = (f"uv run python bench/workers.py --sizes {args.sizes} --frames {args.frames} --height {args.height} --width {args.width} "
+           f"--depth-episodes {args.depth_episodes} --finish-shards {args.finish_shards} --finish-data-mb {args.finish_data_mb:g}")
     L = [
         "# Workers: start cost, 1 vs 2 workers, per-core rates and the AgiBot World Beta projection",
         "",
@@ -258,7 +275,6 @@ def report(args, gen_s: float, start: dict, rows: list, depth: dict) -> str:
     big = base[max(base)]
     rgb_rate = big["frames"] / big["cpu_s"]  # frames (x3 cameras) per core-second, merge included
     conv_rate = big["frames"] / max(1e-9, big["cpu_s"] - big["merge_s"])
-    merge_rate = big["frames"] / max(1e-9, big["merge_s"])
     depth_rate = depth["frames"] / depth["cpu_s"]
     bytes_rgb = big["out_bytes"] / big["frames"]
     bytes_depth = depth["out_bytes"] / depth["frames"]
@@ -275,6 +291,12 @@ def report(args, gen_s: float, start: dict, rows: list, depth: dict) -> str:
         "A frame is one time step (all cameras of it). The depth rate is lerobot's depth codec (12-bit codes, lossless HEVC,",
         "x265 preset ultrafast with 16x16 coding units; bench/results/depth.md): x265 is most of it.",
         "",
+        f"Depth over workers (rgb + head depth, {args.depth_episodes} episodes, one shard per episode with 2 workers): 1 worker "
+        f"{depth['frames'] / depth['seconds']:.1f} frames/s, 2 workers {depth2['frames'] / depth2['seconds']:.1f} frames/s "
+        f"({depth['seconds'] / depth2['seconds']:.2f}x; {depth2['shards']} shards; validates: {'yes' if depth2['valid'] else 'NO'}). "
+        "Each worker encodes its own shards' depth views (x265 also runs frame threads of its own inside one encode); the "
+        "projection below assumes the per-core rate of the 1-worker run holds on every core of a node.",
+        "",
         "## Projection: AgiBot World Beta",
         "",
         f"Inputs: {BETA_EPISODES:,} episodes, {BETA_HOURS:,} hours at {FPS} fps = {frames_total / 1e6:.0f} M time steps "
@@ -284,18 +306,35 @@ def report(args, gen_s: float, start: dict, rows: list, depth: dict) -> str:
         "| what | core-hours | hours on 64 nodes x 32 cores | hours on 16 nodes x 64 cores |",
         "|---|---|---|---|",
     ]
-    for what, rate in (("rgb only", conv_rate), ("rgb + head depth (today's depth rate)", depth_rate)):
+    walls = {}
+    for what, rate in (("rgb only", conv_rate), ("rgb + head depth (the dataset as published)", depth_rate)):
         ch = frames_total / rate / 3600
+        walls[what] = ch / (64 * 32) * 3600
         L.append(f"| {what} | {ch:,.0f} | {ch / (64 * 32):,.1f} | {ch / (16 * 64):,.1f} |")
-    merge_h = frames_total / merge_rate / 3600
     out_tb_rgb, out_tb_depth = frames_total * bytes_rgb / 1e12, frames_total * bytes_depth / 1e12
     shard_eps = 16
+    fin = proj["total_s"]
     L += [
         "",
-        f"Merge: serial on the driver at the measured {merge_rate:.0f} frames/s = {merge_h:,.0f} hours for the whole dataset "
-        "(the streaming merge, write/merge.py, plus the sidecar's statistics pass over the merged data; shard videos are "
-        "hard-linked, data and meta/episodes files written once each, so the time is linear in the frames; bench/merge.py "
-        "compares it with lerobot's aggregate_datasets). It is not parallel, so it adds to every row above.",
+        "### The finish (merge, statistics, sidecar), in parallel",
+        "",
+        f"bench/merge.py's measurement in this run: {finish['serial']['shards']} shards, {finish['serial']['frames']} frames, data files of "
+        f"{args.finish_data_mb:g} MB:",
+        "",
+        "| finish | seconds | vs serial | same bytes as serial |",
+        "|---|---:|---:|---|",
+        *(f"| {m} | {finish[m]['seconds']:.2f} | {finish['serial']['seconds'] / finish[m]['seconds']:.2f}x | "
+          f"{'yes' if finish[m]['same_as_serial'] else 'NO'} |" for m in ("serial", "pool", "ray") if m in finish),
+        "",
+        f"Projected for AgiBot World Beta on 64 nodes x 32 cores (bench/merge.py's model: one wave of jobs, one output file per job, "
+        f"{proj['passes']} selection pass(es), the driver's serial parts, storage at {args.storage_gbps:g} GB/s assumed): **{fin:.0f} s**.",
+        "",
+        "| run | conversion (shards) s | finish s | wall s | finish / wall | target | measured / target | |",
+        "|---|---:|---:|---:|---:|---:|---:|---|",
+        *(f"| {what} | {w:,.0f} | {fin:,.0f} | {w + fin:,.0f} | {fin / (w + fin):.1%} | 10% | {fin / (w + fin) / 0.10:.2f} | "
+          f"{'met' if fin / (w + fin) <= 0.10 else 'MISSED'} |" for what, w in walls.items()),
+        "",
+        "The dataset as published has the head depth view: its row is the one the target is about.",
         "",
         f"Output size: NOT projected from this run. The fixture's synthetic video compresses to {bytes_rgb:.0f} bytes per time step "
         f"(rgb) / {bytes_depth:.0f} (with depth), far below real footage (x {frames_total / 1e6:.0f} M steps it would claim "
@@ -311,9 +350,6 @@ def report(args, gen_s: float, start: dict, rows: list, depth: dict) -> str:
         "- shared storage (every node mounts OUT's parent at the same path): the raw input, plus the finished shards (~ the output "
         "size: source rgb mp4 bytes + encoded depth); the merge hard-links every shard mp4 into the output and writes only the "
         "parquet files again (~1% of the output), so ~1x the output free.",
-        "",
-        "Reading: the per-shard work scales with cores (no shared state between shards); the merge is serial on the driver and,",
-        "at the measured merge rate, is the wall-clock floor of the whole run.",
     ]
     return "\n".join(L) + "\n"
 
