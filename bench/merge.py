@@ -198,10 +198,8 @@ def child_driver(shards_dir: str, tmp: str) -> dict:
     """The driver's serial costs at scale: planning per shard, adding job results, aggregating runs, joining parts."""
     import dataclasses
 
-    import rhinovla_data.write.shards as sh
-    from lerobot.datasets.compute_stats import aggregate_stats
-    from lerobot.datasets.io_utils import load_stats
-
+    from rhinovla_data.contract.sidecar import join_episode_parts
+    from rhinovla_data.write.lerobot_format import aggregate_stats, load_stats
     from rhinovla_data.write.merge import plan_merge, shard_facts
 
     roots = sorted(Path(shards_dir).iterdir())
@@ -228,7 +226,7 @@ def child_driver(shards_dir: str, tmp: str) -> dict:
     root = Path(tmp) / "join"
     (root / "meta").mkdir(parents=True)
     t = time.perf_counter()
-    n = sh._join_episode_parts(root, [str(p) for p in sorted(parts.iterdir())])
+    n = join_episode_parts(root, [str(p) for p in sorted(parts.iterdir())])
     out["join_per_episode_s"] = (time.perf_counter() - t) / n
     return out
 

@@ -93,16 +93,46 @@ def read_episodes(root: str | Path, sidecar: dict[str, Any] | None = None) -> li
     return list(iter_episodes(root, sidecar))
 
 
+def episode_line(entry: dict[str, Any]) -> bytes:
+    """One entry of meta/rhinovla_episodes.jsonl, as its line."""
+    return (json.dumps(entry, separators=(",", ":")) + "\n").encode("utf-8")
+
+
 def write_episodes(root: str | Path, episodes: Iterable[dict[str, Any]]) -> int:
     """Write meta/rhinovla_episodes.jsonl atomically, streaming `episodes`; returns how many."""
+
+    def lines(f) -> int:
+        n = 0
+        for e in episodes:
+            f.write(episode_line(e))
+            n += 1
+        return n
+
+    return _write_episodes_file(root, lines)
+
+
+def join_episode_parts(root: str | Path, parts: Iterable[str | Path]) -> int:
+    """Write meta/rhinovla_episodes.jsonl atomically as the parts' lines, in order (parts of
+    `episode_line`s, written elsewhere: a parallel merge's); returns the number of entries."""
+
+    def copy(f) -> int:
+        n = 0
+        for part in parts:
+            with open(part, "rb") as src:
+                while block := src.read(1 << 22):
+                    f.write(block)
+                    n += block.count(b"\n")  # one entry per line, every line ended
+        return n
+
+    return _write_episodes_file(root, copy)
+
+
+def _write_episodes_file(root: str | Path, write) -> int:
     path = Path(root) / EPISODES
     tmp = staging_dir(path, "tmp")
-    n = 0
     try:
-        with tmp.open("w", encoding="utf-8") as f:
-            for e in episodes:
-                f.write(json.dumps(e, separators=(",", ":")) + "\n")
-                n += 1
+        with tmp.open("wb") as f:
+            n = write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)

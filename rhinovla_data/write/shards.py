@@ -52,10 +52,11 @@ from rhinovla_data.contract.atomic import recover_swap, staging_dir, swap_into_p
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.contract.mapping import RobotMapping, ViewSpec
 from rhinovla_data.contract.sidecar import (
-    EPISODES,
     SIDECAR,
     Quarantined,
+    episode_line,
     iter_episodes,
+    join_episode_parts,
     quarantine_beside,
     read_quarantine,
     write_quarantine,
@@ -600,7 +601,7 @@ def _merge_parallel(facts: list[Any], tmp: Path, work: Path, name: str, mapping:
     full = exact_stats(partial, scan, where=str(tmp), quantiles=LEROBOT_QUANTILES)
     run(writers)  # when no selection pass was needed
     plan.close()
-    n = _join_episode_parts(tmp, [t.dst for t in tallies])
+    n = join_episode_parts(tmp, [t.dst for t in tallies])
     side = write_sidecar(tmp, mapping, n, quarantined, lerobot_stats=lerobot_stats, norm_stats=full)
     checks = reduce(lambda a, b: a.merge(b), results[len(plan.jobs):]).summary()
     return side, plan.frames, checks
@@ -617,13 +618,13 @@ class _EpisodesPart:
 
     def __call__(self) -> ChecksTally:
         tally, index = ChecksTally(), self.first
-        with open(self.dst, "w", encoding="utf-8") as f:
+        with open(self.dst, "wb") as f:
             for root in self.roots:
                 for e in iter_episodes(root):
                     e["episode_index"] = index
                     index += 1
                     tally.add(e)
-                    f.write(json.dumps(e, separators=(",", ":")) + "\n")
+                    f.write(episode_line(e))
         return tally
 
 
@@ -638,24 +639,3 @@ class _Scan:
         from rhinovla_data.check.stats import file_batches
 
         return self.question.run(file_batches([Path(self.file)])())
-
-
-def _join_episode_parts(root: Path, parts: list[str]) -> int:
-    """meta/rhinovla_episodes.jsonl as the parts' lines, in order (atomic); returns the number of entries."""
-    path = root / EPISODES
-    tmp = staging_dir(path, "tmp")
-    n = 0
-    try:
-        with tmp.open("wb") as out:
-            for part in parts:
-                with open(part, "rb") as f:
-                    while block := f.read(1 << 22):
-                        out.write(block)
-                        n += block.count(b"\n")  # one entry per line, every line ended
-            out.flush()
-            os.fsync(out.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return n
