@@ -19,6 +19,11 @@ def test_demo_converts_and_validates(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "demo: generated a raw AgiBot World tree with 6 episodes" in text
     assert "| agibot_g1 " in text and "VALID" in text
+    # the summary's seconds are the conversion's; validation has its own line, with lerobot's import when it paid it
+    import re
+
+    assert re.search(r"^validation: \d+\.\d s( \(\d+\.\d s of it importing lerobot, torch, transformers and datasets for its "
+                     r"LeRobotDataset check\))?; the summary's seconds are the conversion's alone$", text, re.M), text
     quarantine = json.loads((out / "meta" / "quarantine.json").read_text())
     assert quarantine["count"] == 1 and "corrupt" in quarantine["episodes"][0]["reasons"][0]
     assert validate_main([str(out)]) == 0
