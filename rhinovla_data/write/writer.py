@@ -25,12 +25,12 @@ import dataclasses
 import json
 import logging
 import shutil
+import threading
 import time
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-import datasets
 import numpy as np
 
 from rhinovla_data.contract.atomic import staging_dir, swap_into_place
@@ -50,7 +50,7 @@ from rhinovla_data.contract.sidecar import (
     write_sidecar_doc,
 )
 from rhinovla_data.sources.frames import Checked, FrameSourceError, Probe, Resized, VideoFile
-from rhinovla_data.sources.media import depth_encoder, quiet_media_logs, video_backend
+from rhinovla_data.sources.media import depth_encoder, quiet_media_logs, rgb_encoder, video_backend
 from rhinovla_data.write import language
 from rhinovla_data.write.encoding import ConversionEncoder, RemuxError, StreamSignature, check_remuxable, mark_stream_copied
 from rhinovla_data.write.episode import SlotEpisode, View
@@ -78,6 +78,7 @@ def _no_noop_image_embedding():
     episode write. Our datasets store cameras as videos, so the pass is skipped; the parquet
     bytes are identical (tests/rhinovla_data/write/test_shards.py compares them with lerobot's own path).
     """
+    import datasets
     import lerobot.datasets.dataset_writer as dw
 
     if not SKIP_NOOP_IMAGE_EMBEDDING:
@@ -129,7 +130,8 @@ def contract_features(mapping: RobotMapping, probes: dict[str, Probe]) -> dict[s
 
 
 def write_sidecar(
-    root: Path, mapping: RobotMapping, episodes: Iterable[dict[str, Any]], quarantined: int, lerobot_stats: dict | None = None,
+    root: Path, mapping: RobotMapping, episodes: Iterable[dict[str, Any]] | int, quarantined: int, lerobot_stats: dict | None = None,
+    norm_stats: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Write `meta/rhinovla.json` and its episodes file (streamed from `episodes`, in episode order)
     for a finalized dataset at `root`; returns the sidecar document.
@@ -137,14 +139,16 @@ def write_sidecar(
     Active slots and the masked statistics are computed from the written data, so the sidecar
     always describes exactly what is on disk; the same pass makes lerobot's own meta/stats.json
     mask-aware for state and action (SPEC section 3). `lerobot_stats`: lerobot's stats.json
-    document when the writer has not written it (it is written once, here).
+    document when the writer has not written it (it is written once, here). A parallel merge
+    passes `norm_stats` (check.stats.dataset_norm_stats of the data, computed by its workers: the
+    same numbers) and `episodes` as the number of entries it already wrote into the episodes file.
     """
     space, registry = slot_space(), view_registry()
     info = json.loads((Path(root) / "meta" / "info.json").read_text())
-    full = dataset_norm_stats(Path(root))
+    full = norm_stats if norm_stats is not None else dataset_norm_stats(Path(root))
     write_masked_lerobot_stats(Path(root), full, base=lerobot_stats)
     stats = sidecar_stats(full)
-    n_episodes = write_episodes(root, episodes)
+    n_episodes = episodes if isinstance(episodes, int) else write_episodes(root, episodes)
     doc = {
         "format": SIDECAR_FORMAT,
         "slot_schema_version": space.version,
@@ -251,6 +255,10 @@ class SlotDatasetWriter:
         self._ds = None  # LeRobotDataset or FileLevelDataset, created on the first valid episode (frame sizes come from it)
         self._features: dict[str, dict] | None = None
         self._episodes: list[dict[str, Any]] = []
+        self._anticipation = threading.Lock()  # `anticipate` runs on the load thread
+        self._copyable: frozenset[str] | None = None  # the views copied so far or planned: what a coming episode may copy
+        self._waiting: SlotEpisode | None = None  # an episode loaded before the first plan
+        self._writing: SlotEpisode | None = None
         self.summary = WriteSummary(out_dir=str(self.out_dir), robot=mapping.robot)
         self._t0 = 0.0
 
@@ -337,13 +345,11 @@ class SlotDatasetWriter:
         return probe.height, probe.width
 
     def _dataset(self, probes: dict[str, Probe]):
-        if self._ds is None and self.engine == "file":
-            from lerobot.configs.video import rgb_encoder_defaults
-
+        if self._ds is None and self.engine == "file":  # lerobot's format without importing lerobot (write/lerobot_format.py)
             from rhinovla_data.write.file_writer import FileLevelDataset
 
             self._features = contract_features(self.mapping, probes)
-            encoders = {k: depth_encoder() if ft.get("info", {}).get("is_depth_map") else rgb_encoder_defaults()
+            encoders = {k: depth_encoder() if ft.get("info", {}).get("is_depth_map") else rgb_encoder()
                         for k, ft in self._features.items() if ft["dtype"] == "video"}
             types = language.arrow_types()
             self._ds = FileLevelDataset(
@@ -363,7 +369,7 @@ class SlotDatasetWriter:
                 root=self._tmp,
                 robot_type=self.mapping.robot,
                 use_videos=True,
-                depth_encoder=depth_encoder(),
+                depth_encoder=depth_encoder().to_lerobot(),
                 video_backend=video_backend(),
             )
             # lerobot's writer runs its streaming path with our encoder: no dropped frames, stream copy
@@ -405,6 +411,30 @@ class SlotDatasetWriter:
             self._signatures.setdefault(key, sig)
         return plan
 
+    def anticipate(self, ep: SlotEpisode) -> None:
+        """A coming episode (just loaded, any thread): start the decoding checks of the mp4s it may
+        copy (the views this dataset copies), so they run while the episodes before it are saved.
+        Before the first episode has planned its copies, the episode waits for that plan. Speculative:
+        `write` plans the copies for real and uses the checks of the views it copies."""
+        if self.reencode or ep.n_frames == 0:
+            return
+        with self._anticipation:
+            if self._copyable is None:
+                self._waiting = ep
+                return
+        sources = {v.spec.key: v.source.path for v in ep.views
+                   if v.spec.modality == "rgb" and isinstance(v.source, VideoFile) and v.spec.key in self._copyable}
+        if sources:
+            self._encoder.anticipate(ep.source_id, sources, ep.n_frames)
+
+    def _planned(self, copies: dict[str, str]) -> None:
+        """This episode's copies are planned: the views an episode after it may copy are known."""
+        with self._anticipation:
+            self._copyable = frozenset(self._copied_views | set(copies))
+            waiting, self._waiting = self._waiting, None
+        if waiting is not None and waiting is not self._writing:
+            self.anticipate(waiting)
+
     def write(self, ep: SlotEpisode) -> int:
         """Append one episode; returns its episode_index. Raises EpisodeError (nothing written) on bad views."""
         if ep.n_frames == 0:
@@ -430,7 +460,9 @@ class SlotDatasetWriter:
                 **{k: [None] * n for k in video_keys},
             }
         )
-        self._encoder.remux_next(copies, n)
+        self._encoder.remux_next(copies, n, ep.source_id)
+        self._writing = ep
+        self._planned(copies)
         self._encoder.start_episode(video_keys=video_keys, temp_dir=self._tmp, depth_video_keys=list(ds.meta.depth_keys))
         try:
             # frames of all encoded views in lockstep, so every view's encoder thread stays busy
