@@ -7,9 +7,10 @@ file line by line); what is kept per episode is one row count from the data (8 b
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
@@ -19,12 +20,27 @@ from rhinovla_data.contract.columns import INSTANCE_ID
 from rhinovla_data.contract.sidecar import EPISODES, QUARANTINE, SIDECAR, SidecarError, iter_episodes
 from rhinovla_data.check.report import ValidationReport
 
+if TYPE_CHECKING:
+    from rhinovla_data.check.data import EpisodeFacts
+
+NO_TASK, SEVERAL_TASKS = -1, -2  # EpisodeFacts.task: no frame seen, frames of several tasks
+
+
+def subtask_digest(subtasks: list[tuple[int, str]]) -> bytes:
+    """16 bytes naming an episode's sub-tasks [(start_frame, text), ...] (the sidecar's and the data's are compared)."""
+    return hashlib.blake2b(json.dumps(subtasks, ensure_ascii=False).encode(), digest_size=16).digest()
+
 FPS_INT = "fps is a positive integer"
 FPS_DATA = "fps matches timestamps and videos"
 META_EPISODES = "meta/episodes match the data"
 SIDECAR_EPISODES = "sidecar episodes match the data"
 PROVENANCE = "sidecar mapping matches provenance"
 QUARANTINE_RULE = "quarantine list well-formed"
+TASKS = "task text agrees everywhere"
+FILE_TARGETS = "meta/episodes files exist"
+UNIQUE_SOURCES = "source episodes unique"
+SUBTASKS = "sub-tasks match the language columns"
+TASKS_FILE = "meta/tasks.parquet"
 
 TOLERANCE_S = 1e-4  # lerobot's default `tolerance_s`: a frame further than this from its timestamp does not load
 
@@ -92,9 +108,59 @@ def episode_rows(root: Path, columns: list[str], batch_rows: int = 65536):
             yield from batch.to_pylist()
 
 
-def check_episode_index(report: ValidationReport, root: Path, info: dict[str, Any], rows_per_episode: np.ndarray) -> None:
-    """meta/episodes has one row per episode, in order, whose length and data range are the data's rows."""
-    cols = ["episode_index", "length", "dataset_from_index", "dataset_to_index"]
+def read_tasks(report: ValidationReport, root: Path, info: dict[str, Any]) -> dict[int, str] | None:
+    """meta/tasks.parquet as {task_index: text}: one row per task, indices and texts unique, as
+    many as info.json's total_tasks. None when it cannot be read (a violation names it)."""
+    path = root / TASKS_FILE
+    try:
+        table = pq.read_table(path)
+    except FileNotFoundError:
+        report.add(TASKS, TASKS_FILE, "missing (lerobot reads each frame's task text from it)")
+        return None
+    except (OSError, pa.ArrowException) as err:
+        report.add(TASKS, TASKS_FILE, f"unreadable ({type(err).__name__}: {err})")
+        return None
+    if not {"task_index", "task"} <= set(table.column_names):
+        report.add(TASKS, TASKS_FILE, f"columns {table.column_names}, expected task_index and task")
+        return None
+    out: dict[int, str] = {}
+    for i, t in zip(table.column("task_index").to_pylist(), table.column("task").to_pylist(), strict=True):
+        if i in out:
+            report.add(TASKS, f"{TASKS_FILE} task_index {i}", f"listed twice ({out[i]!r}, {t!r})")
+        out[i] = t
+    if len(set(out.values())) != len(out):
+        report.add(TASKS, TASKS_FILE, "a task text is listed under two task indices")
+    if info.get("total_tasks") is not None and info.get("total_tasks") != len(out):
+        report.add(TASKS, TASKS_FILE, f"{len(out)} tasks, meta/info.json total_tasks is {info.get('total_tasks')!r}")
+    return out
+
+
+def _task_text(facts: EpisodeFacts, tasks: dict[int, str] | None, e: int) -> str | None:
+    """The task text of episode e's frames (None when unknown or several)."""
+    t = int(facts.task[e]) if e < facts.n else NO_TASK
+    return tasks.get(t) if tasks is not None and t >= 0 else None
+
+
+class _Targets:
+    """Whether the files meta/episodes names exist (each path looked up once)."""
+
+    def __init__(self, root: Path):
+        self.root, self.seen = root, {}
+
+    def exists(self, rel: str) -> bool:
+        if rel not in self.seen:
+            self.seen[rel] = (self.root / rel).is_file()
+        return self.seen[rel]
+
+
+def check_episode_index(report: ValidationReport, root: Path, info: dict[str, Any], facts: EpisodeFacts, tasks: dict[int, str] | None) -> None:
+    """meta/episodes has one row per episode, in order, whose length and data range are the data's
+    rows, whose data and video files exist (the data file holding its rows), and whose task list
+    is the text of its frames' task_index."""
+    video_keys = [k for k, ft in (info.get("features") or {}).items() if isinstance(ft, dict) and ft.get("dtype") == "video"]
+    cols = ["episode_index", "length", "dataset_from_index", "dataset_to_index", "tasks", "data/chunk_index", "data/file_index"]
+    cols += [f"videos/{k}/{c}" for k in video_keys for c in ("chunk_index", "file_index")]
+    targets = _Targets(root)
     n, start = 0, 0
     try:
         for row in episode_rows(root, cols):
@@ -103,13 +169,15 @@ def check_episode_index(report: ValidationReport, root: Path, info: dict[str, An
             if e != n:
                 report.add(META_EPISODES, where, f"row {n} holds episode_index {e} (rule: episodes 0..N-1 in order)")
             else:
-                have = int(rows_per_episode[e]) if e < len(rows_per_episode) else 0
+                have = int(facts.rows[e]) if e < facts.n else 0
                 if length != have:
                     report.add(META_EPISODES, where, f"length {length}, the data holds {have} rows of it")
+                _check_targets(report, where, row, info, video_keys, facts, e, targets)
+                _check_episode_tasks(report, where, row.get("tasks"), facts, tasks, e)
             if (row.get("dataset_from_index"), row.get("dataset_to_index")) != (start, start + (length or 0)):
                 report.add(META_EPISODES, where, f"data range [{row.get('dataset_from_index')}, {row.get('dataset_to_index')}), expected "
                            f"[{start}, {start + (length or 0)}) from the lengths before it")
-            start += length or 0
+            start += length if type(length) is int else 0
             n += 1
     except (OSError, pa.ArrowException) as err:
         report.add(META_EPISODES, str(root / "meta" / "episodes"), f"unreadable ({type(err).__name__}: {err})")
@@ -120,10 +188,44 @@ def check_episode_index(report: ValidationReport, root: Path, info: dict[str, An
         report.add(META_EPISODES, "meta/episodes", f"lengths sum to {start} frames, meta/info.json total_frames is {info.get('total_frames')!r}")
 
 
-def check_sidecar_episodes(report: ValidationReport, root: Path, sidecar: dict[str, Any], rows_per_episode: np.ndarray) -> None:
-    """One sidecar entry per episode, in order, each with the episode's length in the data."""
+def _check_targets(report: ValidationReport, where: str, row: dict[str, Any], info: dict[str, Any], video_keys: list[str],
+                   facts: EpisodeFacts, e: int, targets: _Targets) -> None:
+    """The data file and each video file named by an episode's chunk/file indices exist; the data file is the one holding its rows."""
+    for what, pattern, prefix, key in [("data", info.get("data_path"), "data", None)] + [
+            ("video", info.get("video_path"), f"videos/{k}", k) for k in video_keys]:
+        chunk, file = row.get(f"{prefix}/chunk_index"), row.get(f"{prefix}/file_index")
+        if not isinstance(pattern, str) or chunk is None or file is None:
+            if pattern and (chunk is None or file is None):
+                report.add(FILE_TARGETS, f"{where} {prefix}", "no chunk_index/file_index")
+            continue
+        try:
+            rel = pattern.format(chunk_index=chunk, file_index=file, **({"video_key": key} if key else {}))
+        except (KeyError, ValueError, IndexError) as err:
+            report.add(FILE_TARGETS, f"meta/info.json {what}_path {pattern!r}", f"cannot name the file of {where} ({err})")
+            continue
+        if not targets.exists(rel):
+            report.add(FILE_TARGETS, f"{where} {prefix}", f"chunk {chunk} file {file}: {rel} does not exist")
+        elif key is None and 0 <= facts.file[e] < len(facts.files) and facts.files[facts.file[e]] != rel:
+            report.add(FILE_TARGETS, f"{where} {prefix}", f"chunk {chunk} file {file} names {rel}, the episode's rows are in {facts.files[facts.file[e]]}")
+
+
+def _check_episode_tasks(report: ValidationReport, where: str, listed: Any, facts: EpisodeFacts, tasks: dict[int, str] | None, e: int) -> None:
+    if facts.task[e] == SEVERAL_TASKS or facts.task[e] == NO_TASK or tasks is None:
+        return
+    text = _task_text(facts, tasks, e)
+    if text is None:
+        report.add(TASKS, f"data episode {e}", f"task_index {int(facts.task[e])} is not in {TASKS_FILE}")
+    elif listed != [text]:
+        report.add(TASKS, f"{where} tasks", f"{listed!r}, its frames' task_index {int(facts.task[e])} is {text!r} in {TASKS_FILE}")
+
+
+def check_sidecar_episodes(report: ValidationReport, root: Path, sidecar: dict[str, Any], facts: EpisodeFacts,
+                           tasks: dict[int, str] | None, fps: int | None) -> None:
+    """One sidecar entry per episode, in order, each with the episode's length, task text and
+    sub-tasks in the data; no two entries claim the same source episode."""
     n = 0
     where_file = EPISODES if (root / EPISODES).is_file() else f"{SIDECAR}.episodes"
+    sources = []  # 8-byte digests of the source ids (memory: 8 bytes per episode)
     try:
         for entry in iter_episodes(root, sidecar):
             if not isinstance(entry, dict):
@@ -131,9 +233,21 @@ def check_sidecar_episodes(report: ValidationReport, root: Path, sidecar: dict[s
             else:
                 if entry.get("episode_index") != n:
                     report.add(SIDECAR_EPISODES, f"{where_file} entry {n}", f"episode_index {entry.get('episode_index')!r}, expected {n} (entries in episode order)")
-                have = int(rows_per_episode[n]) if n < len(rows_per_episode) else 0
+                have = int(facts.rows[n]) if n < facts.n else 0
                 if entry.get("length") != have:
                     report.add(SIDECAR_EPISODES, f"{where_file} episode {n}", f"length {entry.get('length')!r}, the data holds {have} frames of it")
+                text = _task_text(facts, tasks, n) if n < facts.n else None
+                if text is not None and entry.get("task") != text:
+                    report.add(TASKS, f"{where_file} episode {n} task", f"{str(entry.get('task'))[:80]!r}, its frames' task is {text[:80]!r} in {TASKS_FILE}")
+                if facts.language and fps is not None and n < facts.n:
+                    subs = entry.get("subtasks") if isinstance(entry.get("subtasks"), list) else []
+                    pairs = sorted(((s.get("start_frame"), str(s.get("text"))) for s in subs if isinstance(s, dict)), key=lambda p: p[0] if isinstance(p[0], int) else -1)
+                    if subtask_digest(pairs) != facts.subtasks[n].tobytes():
+                        report.add(SUBTASKS, f"{where_file} episode {n} subtasks",
+                                   f"{[p[1] for p in pairs][:4]} starting at frames {[p[0] for p in pairs][:4]} differ from the sub-task rows of the data's "
+                                   "language_persistent column")
+                if entry.get("source") is not None:
+                    sources.append(int.from_bytes(hashlib.blake2b(str(entry["source"]).encode(), digest_size=8).digest(), "little"))
             n += 1
     except (SidecarError, OSError, UnicodeDecodeError) as err:
         report.add(SIDECAR_EPISODES, where_file, str(err))
@@ -143,6 +257,25 @@ def check_sidecar_episodes(report: ValidationReport, root: Path, sidecar: dict[s
     declared = sidecar.get("episode_count")
     if declared is not None and declared != n:
         report.add(SIDECAR_EPISODES, f"{SIDECAR}.episode_count", f"{declared!r}, {where_file} has {n} entries")
+    _check_unique_sources(report, root, sidecar, np.asarray(sources, np.uint64), where_file)
+
+
+def _check_unique_sources(report: ValidationReport, root: Path, sidecar: dict[str, Any], digests: np.ndarray, where_file: str) -> None:
+    """Two entries naming the same source episode: named in a second pass, only when the digests collide."""
+    ordered = np.sort(digests)
+    dup = set(ordered[1:][ordered[1:] == ordered[:-1]].tolist())
+    if not dup:
+        return
+    first: dict[str, int] = {}
+    for entry in iter_episodes(root, sidecar):
+        src = entry.get("source") if isinstance(entry, dict) else None
+        if src is None or int.from_bytes(hashlib.blake2b(str(src).encode(), digest_size=8).digest(), "little") not in dup:
+            continue
+        e = entry.get("episode_index")
+        if src in first:
+            report.add(UNIQUE_SOURCES, f"{where_file} episode {e}", f"source {src!r} is also episode {first[src]} (rule: each source episode converted once)")
+        else:
+            first[src] = e
 
 
 def check_quarantine(report: ValidationReport, root: Path, sidecar: dict[str, Any] | None) -> None:

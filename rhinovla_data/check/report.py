@@ -30,6 +30,7 @@ class ValidationReport:
     counts: dict[str, int] = field(default_factory=dict)  # rule -> number of violations (may exceed the listed ones)
     decoded_frames: int = 0  # full mode: frames decoded, and the seconds it took
     decode_seconds: float = 0.0
+    notes: list[str] = field(default_factory=list)  # what was not checked and why (not violations)
 
     @property
     def ok(self) -> bool:
@@ -45,6 +46,10 @@ class ValidationReport:
         self.counts[rule] = self.counts.get(rule, 0) + count
         if sum(1 for v in self.violations if v.rule == rule) < MAX_EXAMPLES:
             self.violations.append(Violation(rule, where, detail))
+
+    def note(self, text: str) -> None:
+        if text not in self.notes:
+            self.notes.append(text)
 
     def add_many(self, rule: str, hits: np.ndarray, describe) -> None:
         """Record every True of a boolean hit array; the first few are listed via describe(index)."""
@@ -69,6 +74,8 @@ class ValidationReport:
                 lines.append(f"          {v.where}: {v.detail}")
             if n > len(vs[:MAX_EXAMPLES]):
                 lines.append(f"          ... and {n - len(vs[:MAX_EXAMPLES])} more")
+        for note in self.notes:
+            lines.append(f"  note  {note}")
         if self.decoded_frames:
             rate = self.decode_seconds / self.decoded_frames * 1000
             lines.append(f"  decoded every frame: {self.decoded_frames} frames in {self.decode_seconds:.1f}s ({rate:.2f}s per 1000 frames)")

@@ -15,29 +15,48 @@ import pyarrow as pa
 from rhinovla_data.contract.norm_stats import KINDS, STAT_KEYS, StatsError
 from rhinovla_data.contract.sidecar import SIDECAR
 from rhinovla_data.check.stats import IDENTITY, dataset_norm_stats, lerobot_entry
+from rhinovla_data.check.meta import episode_rows
 from rhinovla_data.check.report import ValidationReport
 
 ACTIVE_STATS = "norm stats over active slots"
 STATS_VALUES = "norm stats match the data"
 LEROBOT_STATS = "stats.json mask-aware"
 
-RTOL, ATOL = 1e-6, 1e-9  # JSON keeps floats exactly; this only absorbs summation-order rounding
+IMAGE_STATS = "image stats.json matches meta/episodes"
+
+# Statistics written by lerobot (or passed through float32 arrays, as a torch pipeline holds them)
+# carry float32 rounding: of the value itself (6e-8 relative) and, for means and stds summed in
+# float32, of the data's magnitude (a mean near 0 of values near 1 is off by ~1e-7 absolute, far
+# more than 1e-6 relative). A statistic is accepted within F32_TOL of max(|value|, the slot's
+# magnitude max(|min|, |max|)); an edit moving it by more than ~2e-6 of the data's scale is caught.
+F32_TOL = 16 * float(np.finfo(np.float32).eps)
 
 
-def _differs(got: Any, want: Any) -> bool:
+def differs(got: Any, want: Any, scale: float = 0.0) -> bool:
+    """True unless `got` is `want` up to float32 rounding at the data's magnitude `scale`."""
     if want is None or got is None:
         return (want is None) != (got is None)
     if isinstance(got, bool) or not isinstance(got, (int, float)) or not math.isfinite(got):
         return True
-    return not math.isclose(float(got), float(want), rel_tol=RTOL, abs_tol=ATOL)
+    want = float(want)
+    return abs(float(got) - want) > F32_TOL * max(abs(want), scale, 1e-12)
 
 
-def _compare(report: ValidationReport, rule: str, where: str, got: Any, want: list[Any], fix: str) -> None:
+def _scales(block: dict[str, Any] | None, n: int) -> list[float]:
+    """Per slot the magnitude of its data, max(|min|, |max|) (1 where never active: the identity's scale)."""
+    if not block:
+        return [1.0] * n
+    lo, hi = block.get("min") or [None] * n, block.get("max") or [None] * n
+    return [max(abs(a), abs(b)) if a is not None and b is not None else 1.0 for a, b in zip(lo, hi, strict=True)]
+
+
+def _compare(report: ValidationReport, rule: str, where: str, got: Any, want: list[Any], fix: str, scales: list[float] | None = None) -> None:
     if not isinstance(got, list) or len(got) != len(want):
         report.add(rule, where, f"expected a list of {len(want)} values, got {str(got)[:80]} ({fix})")
         return
+    exact = where.endswith(".count")
     for d, (g, w) in enumerate(zip(got, want, strict=True)):
-        if _differs(g, w):
+        if (g != w or isinstance(g, bool)) if exact else differs(g, w, scales[d] if scales else 0.0):
             report.add(rule, f"{where}[{d}]", f"{g!r}, the data gives {w!r} ({fix})")
 
 
@@ -74,8 +93,9 @@ def check_stats(report: ValidationReport, root: Path, sidecar: dict[str, Any] | 
     if stats is not None:
         iid = sidecar.get("instance_id")
         for kind in KINDS:
+            scales = _scales(full[kind], len(full[kind]["count"]))
             for k in STAT_KEYS:
-                _compare(report, STATS_VALUES, f"{SIDECAR}.norm_stats.{iid}.{kind}.{k}", (stats.get(kind) or {}).get(k), full[kind][k], fix)
+                _compare(report, STATS_VALUES, f"{SIDECAR}.norm_stats.{iid}.{kind}.{k}", (stats.get(kind) or {}).get(k), full[kind][k], fix, scales)
     path = root / "meta" / "stats.json"
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
@@ -91,6 +111,59 @@ def check_stats(report: ValidationReport, root: Path, sidecar: dict[str, Any] | 
         if not isinstance(entry, dict):
             report.add(LEROBOT_STATS, f"meta/stats.json {values}", "missing")
             continue
+        scales = _scales(full[kind], len(full[kind]["count"]))
         for k in (*IDENTITY, "count"):
             _compare(report, LEROBOT_STATS, f"meta/stats.json {values}.{k}", entry.get(k), want[k],
-                     "per slot over its active frames, the identity where never active; recompute with rhinovla-stats DIR")
+                     "per slot over its active frames, the identity where never active; recompute with rhinovla-stats DIR",
+                     None if k == "count" else scales)
+
+
+IMAGE_KEYS = ("min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99")
+
+
+def check_image_stats(report: ValidationReport, root: Path, info: dict[str, Any]) -> None:
+    """meta/stats.json's entry of each video feature is lerobot's `aggregate_stats` of the
+    episodes' own statistics in meta/episodes (what lerobot writes, and re-aggregates after its
+    edits), folded episode by episode (memory flat in the number of episodes)."""
+    from lerobot.datasets.compute_stats import aggregate_feature_stats
+
+    keys = [k for k, ft in (info.get("features") or {}).items() if isinstance(ft, dict) and ft.get("dtype") == "video"]
+    try:
+        doc = json.loads((root / "meta" / "stats.json").read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        return  # LEROBOT_STATS names it
+    if not keys or not isinstance(doc, dict):
+        return
+    acc: dict[str, dict[str, np.ndarray]] = {}
+    missing: set[str] = set()
+    try:
+        for row in episode_rows(root, [f"stats/{k}/{s}" for k in keys for s in IMAGE_KEYS]):
+            for k in keys:
+                ep = {s: np.asarray(row[f"stats/{k}/{s}"], np.float64) for s in IMAGE_KEYS if row.get(f"stats/{k}/{s}") is not None}
+                if not {"min", "max", "mean", "std", "count"} <= set(ep):
+                    missing.add(k)
+                    continue
+                acc[k] = ep if k not in acc else aggregate_feature_stats([acc[k], ep])
+    except (OSError, ValueError, pa.ArrowException):
+        return  # META_EPISODES names an unreadable meta/episodes
+    for k in sorted(missing):
+        report.note(f"meta/episodes: no per-episode statistics of {k} for some episodes; meta/stats.json {k} not checked against them")
+    for k, want in acc.items():
+        if k in missing:
+            continue
+        entry = doc.get(k)
+        if not isinstance(entry, dict):
+            report.add(IMAGE_STATS, f"meta/stats.json {k}", "missing (lerobot normalizes the camera with it)")
+            continue
+        for s, w in want.items():
+            g = entry.get(s)
+            try:
+                g_arr = np.asarray(g, np.float64).reshape(w.shape)
+            except (TypeError, ValueError):
+                report.add(IMAGE_STATS, f"meta/stats.json {k}.{s}", f"{str(g)[:60]}, expected shape {list(w.shape)}")
+                continue
+            off = np.abs(g_arr - w) > F32_TOL * np.maximum(np.abs(w), 1e-12)
+            if off.any():
+                i = np.unravel_index(int(np.argmax(off)), w.shape)
+                report.add(IMAGE_STATS, f"meta/stats.json {k}.{s}{list(i)}",
+                           f"{g_arr[i]!r}, the episodes' statistics in meta/episodes aggregate to {w[i]!r} (edited or stale)")

@@ -23,7 +23,9 @@ whole run, `--resume` included; a second run exits 2 naming the holder's pid.
 Crash safety: `plan.json` in the work directory fixes the episode list and shard size. A run
 killed at any moment (SIGKILL included) is finished by the same command with `--resume`:
 finished shards are kept and never rewritten, partial ones are discarded and redone, so every
-episode ends up exactly once. Memory is flat in the number of episodes: each worker holds one
+episode ends up exactly once. A finished shard is kept only when every byte matches the integrity
+manifest it was finished with (contract/manifest.py); a damaged one (a parquet truncated, an mp4
+replaced) is named in a warning and converted again. Memory is flat in the number of episodes: each worker holds one
 episode at a time.
 
 A worker that dies (segfault, OOM kill) while converting an episode gets that episode
@@ -50,6 +52,7 @@ from typing import TYPE_CHECKING, Any
 
 from rhinovla_data.contract.atomic import recover_swap, staging_dir, swap_into_place, write_json_atomic
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
+from rhinovla_data.contract.manifest import check_manifest, write_manifest
 from rhinovla_data.contract.mapping import RobotMapping, ViewSpec
 from rhinovla_data.contract.sidecar import (
     SIDECAR,
@@ -380,7 +383,7 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
     results: dict[int, WriteSummary] = {}
     todo = []
     for t in tasks:
-        if Path(t.shard_dir).exists():  # renamed into place only when finalized
+        if Path(t.shard_dir).exists() and not _damaged(Path(t.shard_dir)):  # renamed into place only when finalized
             results[t.index] = _summary_of_finished_shard(Path(t.shard_dir), mapping.robot)
         else:
             todo.append(t)
@@ -430,6 +433,19 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
     summary.shards = len(tasks)
     shutil.rmtree(work, ignore_errors=True)
     return summary
+
+
+def _damaged(shard: Path) -> bool:
+    """A finished shard whose files no longer match its manifest (a parquet truncated by a crash of
+    the disk or the machine, an mp4 replaced): warned about, removed, to be converted again."""
+    mismatches = check_manifest(shard, full=True)
+    if mismatches == []:
+        return False
+    what = "; ".join(str(m) for m in mismatches[:3]) if mismatches else "no integrity manifest (meta/rhinovla_manifest.json)"
+    log.warning("resuming: finished shard %s is damaged (%s%s); converting it again", shard.name, what,
+                f"; and {len(mismatches) - 3} more" if mismatches and len(mismatches) > 3 else "")
+    shutil.rmtree(shard)
+    return True
 
 
 def _summary_of_finished_shard(shard: Path, robot: str) -> WriteSummary:
@@ -511,6 +527,7 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
     total.active_action_slots = side["active_action_slots"]
     total.checks = summarize_checks(episodes())
     write_quarantine(tmp, total.quarantined)
+    write_manifest(tmp, reuse=[tmp] if len(with_data) == 1 else with_data)  # last; the shards' hashes of the files linked from them
     heap.trim()  # the sidecar's statistics pass, before the validation gate (when OUT is replaced)
     total.validation = require_valid(tmp, out)  # an existing OUT_DIR is replaced only by a valid dataset
     swap_into_place(tmp, out)

@@ -34,6 +34,7 @@ import datasets
 import numpy as np
 
 from rhinovla_data.contract.atomic import staging_dir, swap_into_place
+from rhinovla_data.contract.manifest import write_manifest
 from rhinovla_data.contract.columns import ACTION, ACTION_MASK, INSTANCE_ID, STATE, STATE_MASK
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.contract.mapping import RobotMapping, ViewSpec, get_robot_mapping
@@ -501,6 +502,7 @@ class SlotDatasetWriter:
             s.active_state_slots = sidecar["active_state_slots"]
             s.active_action_slots = sidecar["active_action_slots"]
         write_quarantine(self._tmp, s.quarantined)
+        write_manifest(self._tmp)  # last: every file's size and sha256 as finished (a shard's too: --resume checks it)
         if self._ds is None and self.out_dir.exists():
             # Nothing converted: never replace an existing dataset with an empty one.
             log.error("no episode converted; %s left unchanged", self.out_dir)
