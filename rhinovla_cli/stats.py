@@ -65,6 +65,7 @@ def recompute(root: Path, *, export_reference: bool = False, horizon: int = 30, 
     written = [SIDECAR, "meta/stats.json"] + ([f"{len(migrated)} files with renamed masks"] if migrated else []) + ([EPISODES] if moved else [])
     if export_reference:
         written += export_dataset(root, sidecar, stats, horizon=horizon, image_size=image_size)
+    _seal(root, rebuilt=rebuild, rewrote_data=migrate or export_reference)
     return {
         "dataset": str(root),
         "frames": max(stats["state"]["count"] + stats["action"]["count"] + [0]),
@@ -74,6 +75,18 @@ def recompute(root: Path, *, export_reference: bool = False, horizon: int = 30, 
         "seconds": f"{seconds:.2f}",
         "written": ", ".join(written),
     }
+
+
+def _seal(root: Path, *, rebuilt: bool, rewrote_data: bool) -> None:
+    """Last: keep the integrity manifest current with what this command wrote (contract/manifest.py).
+    --rebuild writes a whole one (a lerobot edit dropped it); otherwise the files it rewrote are
+    re-hashed and the rest keep their recorded hashes (an earlier edit elsewhere stays visible)."""
+    from rhinovla_data.contract.manifest import refresh_manifest, write_manifest
+
+    if rebuilt:
+        write_manifest(root)
+    else:
+        refresh_manifest(root, ["data", "meta"] if rewrote_data else [SIDECAR, EPISODES, "meta/stats.json"])
 
 
 def _export_mix(args: argparse.Namespace) -> int:
@@ -87,6 +100,8 @@ def _export_mix(args: argparse.Namespace) -> int:
     try:
         mix = load_mixture(args.mix, builder=build_demo, data_dir=args.data_dir)
         written = export_mixture(mix, Path(args.out), image_size=args.image_size)
+        for d in mix.datasets:  # each got its valid_chunk_start column (data files and info.json rewritten)
+            _seal(Path(d.root), rebuilt=False, rewrote_data=True)
     except RhinoVLAError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -213,13 +213,16 @@ def _every_frame(res: FileResult, rel: str, container, stream, view: View, fps: 
         res.decoded_all = len(times)
     decoded = np.sort(np.asarray(times))
     for i, e in enumerate(eps):
+        complete = error is None
         if fps is not None and e.start is not None and e.length is not None:
             want = float(e.start) + np.arange(int(e.length)) / fps
             near = _nearest(decoded, want)
-            res.misses.append((DECODES, np.abs(near - want) > TOLERANCE_S, lambda k, e=e, want=want, near=near: (
+            miss = np.abs(near - want) > TOLERANCE_S
+            complete &= not miss.any()
+            res.misses.append((DECODES, miss, lambda k, e=e, want=want, near=near: (
                 f"episode {e.index} frame {k[0]} ({view.key})",
                 f"no decodable frame at {want[k[0]]:.4f}s of {rel} (nearest {near[k[0]]:.4f}s); LeRobotDataset fails on it")))
-        if i in pixels and error is None:
+        if i in pixels and complete:  # (an episode missing frames is named by DECODES; its statistics cannot match)
             for p in pixel_problems(e.stored, pixels[i].stats(), depth=view.depth, copied=view.copied):
                 res.add(PIXEL_STATS, f"meta/episodes episode {e.index} stats/{view.key}", p)
 

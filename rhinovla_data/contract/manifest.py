@@ -120,6 +120,7 @@ def write_manifest(root: str | Path, *, reuse: Iterable[str | Path] = ()) -> dic
     root = Path(root)
     known = _known_hashes(reuse)
     doc = {"format": MANIFEST_FORMAT, "files": _entries(root, list(dataset_files(root)), known)}
+    (root / MANIFEST).parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(root / MANIFEST, doc)
     return doc
 

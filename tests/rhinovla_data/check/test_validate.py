@@ -15,6 +15,7 @@ from converters.fixtures.agibot import small_episode as small
 from converters.fixtures.agibot import write_raw_tree
 from rhinovla_cli.validate import main as validate_main
 from rhinovla_data.check.validate import validate_dataset
+from rhinovla_data.contract.manifest import MANIFEST
 
 
 @pytest.fixture(scope="module")
@@ -27,8 +28,12 @@ def clean(tmp_path_factory):
 
 @pytest.fixture
 def copy(clean, tmp_path):
+    """A copy without the integrity manifest: the tests here edit files to show the consistency
+    rule that names each edit, which holds whether or not a manifest is there (the manifest's own
+    rule on the same edits: test_tampering.py)."""
     dst = tmp_path / "ds"
     shutil.copytree(clean, dst)
+    (dst / MANIFEST).unlink()
     return dst
 
 

@@ -30,7 +30,7 @@ def test_trim_returns_pages_freed_below_live_blocks():
 def test_a_sharded_conversion_trims_between_its_phases(tmp_path, monkeypatch):
     """9 episodes in 3 in-process shards: the heap is trimmed after the view sizes are pinned,
     after every shard, after the merge and after the sidecar's statistics pass; the validator,
-    every TRIM_EVERY frames it decodes through LeRobotDataset (18 first/last frames: once)."""
+    once after lerobot's reader opened the dataset and read its sample (its decoder threads' arenas)."""
     import inspect
 
     from converters.agibot import convert
@@ -45,5 +45,5 @@ def test_a_sharded_conversion_trims_between_its_phases(tmp_path, monkeypatch):
     assert summary.shards == 3 and summary.episodes == 9
     assert callers == ["_convert_locked", "_run_shard", "_run_shard", "_run_shard", "_merge", "_merge"]
     callers.clear()
-    assert validation.TRIM_EVERY == 16 and validation.validate_dataset(tmp_path / "out").ok
-    assert callers == ["validate_dataset"]
+    assert validation.validate_dataset(tmp_path / "out").ok
+    assert callers == ["check_lerobot_sample"]
