@@ -7,11 +7,11 @@ depth in its `depth_unit`. Full validation decodes every frame anyway; `EpisodeP
 same pixels (rgb: a 256-bin count per channel; depth: moments of the dequantized millimetres) and
 `pixel_problems` compares them with the episode's stored statistics:
 
-- a stream-copied rgb view: the stored statistics were taken from these very decoded frames, so
-  count, mean, std, min and max must agree to float rounding;
-- an encoded rgb view: they were taken from the frames before lossy encoding; count must agree,
-  mean and std within LOSSY_ATOL (an encoder moves a channel's mean by a fraction of a level; an
-  inverted, swapped or foreign picture moves it by far more);
+- an rgb view: count must agree; mean and std per channel within LOSSY_ATOL. The stored
+  statistics were taken before a lossy encode (an encoded view), from these very frames (a
+  stream-copied one), or from frames lerobot's edit tools have since re-encoded (they keep the
+  statistics and re-encode the videos they cut): an encoder moves a channel's mean by a fraction
+  of a level, an inverted, swapped or foreign picture by far more;
 - a depth view: encoded lossless but quantized (log-spaced 12-bit levels, ~0.2% of the depth):
   count exact, mean and std within DEPTH_RTOL of the episode's depth scale.
 """
@@ -23,8 +23,6 @@ from typing import Any
 
 import numpy as np
 
-STATS = ("mean", "std", "min", "max")
-EXACT_ATOL = 1e-9
 LOSSY_ATOL = 4 / 255  # of the [0, 1] range
 DEPTH_RTOL = 0.01  # of mean + std, the episode's depth scale
 
@@ -43,7 +41,6 @@ class EpisodePixels:
         self.depth = depth
         self.hist = np.zeros((3, 256), np.int64)
         self.n, self.total, self.sq = 0, 0.0, 0.0
-        self.lo, self.hi = math.inf, -math.inf
 
     def add(self, frame) -> None:
         """One decoded av.VideoFrame."""
@@ -62,26 +59,22 @@ class EpisodePixels:
         self.n += kept.size
         self.total += float(kept.sum())
         self.sq += float(np.square(kept).sum())
-        self.lo, self.hi = min(self.lo, float(kept.min())), max(self.hi, float(kept.max()))
 
     def stats(self) -> dict[str, np.ndarray]:
-        """{mean, std, min, max: (C,), count: int} in the stored units ([0, 1] for rgb, depth units)."""
+        """{mean, std: (C,), count: int} in the stored units ([0, 1] for rgb, depth units)."""
         if self.depth is not None:
             n = max(self.n, 1)
             mean = self.total / n
-            return {"mean": np.array([mean]), "std": np.array([math.sqrt(max(self.sq / n - mean**2, 0.0))]),
-                    "min": np.array([self.lo]), "max": np.array([self.hi]), "count": self.n}
+            return {"mean": np.array([mean]), "std": np.array([math.sqrt(max(self.sq / n - mean**2, 0.0))]), "count": self.n}
         values = np.arange(256, dtype=np.float64) / 255
         n = self.hist.sum(axis=1)
         safe = np.maximum(n, 1)
         mean = self.hist @ values / safe
         var = self.hist @ (values**2) / safe - mean**2
-        nonzero = self.hist > 0
-        return {"mean": mean, "std": np.sqrt(np.maximum(var, 0.0)),
-                "min": np.argmax(nonzero, axis=1) / 255, "max": (255 - np.argmax(nonzero[:, ::-1], axis=1)) / 255, "count": int(n[0])}
+        return {"mean": mean, "std": np.sqrt(np.maximum(var, 0.0)), "count": int(n[0])}
 
 
-def pixel_problems(stored: dict[str, Any], got: dict[str, np.ndarray], *, depth: bool, copied: bool) -> list[str]:
+def pixel_problems(stored: dict[str, Any], got: dict[str, np.ndarray], *, depth: bool) -> list[str]:
     """What differs between an episode's stored image statistics (`stats/<key>/<stat>` of
     meta/episodes, by stat name) and its decoded pixels' (`EpisodePixels.stats`)."""
     out = []
@@ -89,13 +82,12 @@ def pixel_problems(stored: dict[str, Any], got: dict[str, np.ndarray], *, depth:
     count = count[0] if isinstance(count, list) and count else count
     if count is not None and count != got["count"]:
         out.append(f"count {count}, the decoded frames give {got['count']} kept pixels")
-    keys = STATS if copied and not depth else ("mean", "std")
-    want = {k: np.asarray(stored.get(k), dtype=np.float64).reshape(-1) for k in keys if stored.get(k) is not None}
+    want = {k: np.asarray(stored.get(k), dtype=np.float64).reshape(-1) for k in ("mean", "std") if stored.get(k) is not None}
     if depth:
         scale = float(np.abs(want.get("mean", got["mean"])).max() + np.abs(want.get("std", got["std"])).max())
         tol = DEPTH_RTOL * max(scale, 1e-9)
     else:
-        tol = EXACT_ATOL if copied else LOSSY_ATOL
+        tol = LOSSY_ATOL
     for k, w in want.items():
         g = got[k]
         if w.shape != g.shape:

@@ -40,7 +40,7 @@ FIRST_LAST = "first and last frames decode"
 DECODES = "every video frame decodes"
 PIXEL_STATS = "image stats match the pixels"
 DECODE_THREADS = 2
-PIXEL_KEYS = ("mean", "std", "min", "max", "count")
+PIXEL_KEYS = ("mean", "std", "count")
 DEPTH_UNIT = "mm"  # SPEC section 3: depth views are uint16 millimetres (what lerobot's `depth_unit` says)
 
 
@@ -59,7 +59,6 @@ class View:
     key: str
     shape: tuple[int, int, int] | None  # (H, W, C) declared
     depth: bool
-    copied: bool  # stream-copied by the converter (image stats taken from these very frames)
     info: dict[str, Any]
 
 
@@ -101,7 +100,7 @@ def view_of(key: str, ft: dict[str, Any], modality: str | None) -> View:
     shape = tuple(int(x) for x in shape) if isinstance(shape, list) and len(shape) == 3 and all(type(x) is int for x in shape) else None
     info = ft.get("info") if isinstance(ft.get("info"), dict) else {}
     depth = bool(info.get("is_depth_map")) or modality == "depth"
-    return View(key, shape, depth, bool(info.get("rhinovla.stream_copied")), info)
+    return View(key, shape, depth, info)
 
 
 def check_view_declarations(report: ValidationReport, view: View, modality: str | None) -> None:
@@ -223,7 +222,7 @@ def _every_frame(res: FileResult, rel: str, container, stream, view: View, fps: 
                 f"episode {e.index} frame {k[0]} ({view.key})",
                 f"no decodable frame at {want[k[0]]:.4f}s of {rel} (nearest {near[k[0]]:.4f}s); LeRobotDataset fails on it")))
         if i in pixels and complete:  # (an episode missing frames is named by DECODES; its statistics cannot match)
-            for p in pixel_problems(e.stored, pixels[i].stats(), depth=view.depth, copied=view.copied):
+            for p in pixel_problems(e.stored, pixels[i].stats(), depth=view.depth):
                 res.add(PIXEL_STATS, f"meta/episodes episode {e.index} stats/{view.key}", p)
 
 
