@@ -90,13 +90,14 @@ def test_real_edits_are_still_violations(ds, where, kind, stat, slot_from):
 
 def test_a_float32_summation_error_at_the_datas_scale_stays_valid(ds):
     """A mean summed in float32 is off by ~1e-7 of the values' magnitude, whatever the mean: for
-    a slot whose mean is near 0 that is far more than 1e-6 relative (what the old comparison allowed)."""
+    a slot whose mean is nearer 0 than its values that is more than 1e-6 relative (what the old
+    comparison allowed)."""
     path = ds / "meta" / "rhinovla.json"
     doc = json.loads(path.read_text())
     block = doc["norm_stats"]["0"]["state"]
     scale = [max(abs(a), abs(b)) if a is not None else 0 for a, b in zip(block["min"], block["max"], strict=True)]
-    near_zero = [d for d, s in enumerate(scale) if s > 0 and abs(block["mean"][d]) < 0.1 * s]
-    assert near_zero  # the fixture has such slots: the offset below is > 1e-5 relative there
+    inside = [d for d, s in enumerate(scale) if s > 0 and abs(block["mean"][d]) < 0.5 * s]
+    assert inside  # slots whose mean is well inside their range: the offset below is > 2e-6 relative there
     for d, s in enumerate(scale):
         if s:
             block["mean"][d] += 1e-6 * s
