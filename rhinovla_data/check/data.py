@@ -9,7 +9,6 @@ in lerobot's language columns. Memory is flat in the number of frames.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +17,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from rhinovla_data.check.meta import META_EPISODES, NO_TASK, SEVERAL_TASKS, SUBTASKS, check_timestamps, subtask_digest
+from rhinovla_data.check.meta import META_EPISODES, NO_TASK, SEVERAL_TASKS, SUBTASKS, EpisodeFacts, check_timestamps, subtask_digest
 from rhinovla_data.check.report import ValidationReport
 from rhinovla_data.check.stats import BATCH_ROWS
 from rhinovla_data.contract.schema import SLOT_DIM, slot_space
@@ -33,27 +32,6 @@ NEEDED = ["observation.state", "mask.state", "action", "mask.action"]
 ORDER_COLUMNS = ["episode_index", "frame_index", "index", "timestamp", "instance_id", "task_index"]
 PERSISTENT = "language_persistent"  # lerobot.datasets.language's column of persistent rows (sub-tasks among them)
 NOT_STORED = ("video", "image", "language")  # dtypes whose values are not a plain parquet column of that dtype
-
-
-@dataclass
-class EpisodeFacts:
-    """Per episode e < n: what the data holds of it (a few bytes each)."""
-
-    n: int
-    rows: np.ndarray = field(init=False)  # (n,) int64 rows of the episode
-    file: np.ndarray = field(init=False)  # (n,) int32 index into `files` of the data file holding its rows (-1: none)
-    task: np.ndarray = field(init=False)  # (n,) int64 task_index of its frames (NO_TASK, SEVERAL_TASKS)
-    subtasks: np.ndarray = field(init=False)  # (n, 16) uint8 subtask_digest of its language rows
-    files: list[str] = field(default_factory=list)  # data files, relative, in reading order
-    language: bool = False  # every data file holds the language column
-    counts: dict[str, np.ndarray] = field(default_factory=dict)  # mask key -> (72,) active frames per slot
-
-    def __post_init__(self) -> None:
-        self.rows = np.zeros(self.n, np.int64)
-        self.file = np.full(self.n, -1, np.int32)
-        self.task = np.full(self.n, NO_TASK, np.int64)
-        self.subtasks = np.zeros((self.n, 16), np.uint8)
-        self.counts = {"mask.state": np.zeros(SLOT_DIM, np.int64), "mask.action": np.zeros(SLOT_DIM, np.int64)}
 
 
 def check_vectors(report: ValidationReport, cols: dict[str, np.ndarray], episode_index: np.ndarray, frame_index: np.ndarray) -> None:

@@ -9,21 +9,41 @@ from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from rhinovla_data.contract.columns import INSTANCE_ID
+from rhinovla_data.contract.schema import SLOT_DIM
 from rhinovla_data.contract.sidecar import EPISODES, QUARANTINE, SIDECAR, SidecarError, iter_episodes
 from rhinovla_data.check.report import ValidationReport
 
-if TYPE_CHECKING:
-    from rhinovla_data.check.data import EpisodeFacts
-
 NO_TASK, SEVERAL_TASKS = -1, -2  # EpisodeFacts.task: no frame seen, frames of several tasks
+
+
+@dataclass
+class EpisodeFacts:
+    """Per episode e < n: what the data holds of it (a few bytes each)."""
+
+    n: int
+    rows: np.ndarray = field(init=False)  # (n,) int64 rows of the episode
+    file: np.ndarray = field(init=False)  # (n,) int32 index into `files` of the data file holding its rows (-1: none)
+    task: np.ndarray = field(init=False)  # (n,) int64 task_index of its frames (NO_TASK, SEVERAL_TASKS)
+    subtasks: np.ndarray = field(init=False)  # (n, 16) uint8 subtask_digest of its language rows
+    files: list[str] = field(default_factory=list)  # data files, relative, in reading order
+    language: bool = False  # every data file holds the language column
+    counts: dict[str, np.ndarray] = field(default_factory=dict)  # mask key -> (72,) active frames per slot
+
+    def __post_init__(self) -> None:
+        self.rows = np.zeros(self.n, np.int64)
+        self.file = np.full(self.n, -1, np.int32)
+        self.task = np.full(self.n, NO_TASK, np.int64)
+        self.subtasks = np.zeros((self.n, 16), np.uint8)
+        self.counts = {"mask.state": np.zeros(SLOT_DIM, np.int64), "mask.action": np.zeros(SLOT_DIM, np.int64)}
 
 
 def subtask_digest(subtasks: list[tuple[int, str]]) -> bytes:
