@@ -10,8 +10,10 @@ mapped libraries and memory-mapped arrow files, which the kernel can drop). In t
 imports what conversion and validation import (torch, lerobot, PyAV, pyarrow) and does nothing.
 Conversion is `converters.agibot.convert` (1 worker, in process) of a generated raw AgiBot tree
 (3 rgb cameras + head depth, `--frames` frames of 96x128 per episode); validation is
-`validate_dataset` on its output, in the default mode (first/last frames through
-LeRobotDataset; what the --overwrite gate runs) and with `full=True` (every frame decoded).
+`validate_dataset` on its output, in the default mode (what the --overwrite gate runs: the first
+and last frame of every episode decoded by our own reader on a fixed pool, LeRobotDataset on a
+sample of 3 episodes), with `decode_frames=False` and with `full=True` (every frame decoded,
+every file hashed).
 Also reported: the size of meta/rhinovla.json (constant: the per-episode entries live in
 meta/rhinovla_episodes.jsonl, read line by line).
 """

@@ -12,7 +12,12 @@ from rhinovla_cli.table import format_table
 EPILOG = """examples:
   rhinovla-validate out/agibot_demo
   rhinovla-validate out/a out/b --no-decode
-  rhinovla-validate out/agibot_demo --full     # decode every frame of every video
+  rhinovla-validate out/agibot_demo --full     # decode every frame of every video, hash every file
+
+Besides the slot contract it checks the files against meta/rhinovla_manifest.json (written at
+conversion: sizes and the meta/ files' bytes; --full every byte) and, with or without it, that
+every file agrees with the others (frame order, dtypes, tasks, sub-tasks, video streams vs
+info.json, image statistics); README.md, section Validation, lists the rules.
 
 Exit status 0 only when every dataset satisfies every rule; 1 on any violation; 2 when a
 DATASET_DIR does not exist (usage)."""
@@ -23,9 +28,10 @@ def main(argv: list[str] | None = None) -> int:
         prog="rhinovla-validate", description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("datasets", nargs="+", metavar="DATASET_DIR")
-    p.add_argument("--no-decode", action="store_true", help="skip decoding the first/last frame of each episode")
+    p.add_argument("--no-decode", action="store_true", help="skip decoding the first/last frame of each episode (and lerobot's sample)")
     p.add_argument("--full", action="store_true", help="decode EVERY frame of every video and check each episode frame is at its "
-                   "timestamp (catches a corrupt frame mid-GOP; costs a full decode, reported in seconds per 1000 frames)")
+                   "timestamp and size and each episode's pixels against its image statistics (catches a corrupt frame mid-GOP, "
+                   "replaced pictures), and hash every file against the manifest; costs a full decode, reported in seconds per 1000 frames")
     add_log_level(p)
     args = p.parse_args(argv)
     setup_logging(args.log_level)
