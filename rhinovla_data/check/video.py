@@ -124,8 +124,8 @@ def check_view_declarations(report: ValidationReport, view: View, modality: str 
                    "lerobot scales the frames by it)")
 
 
-def _stream_problems(res: FileResult, rel: str, stream, view: View, fps: int | None, eps: list[Episode]) -> int | None:
-    """Header checks of one file's stream; returns the number of frames its episodes span (None: unknown)."""
+def _stream_problems(res: FileResult, rel: str, stream, view: View, fps: int | None, eps: list[Episode]) -> None:
+    """Header checks of one file's stream; notes its declared frame count and the frames its episodes span."""
     rate = stream.average_rate or stream.guessed_rate
     if fps is not None and rate is not None and rate != fps:
         res.add(FPS_DATA, rel, f"the stream runs at {float(rate):g} fps, the dataset at {fps}")
@@ -138,33 +138,57 @@ def _stream_problems(res: FileResult, rel: str, stream, view: View, fps: int | N
     if view.depth and fmt and not fmt.startswith("gray"):
         res.add(STREAMS, rel, f"pixel format {fmt} in depth view {view.key} (lerobot's depth codec stores gray12le)")
     res.header_frames = int(stream.frames) if stream.frames else None
-    if fps is None or any(e.start is None or e.length is None for e in eps):
-        return None
-    res.span = max(round(float(e.start) * fps) + int(e.length) for e in eps)
-    return res.span
+    if fps is not None and all(e.start is not None and e.length is not None for e in eps):
+        res.span = max(round(float(e.start) * fps) + int(e.length) for e in eps)
 
 
 def _first_last(res: FileResult, rel: str, container, stream, view: View, fps: int, eps: list[Episode]) -> None:
-    """Seek to and decode the first and last frame of every episode, as LeRobotDataset asks for them."""
-    base = stream.time_base
+    """Decode the first and last frame of every episode at the timestamps LeRobotDataset asks for.
+
+    Like lerobot's reader it seeks to the keyframe before a wanted time and decodes forward, but
+    it keeps decoding instead of seeking again when no keyframe lies between the last decoded
+    frame and the next wanted one (the next episode's first frame follows this one's last)."""
+    import av
+
+    wanted: dict[float, list[tuple[int, str]]] = {}
     for e in eps:
-        if e.start is None or not e.length:
-            continue
-        for which, t in (("first", float(e.start)), ("last", float(e.start) + (int(e.length) - 1) / fps)):
-            got = None
+        if e.start is not None and e.length:
+            for which, t in (("first", float(e.start)), ("last", float(e.start) + (int(e.length) - 1) / fps)):
+                wanted.setdefault(t, []).append((e.index, which))
+    if not wanted:
+        return
+    base = stream.time_base
+    keys: list[float] = []
+    try:
+        keys += (float(p.pts * p.time_base) for p in container.demux(stream) if p.is_keyframe and p.pts is not None)
+    except (av.error.FFmpegError, ValueError):
+        pass  # a damaged file: the keyframes before the damage (the frames after it are named below)
+    keys = np.array(sorted(keys))
+    frames, last = None, None
+    for t in sorted(wanted):
+        before = keys[np.searchsorted(keys, t + TOLERANCE_S, side="right") - 1] if keys.size and keys[0] <= t + TOLERANCE_S else -np.inf
+        if frames is None or last is None or last >= t - TOLERANCE_S or before > last:
             container.seek(max(0, int((t - TOLERANCE_S) / base)), stream=stream, backward=True, any_frame=False)
-            for frame in container.decode(stream):
-                if frame.time is not None and frame.time >= t - TOLERANCE_S:
+            frames = container.decode(stream)
+        got, failed = None, None
+        try:
+            for frame in frames:
+                if frame.time is None:
+                    continue
+                last = float(frame.time)
+                if last >= t - TOLERANCE_S:
                     got = frame
                     break
-            res.frames += got is not None
+        except (av.error.FFmpegError, ValueError) as err:  # a damaged packet: this frame is lost, the next wanted one is sought again
+            failed, frames = f"{type(err).__name__}: {err}", None
+        res.frames += got is not None
+        for index, which in wanted[t]:
+            where = f"episode {index} {which} frame ({view.key})"
             if got is None or abs(got.time - t) > TOLERANCE_S:
-                near = f"nearest {got.time:.4f}s" if got is not None else "no frame at or after it"
-                res.add(FIRST_LAST, f"episode {e.index} {which} frame ({view.key})", f"no decodable frame at {t:.4f}s of {rel} ({near}); "
-                        "LeRobotDataset fails on it")
+                near = failed or (f"nearest {got.time:.4f}s" if got is not None else "no frame at or after it")
+                res.add(FIRST_LAST, where, f"no decodable frame at {t:.4f}s of {rel} ({near}); LeRobotDataset fails on it")
             elif view.shape is not None and (got.height, got.width) != view.shape[:2]:
-                res.add(STREAMS, f"episode {e.index} {which} frame ({view.key})", f"decoded {got.height}x{got.width}, meta/info.json declares "
-                        f"{view.shape[0]}x{view.shape[1]}")
+                res.add(STREAMS, where, f"decoded {got.height}x{got.width}, meta/info.json declares {view.shape[0]}x{view.shape[1]}")
 
 
 def _nearest(times: np.ndarray, want: np.ndarray) -> np.ndarray:

@@ -346,3 +346,17 @@ def test_an_old_sidecar_with_inline_episodes_reads_validates_and_migrates(copy):
     assert stats_main([str(copy), "--migrate"]) == 0
     assert (copy / EPISODES).is_file() and "episodes" not in read_sidecar(copy) and read_episodes(copy) == entries
     assert validate_dataset(copy, decode_frames=False).ok
+
+
+@pytest.mark.parametrize("key", ["observation.images.head_rgb", "observation.images.head_depth"])
+def test_default_decoding_names_a_lost_last_frame_through_our_reader(copy, key):
+    """A cut mp4 whose index still declares every frame: the last episode's last frame is gone.
+    The default mode decodes every episode's first and last frame with our own reader (lerobot
+    only reads a sample), so it names the episode and frame, and the stream's frame count."""
+    from converters.fixtures.lerobot import damage_mp4
+
+    damage_mp4(next((copy / "videos" / key).glob("chunk-*/file-*.mp4")), "truncate_faststart")
+    report = validate_dataset(copy)
+    assert "first and last frames decode" in rules(report), report.format()
+    assert any(v.where == f"episode 1 last frame ({key})" for v in report.violations if v.rule == "first and last frames decode"), report.format()
+    assert not any(v.where.startswith("episode 0") for v in report.violations if v.rule == "first and last frames decode")
