@@ -190,6 +190,9 @@ def _check_episodes(report: ValidationReport, root: Path, info: dict[str, Any], 
     check_episode_index(report, root, info, facts, tasks)
     if sidecar is not None:
         check_sidecar_episodes(report, root, sidecar, facts, tasks, fps)
+        if not facts.language and facts.files:
+            report.note("the data has no language_persistent column (written before sub-tasks moved there): the sidecar's sub-tasks "
+                        "were not compared with it")
     check_quarantine(report, root, sidecar)
     return facts
 

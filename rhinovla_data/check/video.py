@@ -32,6 +32,7 @@ from tqdm import tqdm
 from rhinovla_data.check.meta import FPS_DATA, TOLERANCE_S, episode_rows
 from rhinovla_data.check.pixels import EpisodePixels, pixel_problems
 from rhinovla_data.check.report import ValidationReport
+from rhinovla_data.contract.columns import DEPTH_UNIT
 
 VIDEO_OPENS = "video files open"
 STREAMS = "video streams match info.json"
@@ -41,7 +42,6 @@ DECODES = "every video frame decodes"
 PIXEL_STATS = "image stats match the pixels"
 DECODE_THREADS = 2
 PIXEL_KEYS = ("mean", "std", "count")
-DEPTH_UNIT = "mm"  # SPEC section 3: depth views are uint16 millimetres (what lerobot's `depth_unit` says)
 
 
 @dataclass

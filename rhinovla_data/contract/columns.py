@@ -16,6 +16,7 @@ STATE_MASK = "mask.state"  # (72,) bool
 ACTION_MASK = "mask.action"  # (72,) bool
 INSTANCE_ID = "instance_id"  # (1,) int64
 VECTORS = (STATE, STATE_MASK, ACTION, ACTION_MASK)
+DEPTH_UNIT = "mm"  # lerobot's `depth_unit` of our depth views: uint16 frames in millimetres
 
 LEGACY_MASKS = {"observation.state_mask": STATE_MASK, "action_mask": ACTION_MASK}  # old name -> name
 CURRENT_TO_LEGACY = {new: old for old, new in LEGACY_MASKS.items()}

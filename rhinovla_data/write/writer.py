@@ -35,7 +35,7 @@ import numpy as np
 
 from rhinovla_data.contract.atomic import staging_dir, swap_into_place
 from rhinovla_data.contract.manifest import write_manifest
-from rhinovla_data.contract.columns import ACTION, ACTION_MASK, INSTANCE_ID, STATE, STATE_MASK
+from rhinovla_data.contract.columns import ACTION, ACTION_MASK, DEPTH_UNIT, INSTANCE_ID, STATE, STATE_MASK
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.contract.mapping import RobotMapping, ViewSpec, get_robot_mapping
 from rhinovla_data.contract.schema import SLOT_DIM, slot_space, view_registry
@@ -62,7 +62,6 @@ from rhinovla_data.check.validate import require_valid
 
 log = logging.getLogger(__name__)
 
-DEPTH_UNIT = "mm"  # lerobot's `depth_unit` of our uint16 depth views
 EXPECTED_DTYPE = {"rgb": ("uint8", 3), "depth": ("uint16", 1), "rgbd": ("uint16", 4)}
 
 
