@@ -3,8 +3,10 @@
     meta/rhinovla_manifest.json   {"format": "rhinovla-manifest/1",
                                    "files": {"data/chunk-000/file-000.parquet": {"size": 26849, "sha256": "..."}, ...}}
 
-Every file under the dataset root is listed (paths relative to it, "/"-separated), except the
-manifest itself and hidden names (temp files of atomic writes, `.cache`). It is written LAST by
+Every file of the dataset is listed (the files below meta/, data/ and videos/, what lerobot and
+our readers read; paths relative to the root, "/"-separated), except the manifest itself and
+hidden names (temp files of atomic writes). Files beside them (a README.md dataset card the Hub
+adds, `.cache/`) are not the dataset's and are neither listed nor flagged. It is written LAST by
 whatever finishes a dataset (`write_manifest`: the conversion's writer and merge, `rhinovla-stats
 --rebuild`), atomically, so a file changed after it (an edit, a truncation after kill -9, another
 episode's mp4 copied over one) no longer matches. Tools that rewrite some files of a finished
@@ -14,7 +16,7 @@ manifest is checked by the validator's other rules only (it says so in a note).
 
 `check_manifest(root, full=False)` compares sizes of every file and the bytes of the meta/ files
 (small; what every rule reads first); `full=True` hashes every byte. Hashing runs on a few threads
-(hashlib releases the GIL on large buffers), reading 1 MiB at a time: memory is flat in file size.
+(hashlib releases the GIL on large buffers), each through one reused buffer: memory is flat in file size.
 """
 
 from __future__ import annotations
@@ -32,8 +34,8 @@ from rhinovla_data.contract.atomic import write_json_atomic
 
 MANIFEST = "meta/rhinovla_manifest.json"
 MANIFEST_FORMAT = "rhinovla-manifest/1"
-CHUNK = 1 << 20  # bytes read at a time while hashing
 HASH_THREADS = max(1, min(4, os.cpu_count() or 1))
+SCOPE = ("meta", "data", "videos")  # the folders of a dataset's files
 
 
 @dataclass(frozen=True)
@@ -48,18 +50,16 @@ class Mismatch:
 
 
 def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
+    """sha256 of a file, read into one reused buffer (hashlib.file_digest: no allocation per block)."""
     with open(path, "rb") as f:
-        while block := f.read(CHUNK):
-            h.update(block)
-    return h.hexdigest()
+        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
-def dataset_files(root: str | Path, under: Iterable[str] = ("",)) -> Iterator[str]:
+def dataset_files(root: str | Path, under: Iterable[str] = SCOPE) -> Iterator[str]:
     """Relative paths of the files a manifest lists, below each of `under` (files or folders)."""
     root = Path(root)
     for part in under:
-        base = root / part if part else root
+        base = root / part
         if base.is_file():
             rel = base.relative_to(root).as_posix()
             if _listed(rel):
@@ -74,7 +74,8 @@ def dataset_files(root: str | Path, under: Iterable[str] = ("",)) -> Iterator[st
 
 
 def _listed(rel: str) -> bool:
-    return rel != MANIFEST and not any(p.startswith(".") for p in rel.split("/"))
+    parts = rel.split("/")
+    return rel != MANIFEST and parts[0] in SCOPE and not any(p.startswith(".") for p in parts)
 
 
 def _identity(path: Path) -> tuple[int, int, int, int]:

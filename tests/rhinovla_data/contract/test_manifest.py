@@ -27,6 +27,7 @@ def tree(tmp_path):
         (root / rel).parent.mkdir(parents=True, exist_ok=True)
         (root / rel).write_bytes(data)
     (root / "meta" / ".info.json.abc.tmp").write_bytes(b"left by a killed atomic write")
+    (root / "README.md").write_text("a dataset card the Hub adds")
     write_manifest(root)
     return root, files
 
@@ -72,6 +73,8 @@ def test_missing_added_and_replaced_files_are_named(tree):
     assert "missing" in found["data/chunk-000/file-001.parquet"]
     assert "not in the manifest" in found["data/chunk-000/file-002.parquet"]
     assert all(not w.startswith(".") and "/." not in w for w in found)  # hidden temp files are not dataset files
+    (root / "notes.txt").write_text("beside the dataset's folders")
+    assert "notes.txt" not in {m.where for m in check_manifest(root)}
 
 
 def test_no_manifest_and_a_broken_one(tree):
