@@ -17,6 +17,10 @@ the console scripts) with its memory watched, and is classified as in issue 17's
 
 These are the attempts listed in issue 17 (reconstructed from its text: the reporter's own scripts
 were not published), one or more per listed input.
+Item "29.1" holds issue 29's tampered finished datasets: every kind and member of
+converters/fixtures/tamper.py, validated with its integrity manifest (named by "files match the
+integrity manifest") and with the manifest rewritten over the edit (named by the kind's own
+consistency rule).
 """
 
 from __future__ import annotations
@@ -303,6 +307,58 @@ def _(t):
         p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
 
     return _edited(t, cut, "FAIL  data files readable")
+
+
+# -- issue 29 section 1: a finished dataset tampered with (converters/fixtures/tamper.py) ----------
+_TAMPER_BASE: list[Path] = []  # one converted dataset per run, copied for each tampering
+
+
+def _tamper_base() -> Path:
+    """3 AgiBot episodes in 2 shards (merge + manifest), 3 rgb cameras and depth, as the tests use."""
+    if not _TAMPER_BASE:
+        import atexit
+
+        from converters.agibot import convert
+        from converters.fixtures.agibot import write_raw_tree
+        from rhinovla_data.write.shards import RunOptions
+
+        base = Path(tempfile.mkdtemp(prefix="attack-tamper-"))
+        atexit.register(shutil.rmtree, base, True)
+        raw = write_raw_tree(base / "raw", [small(5101 + i, n_frames=12) for i in range(3)])
+        convert(raw, base / "ds", options=RunOptions(progress=False, shard_size=2))
+        _TAMPER_BASE.append(base / "ds")
+    return _TAMPER_BASE[0]
+
+
+def _tampered(t: Path, kind: str, member: int, sealed: bool) -> Attempt:
+    """sealed: the manifest rewritten over the edit, so the kind's consistency rule must name it;
+    else the integrity manifest must (by default where sizes or meta/ bytes moved, else --full)."""
+    from converters.fixtures.tamper import KINDS, reseal
+
+    out = t / "ds"
+    shutil.copytree(_tamper_base(), out)
+    tam = KINDS[kind](out, member)
+    if sealed:
+        reseal(out)
+        return Attempt([str(out), *(["--full"] if tam.full else [])], phrase=f"FAIL  {sorted(tam.rules)[0]}", command="validate")
+    default_sees = tam.size_changes or tam.file.startswith("meta/")
+    return Attempt([str(out), *([] if default_sees else ["--full"])], phrase="FAIL  files match the integrity manifest", command="validate")
+
+
+def _register_tamperings() -> None:
+    from converters.fixtures.tamper import KINDS, MEMBERS
+
+    # Which members have a consistency rule is known only after the edit (swap_frames: none, the
+    # pixels stay within an encoder's loss); those are tried with the manifest only.
+    manifest_only = {"swap_frames"}
+    for kind in KINDS:
+        for m in range(MEMBERS):
+            attempt(f"tampered {kind}-{m}, manifest present", "29.1")(lambda t, k=kind, m=m: _tampered(t, k, m, False))
+            if kind not in manifest_only:
+                attempt(f"tampered {kind}-{m}, manifest resealed", "29.1")(lambda t, k=kind, m=m: _tampered(t, k, m, True))
+
+
+_register_tamperings()
 
 
 def _v21(t: Path):
