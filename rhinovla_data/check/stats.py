@@ -138,39 +138,17 @@ def stream_norm_stats(
     return stream_masked_stats(dataset_batches(root, batch_rows), where=str(root), bins=bins, cap=cap, quantiles=quantiles)
 
 
-@dataclass
-class _Totals:
-    """Pass 1's per-kind accumulators over the active values: (D,) arrays each."""
-
-    count: dict[str, np.ndarray] = field(default_factory=dict)
-    total: dict[str, np.ndarray] = field(default_factory=dict)
-    vmin: dict[str, np.ndarray] = field(default_factory=dict)
-    vmax: dict[str, np.ndarray] = field(default_factory=dict)
-
-    def mean(self) -> dict[str, np.ndarray]:
-        return {k: np.where(n > 0, self.total[k] / np.maximum(n, 1), 0.0) for k, n in self.count.items()}
-
-
 def stream_masked_stats(
     batches: Batches, *, where: str, bins: int = 2048, cap: int = 1 << 20, quantiles: tuple[float, ...] = QUANTILES
 ) -> dict[str, Any]:
     """The exact streamed statistics of any re-iterable source of masked (n, D) batches (per kind)."""
-    tot = _pass_totals(batches, where)
-    mean = tot.mean()
-    ranges = {
-        k: [_range(float(tot.vmin[k][d]), float(tot.vmax[k][d]), bins) if n[d] else (0.0, 0.0) for d in range(len(n))]
-        for k, n in tot.count.items()
-    }
-    sq, hist = _pass_spread(batches, mean, ranges, bins)
-    targets = _targets(tot, hist, ranges, quantiles)
-    _resolve(batches, targets, bins, cap)
-    value = {(t.kind, t.slot, t.rank): t.value for t in targets}
-    return {kind: _kind_result(kind, tot, mean[kind], sq[kind], value, quantiles) for kind in tot.count}
+    stat_keys = ("mean", "std", "min", "max", *map(quantile_key, quantiles))
+    count: dict[str, np.ndarray] = {}
+    total: dict[str, np.ndarray] = {}
+    vmin: dict[str, np.ndarray] = {}
+    vmax: dict[str, np.ndarray] = {}
 
-
-def _pass_totals(batches: Batches, where: str) -> _Totals:
-    """Pass 1: count, sum, min, max per slot; a non-finite active value is a StatsError naming it."""
-    tot = _Totals()
+    # pass 1: count, sum, min, max
     for f, row0, data in batches():
         for kind, (v, m) in data.items():
             bad = m & ~np.isfinite(v)
@@ -180,26 +158,25 @@ def _pass_totals(batches: Batches, where: str) -> _Totals:
                     f"{f}: row {row0 + r}: {KINDS.get(kind, (kind,))[0]}[{d}] = {v[r, d]!r} in an active slot "
                     "(rule: active values must be finite; mask the slot or fix the source)"
                 )
-            if kind not in tot.count:
+            if kind not in count:
                 dim = v.shape[1]
-                tot.count[kind], tot.total[kind] = np.zeros(dim, np.int64), np.zeros(dim)
-                tot.vmin[kind], tot.vmax[kind] = np.full(dim, np.inf), np.full(dim, -np.inf)
-            tot.count[kind] += m.sum(axis=0)
-            tot.total[kind] += np.where(m, v, 0.0).sum(axis=0)
-            tot.vmin[kind] = np.minimum(tot.vmin[kind], np.where(m, v, np.inf).min(axis=0, initial=np.inf))
-            tot.vmax[kind] = np.maximum(tot.vmax[kind], np.where(m, v, -np.inf).max(axis=0, initial=-np.inf))
-    if not tot.count:
+                count[kind], total[kind] = np.zeros(dim, np.int64), np.zeros(dim)
+                vmin[kind], vmax[kind] = np.full(dim, np.inf), np.full(dim, -np.inf)
+            count[kind] += m.sum(axis=0)
+            total[kind] += np.where(m, v, 0.0).sum(axis=0)
+            vmin[kind] = np.minimum(vmin[kind], np.where(m, v, np.inf).min(axis=0, initial=np.inf))
+            vmax[kind] = np.maximum(vmax[kind], np.where(m, v, -np.inf).max(axis=0, initial=-np.inf))
+    if not count:
         raise EmptyStatsError(f"{where}: no rows (rule: statistics need a non-empty dataset)")
-    return tot
+    mean = {k: np.where(count[k] > 0, total[k] / np.maximum(count[k], 1), 0.0) for k in count}
 
-
-def _pass_spread(
-    batches: Batches, mean: dict[str, np.ndarray], ranges: dict[str, list[tuple[float, float]]], bins: int
-) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Pass 2: per kind, the (D,) sums of squared deviations from the mean and the (D, bins)
-    level-1 histograms of the active values over each slot's [min, max]."""
-    sq = {k: np.zeros(len(r)) for k, r in ranges.items()}
-    hist = {k: np.zeros((len(r), bins), np.int64) for k, r in ranges.items()}
+    # pass 2: squared deviations and the level-1 histograms
+    ranges = {
+        k: [_range(float(vmin[k][d]), float(vmax[k][d]), bins) if count[k][d] else (0.0, 0.0) for d in range(len(count[k]))]
+        for k in count
+    }
+    sq = {k: np.zeros(len(count[k])) for k in count}
+    hist = {k: np.zeros((len(count[k]), bins), np.int64) for k in count}
     for _, _, data in batches():
         for kind, (v, m) in data.items():
             sq[kind] += np.square(np.where(m, v - mean[kind], 0.0)).sum(axis=0)
@@ -208,29 +185,22 @@ def _pass_spread(
             b = np.clip(np.floor((np.where(m, v, lo) - lo) * scale), 0, bins - 1).astype(np.int64)
             flat = (np.arange(v.shape[1]) * bins + b)[m]
             hist[kind] += np.bincount(flat, minlength=v.shape[1] * bins).reshape(v.shape[1], bins)
-    return sq, hist
 
-
-def _targets(tot: _Totals, hist: dict[str, np.ndarray], ranges: dict, quantiles: tuple[float, ...]) -> list[_Target]:
-    """The order statistics the quantiles need, each located in its level-1 bin (or known at once
-    when the slot holds one value)."""
     targets: list[_Target] = []
-    for kind, count in tot.count.items():
-        for d, n in enumerate(int(c) for c in count):
+    for kind in count:
+        for d in range(len(count[kind])):
+            n = int(count[kind][d])
             if n == 0:
                 continue
             for r in sorted({r for q in quantiles for r in linear_quantile_ranks(n, q)[:2]}):
                 t = _Target(kind, d, r)
-                if tot.vmin[kind][d] == tot.vmax[kind][d]:
-                    t.value = float(tot.vmin[kind][d])
+                if vmin[kind][d] == vmax[kind][d]:
+                    t.value = float(vmin[kind][d])
                 else:
                     _locate(t, hist[kind][d], r, *ranges[kind][d])
                 targets.append(t)
-    return targets
 
-
-def _resolve(batches: Batches, targets: list[_Target], bins: int, cap: int) -> None:
-    """Passes 3+: collect small bins, refine large ones, until every order statistic is known."""
+    # passes 3+: collect small bins, refine large ones, until every order statistic is known
     while pending := [t for t in targets if t.value is None]:
         collect = [t for t in pending if t.members <= cap]
         refine = [t for t in pending if t.members > cap]
@@ -266,27 +236,26 @@ def _resolve(batches: Batches, targets: list[_Target], bins: int, cap: int) -> N
                 if new_range[id(t)][1] == 0.0:  # the bin is too narrow to subdivide: collect it whatever its size
                     t.members = 0
 
-
-def _kind_result(
-    kind: str, tot: _Totals, mean: np.ndarray, sq: np.ndarray, value: dict, quantiles: tuple[float, ...]
-) -> dict[str, list[Any]]:
-    """{stat: [D], "count": [D]} of one kind; None everywhere for a slot never active."""
-    stat_keys = ("mean", "std", "min", "max", *map(quantile_key, quantiles))
-    res: dict[str, list[Any]] = {k: [] for k in (*stat_keys, "count")}
-    for d, n in enumerate(int(c) for c in tot.count[kind]):
-        res["count"].append(n)
-        if n == 0:
-            for k in stat_keys:
-                res[k].append(None)
-            continue
-        qs = []
-        for q in quantiles:
-            a, b, g = linear_quantile_ranks(n, q)
-            qs.append(lerp(value[kind, d, a], value[kind, d, b], g))
-        std = math.sqrt(sq[d] / n)
-        for k, x in zip(stat_keys, (mean[d], std, tot.vmin[kind][d], tot.vmax[kind][d], *qs), strict=True):
-            res[k].append(float(x))
-    return res
+    value = {(t.kind, t.slot, t.rank): t.value for t in targets}
+    out: dict[str, Any] = {}
+    for kind in count:
+        res: dict[str, list[Any]] = {k: [] for k in (*stat_keys, "count")}
+        for d in range(len(count[kind])):
+            n = int(count[kind][d])
+            res["count"].append(n)
+            if n == 0:
+                for k in stat_keys:
+                    res[k].append(None)
+                continue
+            qs = []
+            for q in quantiles:
+                a, b, g = linear_quantile_ranks(n, q)
+                qs.append(lerp(value[kind, d, a], value[kind, d, b], g))
+            std = math.sqrt(sq[kind][d] / n)
+            for k, x in zip(stat_keys, (mean[kind][d], std, vmin[kind][d], vmax[kind][d], *qs), strict=True):
+                res[k].append(float(x))
+        out[kind] = res
+    return out
 
 
 LEROBOT_QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)  # the quantiles lerobot 0.6 keeps in meta/stats.json
