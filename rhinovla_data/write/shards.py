@@ -23,7 +23,9 @@ whole run, `--resume` included; a second run exits 2 naming the holder's pid.
 Crash safety: `plan.json` in the work directory fixes the episode list and shard size. A run
 killed at any moment (SIGKILL included) is finished by the same command with `--resume`:
 finished shards are kept and never rewritten, partial ones are discarded and redone, so every
-episode ends up exactly once. Memory is flat in the number of episodes: each worker holds one
+episode ends up exactly once. A finished shard is kept only when every byte matches the integrity
+manifest it was finished with (contract/manifest.py); a damaged one (a parquet truncated, an mp4
+replaced) is named in a warning and converted again. Memory is flat in the number of episodes: each worker holds one
 episode at a time.
 
 A worker that dies (segfault, OOM kill) while converting an episode gets that episode
@@ -50,6 +52,7 @@ from typing import TYPE_CHECKING, Any
 
 from rhinovla_data.contract.atomic import recover_swap, staging_dir, swap_into_place, write_json_atomic
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
+from rhinovla_data.contract.manifest import check_manifest, hash_files, unhashed_files, write_manifest
 from rhinovla_data.contract.mapping import RobotMapping, ViewSpec
 from rhinovla_data.contract.sidecar import (
     SIDECAR,
@@ -399,8 +402,8 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
         for i, s in enumerate(range(0, len(refs), shard_size))
     ]
     results: dict[int, WriteSummary] = {}
-    todo = [t for t in tasks if not Path(t.shard_dir).exists()]  # a shard is renamed into place only when finalized
-    kept = [t for t in tasks if Path(t.shard_dir).exists()]
+    kept = [t for t in tasks if Path(t.shard_dir).exists() and not _damaged(Path(t.shard_dir))]  # renamed into place only when finalized
+    todo = [t for t in tasks if t.index not in {k.index for k in kept}]
     for t, summary in zip(kept, _runner(pool)([_FinishedShard(t.shard_dir, mapping.robot) for t in kept]), strict=True):
         results[t.index] = summary
     if results:
@@ -466,6 +469,19 @@ class _FinishedShard:
         if s.facts is not None:
             s.episodes, s.frames = s.facts.episodes, s.facts.frames
         return s
+
+
+def _damaged(shard: Path) -> bool:
+    """A finished shard whose files no longer match its manifest (a parquet truncated by a crash of
+    the disk or the machine, an mp4 replaced): warned about, removed, to be converted again."""
+    mismatches = check_manifest(shard, full=True)
+    if mismatches == []:
+        return False
+    what = "; ".join(str(m) for m in mismatches[:3]) if mismatches else "no integrity manifest (meta/rhinovla_manifest.json)"
+    log.warning("resuming: finished shard %s is damaged (%s%s); converting it again", shard.name, what,
+                f"; and {len(mismatches) - 3} more" if mismatches and len(mismatches) > 3 else "")
+    shutil.rmtree(shard)
+    return True
 
 
 @dataclass
@@ -565,6 +581,8 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
     total.active_state_slots = side["active_state_slots"]
     total.active_action_slots = side["active_action_slots"]
     write_quarantine(tmp, total.quarantined)
+    reuse = [tmp] if len(finished) == 1 else [p for p, _ in finished]  # the shards' hashes of the files linked from them
+    write_manifest(tmp, reuse=reuse, hashed=None if len(finished) == 1 else _hashed_on(run, tmp, reuse))  # last
     heap.trim()  # the merge's and the statistics' buffers, before the validation gate (when OUT is replaced)
     total.validation = require_valid(tmp, out)  # an existing OUT_DIR is replaced only by a valid dataset
     swap_into_place(tmp, out)
@@ -605,6 +623,24 @@ def _merge_parallel(facts: list[Any], tmp: Path, work: Path, name: str, mapping:
     side = write_sidecar(tmp, mapping, n, quarantined, lerobot_stats=lerobot_stats, norm_stats=full)
     checks = reduce(lambda a, b: a.merge(b), results[len(plan.jobs):]).summary()
     return side, plan.frames, checks
+
+
+def _hashed_on(run: Callable[[Sequence[Callable[[], Any]]], list[Any]], root: Path, reuse: list[Path]) -> dict[str, dict]:
+    """Manifest entries of the merged output's new files (data, meta), one job per file on the run's
+    pool: the workers that wrote them read them back, not the driver."""
+    from functools import reduce
+
+    jobs = [_Hash(str(root), [rel]) for rel in unhashed_files(root, reuse)]
+    return reduce(lambda a, b: {**a, **b}, run(jobs), {})
+
+
+@dataclass
+class _Hash:
+    root: str
+    rels: list[str]
+
+    def __call__(self) -> dict[str, dict]:
+        return hash_files(self.root, self.rels)
 
 
 @dataclass

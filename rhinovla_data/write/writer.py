@@ -34,7 +34,8 @@ from typing import Any
 import numpy as np
 
 from rhinovla_data.contract.atomic import staging_dir, swap_into_place
-from rhinovla_data.contract.columns import ACTION, ACTION_MASK, INSTANCE_ID, STATE, STATE_MASK
+from rhinovla_data.contract.manifest import write_manifest
+from rhinovla_data.contract.columns import ACTION, ACTION_MASK, DEPTH_UNIT, INSTANCE_ID, STATE, STATE_MASK
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.contract.mapping import RobotMapping, ViewSpec, get_robot_mapping
 from rhinovla_data.contract.schema import SLOT_DIM, slot_space, view_registry
@@ -61,7 +62,6 @@ from rhinovla_data.check.validate import require_valid
 
 log = logging.getLogger(__name__)
 
-DEPTH_UNIT = "mm"  # lerobot's `depth_unit` of our uint16 depth views
 EXPECTED_DTYPE = {"rgb": ("uint8", 3), "depth": ("uint16", 1), "rgbd": ("uint16", 4)}
 
 
@@ -535,6 +535,7 @@ class SlotDatasetWriter:
             s.active_state_slots = sidecar["active_state_slots"]
             s.active_action_slots = sidecar["active_action_slots"]
         write_quarantine(self._tmp, s.quarantined)
+        write_manifest(self._tmp)  # last: every file's size and sha256 as finished (a shard's too: --resume checks it)
         if self._ds is None and self.out_dir.exists():
             # Nothing converted: never replace an existing dataset with an empty one.
             log.error("no episode converted; %s left unchanged", self.out_dir)
