@@ -2,9 +2,10 @@
 
 Streams the parquet files (exact quantiles, bounded memory; see rhinovla_data/check/stats.py) and
 writes them into the sidecar meta/rhinovla.json and, mask-aware, into lerobot's meta/stats.json
-(state and action), atomically (temp file + os.replace). With
---export-reference also writes meta/norm.json and meta/native72.yaml for the public RhinoVLA
-reference trainer.
+(state and action), atomically (temp file + os.replace). With --export-reference also writes,
+under --out, the public RhinoVLA reference trainer's copy of each dataset (what its lerobot
+0.5.1 opens: no lerobot 0.6 language columns, a valid_chunk_start column, sub-tasks in
+meta/episode_segments.parquet, videos hard-linked) with its meta/norm.json and meta/native72.yaml.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from rhinovla_cli.common import add_log_level, setup_logging
+from rhinovla_cli.common import add_log_level, add_repo_id, dataset_dirs, setup_logging
 from rhinovla_cli.table import format_table
 from rhinovla_data.contract.atomic import write_text_atomic
 from rhinovla_data.contract.errors import RhinoVLAError
@@ -23,17 +24,21 @@ from rhinovla_data.contract.sidecar import EPISODES, SIDECAR, migrate_episodes, 
 
 EPILOG = """examples:
   rhinovla-stats out/g1
-  rhinovla-stats out/g1 out/g1_dex --export-reference
+  rhinovla-stats --repo-id rhinovla/g1                           # $HF_LEROBOT_HOME/rhinovla/g1
+  rhinovla-stats out/g1 out/g1_dex --export-reference --out out/reference   # out/reference/g1/, out/reference/g1_dex/
   rhinovla-stats --export-reference --mix configs/mix.yaml --out out/reference   # one shared norm.json + trainer config
+  rhinovla-stats --export-reference --mix configs/mix.yaml --leave-out-unusable  # without datasets shorter than the horizon
   rhinovla-stats out/old_dataset --migrate       # mask names of datasets written before the rename
   lerobot-edit-dataset --repo_id rhinovla/g1 --root out/g1 --new_root out/g1_cut --operation.type delete_episodes --operation.episode_indices "[0]"
   rhinovla-stats out/g1_cut --rebuild            # lerobot's edit tools drop meta/rhinovla.json: rebuild it
 
-Exit status 0 only when every dataset's statistics were written."""
+Exit status 0 only when every dataset's statistics (and export) were written; 1 when one failed;
+2 for usage errors: a DATASET_DIR that does not exist, an export the reference trainer would
+refuse (no valid chunk start at the horizon, a delta mixture of different slot sets)."""
 
 
 def recompute(root: Path, *, export_reference: bool = False, horizon: int = 30, image_size: int = 256, migrate: bool = False,
-              rebuild: bool = False, robot: str | None = None) -> dict:
+              rebuild: bool = False, robot: str | None = None, out: Path = Path("out/reference")) -> dict:
     """Recompute one dataset's stats into its sidecar; returns a summary row as a dict."""
     # pyarrow, and lerobot for --rebuild: imported only when a dataset is processed, so --help stays fast
     from rhinovla_data.tools.migrate import migrate_mask_names
@@ -64,7 +69,7 @@ def recompute(root: Path, *, export_reference: bool = False, horizon: int = 30, 
     write_text_atomic(path, json.dumps(sidecar, indent=1))
     written = [SIDECAR, "meta/stats.json"] + ([f"{len(migrated)} files with renamed masks"] if migrated else []) + ([EPISODES] if moved else [])
     if export_reference:
-        written += export_dataset(root, sidecar, stats, horizon=horizon, image_size=image_size)
+        written += export_dataset(root, sidecar, stats, Path(out) / root.name, horizon=horizon, image_size=image_size)
     return {
         "dataset": str(root),
         "frames": max(stats["state"]["count"] + stats["action"]["count"] + [0]),
@@ -86,7 +91,8 @@ def _export_mix(args: argparse.Namespace) -> int:
         return 2
     try:
         mix = load_mixture(args.mix, builder=build_demo, data_dir=args.data_dir)
-        written = export_mixture(mix, Path(args.out), image_size=args.image_size)
+        written = export_mixture(mix, Path(args.out), image_size=args.image_size, leave_out_unusable=args.leave_out_unusable,
+                                 action_type=args.action_type)
     except RhinoVLAError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -100,9 +106,16 @@ def main(argv: list[str] | None = None) -> int:
         prog="rhinovla-stats", description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("datasets", nargs="*", metavar="DATASET_DIR")
+    add_repo_id(p)
     p.add_argument("--mix", metavar="MIX.yaml", help="with --export-reference: export a whole mixture for the reference trainer "
                    "(ONE shared norm.json, a native72 mapping per dataset, the trainer's mixture config block)")
-    p.add_argument("--out", metavar="DIR", default="out/reference", help="with --mix: where the export goes (default out/reference)")
+    p.add_argument("--out", metavar="DIR", default="out/reference", help="with --export-reference: where the export goes, one "
+                   "folder per dataset (default out/reference)")
+    p.add_argument("--leave-out-unusable", action="store_true", help="with --mix: leave out datasets without a valid chunk start "
+                   "at the mixture's horizon (refused otherwise: the reference trainer stops on them)")
+    # rhinovla_data.tools.reference.ACTION_TYPES (not imported here: --help stays fast)
+    p.add_argument("--action-type", choices=("absolute_joint_position", "delta_from_current_state"), default="absolute_joint_position", help="with --mix: the trainer's action_type "
+                   "(default absolute_joint_position; delta_from_current_state needs datasets of the same slot sets)")
     p.add_argument("--data-dir", default=None, help="with --mix: root of the mixture's relative dataset paths")
     p.add_argument("--migrate", action="store_true", help="rename the masks of a dataset written before SPEC 3's rename "
                    "(observation.state_mask / action_mask -> mask.state / mask.action) in every file, move a rhinovla-sidecar/1 "
@@ -117,20 +130,39 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     setup_logging(args.log_level, fmt="%(message)s")
     if args.mix:
+        if args.repo_id:
+            p.error("--mix names its datasets in the mixture file, not with --repo-id")
         return _export_mix(args)
-    if not args.datasets:
-        p.error("give DATASET_DIR..., or --export-reference --mix MIX.yaml")
-    rows, ok = [], True
-    for d in args.datasets:
+    try:
+        dirs = dataset_dirs(args)
+    except RhinoVLAError as err:
+        p.error(str(err))
+    if not dirs:
+        p.error("give DATASET_DIR... or --repo-id USER/NAME, or --export-reference --mix MIX.yaml")
+    missing = [d for d in dirs if not Path(d).is_dir()]
+    if missing:  # a usage error, as in rhinovla-validate: nothing to compute
+        for d in missing:
+            print(f"error: {d}: no such directory", file=sys.stderr)
+        return 2
+    names = [Path(d).name for d in dirs]
+    if args.export_reference and len(set(names)) < len(names):
+        p.error(f"--export-reference writes --out/NAME per dataset; these share a name: {sorted({n for n in names if names.count(n) > 1})}")
+    from rhinovla_data.tools.reference import ExportError
+
+    rows, code = [], 0
+    for d in dirs:
         try:
             rows.append(recompute(Path(d), export_reference=args.export_reference, horizon=args.horizon, image_size=args.image_size,
-                                  migrate=args.migrate, rebuild=args.rebuild, robot=args.robot))
+                                  migrate=args.migrate, rebuild=args.rebuild, robot=args.robot, out=Path(args.out)))
+        except ExportError as err:
+            print(f"error: {err}", file=sys.stderr)
+            code = max(code, 2)
         except (RhinoVLAError, OSError) as err:
             print(f"error: {err}", file=sys.stderr)
-            ok = False
+            code = max(code, 1)
     if rows:
         print(format_table(list(rows[0]), [list(r.values()) for r in rows]))
-    return 0 if ok else 1
+    return code
 
 
 if __name__ == "__main__":

@@ -19,10 +19,13 @@ def data_files(root: Path) -> list[Path]:
     return files
 
 
-def _flat(col) -> np.ndarray:
+def flat_column(col) -> np.ndarray:
     """A fixed-size list column -> (n, D) numpy."""
     flat = pc.list_flatten(col).to_numpy(zero_copy_only=False)
     return flat.reshape(len(col), -1) if len(col) else flat.reshape(0, 0)
+
+
+_flat = flat_column
 
 
 def _names(f: Path, columns: list[str]) -> dict[str, str]:

@@ -8,7 +8,7 @@ HUIXI-AI/RhinoVLA@83fb32a8080e2d193a26c102628f9e07fe401da3 (`rhinovla/dataloader
   (L72 `_native_slot_spec`); no per-frame slot mask is read. The one per-frame key it honours is
   `sampling.valid_chunk_start_key` with `valid_chunk_filter: valid_chunk_start` (a chunk start is
   used when the column is 1). So the export writes that column (`valid_chunk_start`, int64) into
-  the dataset: 1 where every exported action slot is active over the whole chunk [t, t+H) inside
+  its copy of the dataset (tools/reference_copy.py: what the loader's lerobot 0.5.1 opens): 1 where every exported action slot is active over the whole chunk [t, t+H) inside
   the episode and every exported state slot is active at t. A slot is exported active when it
   is active in at least `min_share` of the frames; rarer slots are left out (listed under
   `rhinovla_left_out_*_slots`, a key the loader ignores, and in norm.json `_meta`), so masked
@@ -25,8 +25,13 @@ HUIXI-AI/RhinoVLA@83fb32a8080e2d193a26c102628f9e07fe401da3 (`rhinovla/dataloader
   equal to the loader's (delta = action[t+k] - state[t] on active action slots that are active
   state slots, k < horizon, `_action_to_model_space`); p01/p99 affine stats, half-range < 0.01
   floored to 1.0 (`datasets/compute_norm_json.py:_quantile_affine_stats`).
+- A dataset with no valid chunk start makes the loader raise "no valid chunk starts under
+  filter=..." (L72 `LeRobotNative72Dataset.__init__`), so the export refuses it (ExportError),
+  or leaves it out of a mixture when asked to.
 - A mixture shares ONE norm file (L72 `validate_native72_mixture_config`); `root:` is passed to
-  LeRobotDataset as given, so it is written absolute.
+  LeRobotDataset as given, so it is written absolute. With `action_type: delta_from_current_state`
+  every source's delta / absolute slot lists must equal that norm's `_meta` lists
+  (`_select_action_norm_stats`), so the datasets' slot sets must agree (`check_delta_slot_sets`).
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from rhinovla_data.contract.columns import ACTION, ACTION_MASK, STATE, STATE_MASK
+from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.norm_stats import KINDS
 from rhinovla_data.contract.schema import slot_space
 from rhinovla_data.check.stats import Batches, EmptyStatsError, stream_masked_stats
@@ -81,38 +87,47 @@ def activity(stats: dict[str, Any], frames: int, min_share: float = MIN_SHARE) -
 
 
 VALID_CHUNK_START = "valid_chunk_start"  # the loader's default `sampling.valid_chunk_start_key`
+VALID_FEATURE = {VALID_CHUNK_START: {"dtype": "int64", "shape": [1], "names": None}}
 
 
-def write_valid_chunk_starts(root: Path, act: dict[str, dict[str, list[int]]], horizon: int) -> tuple[int, int]:
-    """Write the per-frame `valid_chunk_start` column (see the module doc); returns (valid, frames)."""
-    import pyarrow as pa
+def valid_chunk_starts(table: Any, act: dict[str, dict[str, list[int]]], horizon: int) -> np.ndarray:
+    """(rows,) int64 0/1 of one data table: 1 where the chunk [t, t+H) stays in t's episode, every
+    exported action slot is active over it and every exported state slot is active at t."""
+    from rhinovla_data.contract.columns import resolve
+    from rhinovla_data.contract.files import flat_column
 
-    from rhinovla_data.contract.files import read_vector_columns
-    from rhinovla_data.write.frame_columns import set_frame_columns
+    ep = table.column("episode_index").to_numpy()
+    n = len(ep)
+    valid = np.zeros(n, np.int64)
+    last = n - horizon + 1  # starts whose chunk fits in the table
+    if horizon < 1 or last <= 0:
+        return valid
+    names = resolve([STATE_MASK, ACTION_MASK], table.column_names)
+    s_ok = flat_column(table.column(names[STATE_MASK]))[:, act["state"]["every"]].astype(bool).all(axis=1)  # (n,)
+    a_bad = ~flat_column(table.column(names[ACTION_MASK]))[:, act["action"]["every"]].astype(bool).all(axis=1)  # (n,)
+    bad_before = np.r_[0, np.cumsum(a_bad)]  # (n+1,) masked action frames before row i
+    t = np.arange(last)
+    ok = (ep[t] == ep[t + horizon - 1]) & (bad_before[t + horizon] == bad_before[t]) & s_ok[t]  # rows are in episode order
+    valid[:last] = ok
+    return valid
 
-    cols = read_vector_columns(root, [STATE_MASK, ACTION_MASK])
-    s_ok = cols[STATE_MASK][:, act["state"]["every"]].astype(bool).all(axis=1)
-    a_ok = cols[ACTION_MASK][:, act["action"]["every"]].astype(bool).all(axis=1)
-    counts = {"valid": 0, "frames": 0}
-    offset = [0]
 
-    def column(table):
-        ep = table.column("episode_index").to_numpy()
-        n = len(ep)
-        rows = np.arange(offset[0], offset[0] + n)  # this file's rows in dataset order
-        offset[0] += n
-        valid = np.zeros(n, np.int64)
-        bounds = np.flatnonzero(np.diff(ep)) + 1
-        for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, n], strict=True):
-            for t in range(lo, hi - horizon + 1):
-                r = rows[t]
-                valid[t] = int(s_ok[r] and a_ok[r:r + horizon].all())
-        counts["valid"] += int(valid.sum())
-        counts["frames"] += n
-        return {VALID_CHUNK_START: pa.array(valid)}
+def chunk_start_counts(root: Path, act: dict[str, dict[str, list[int]]], horizon: int) -> dict[str, int]:
+    """{"valid": chunk starts the loader keeps, "frames": frames, "longest": longest episode} of a dataset."""
+    import pyarrow.parquet as pq
 
-    set_frame_columns(root, column, {VALID_CHUNK_START: {"dtype": "int64", "shape": [1], "names": None}})
-    return counts["valid"], counts["frames"]
+    from rhinovla_data.contract.columns import resolve
+    from rhinovla_data.contract.files import data_files
+
+    out = {"valid": 0, "frames": 0, "longest": 0}
+    for f in data_files(root):
+        names = resolve([STATE_MASK, ACTION_MASK], pq.ParquetFile(f).schema_arrow.names)
+        table = pq.read_table(f, columns=["episode_index", *names.values()])
+        out["valid"] += int(valid_chunk_starts(table, act, horizon).sum())
+        out["frames"] += table.num_rows
+        lengths = np.bincount(table.column("episode_index").to_numpy()) if table.num_rows else np.zeros(1, np.int64)
+        out["longest"] = max(out["longest"], int(lengths.max()))
+    return out
 
 
 def delta_slots(act: dict[str, dict[str, list[int]]]) -> tuple[list[int], list[int]]:
@@ -267,7 +282,8 @@ def reference_mapping(sidecar: dict[str, Any], root: Path, act: dict[str, dict[s
     }
 
 
-def mixture_config(entries: list[dict[str, Any]], *, norm_path: Path, views: list[tuple[str, str]], seed: int, batch_size: int = 32) -> dict[str, Any]:
+def mixture_config(entries: list[dict[str, Any]], *, norm_path: Path, views: list[tuple[str, str]], seed: int, batch_size: int = 32,
+                   action_type: str = ACTION_TYPES[0]) -> dict[str, Any]:
     """The trainer config block of a mixture: one shared norm file, one entry per dataset.
 
     `entries`: {id, weight, mapping_path, samples}; epoch_samples is the total, rounded down to a
@@ -286,7 +302,7 @@ def mixture_config(entries: list[dict[str, Any]], *, norm_path: Path, views: lis
             "seed": seed,
             "datasets": [
                 {"id": e["id"], "weight": float(e["weight"]), "mapping_path": str(Path(e["mapping_path"]).absolute()),
-                 "mapping_dataset_id": e["id"], "action_type": ACTION_TYPES[0], "norm_stats_path": str(Path(norm_path).absolute())}
+                 "mapping_dataset_id": e["id"], "action_type": action_type, "norm_stats_path": str(Path(norm_path).absolute())}
                 for e in entries
             ],
         },
@@ -297,72 +313,145 @@ NORM_JSON = "meta/norm.json"
 MAPPING_YAML = "meta/native72.yaml"
 
 
+class ExportError(RhinoVLAError):
+    """The export would give the reference trainer a dataset or mixture it refuses."""
+
+
 def _frames(root: Path) -> int:
     import json
 
     return int(json.loads((Path(root) / "meta" / "info.json").read_text(encoding="utf-8"))["total_frames"])
 
 
-def _write(path: Path, doc: Any, as_yaml: bool = False) -> None:
+def _dump(doc: Any, as_yaml: bool = False) -> str:
     import json
 
     import yaml
 
+    return yaml.safe_dump(doc, sort_keys=False) if as_yaml else json.dumps(doc, indent=1)
+
+
+def _write(path: Path, doc: Any, as_yaml: bool = False) -> None:
     from rhinovla_data.contract.atomic import write_text_atomic
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(path, yaml.safe_dump(doc, sort_keys=False) if as_yaml else json.dumps(doc, indent=1))
+    write_text_atomic(path, _dump(doc, as_yaml))
 
 
-def export_dataset(root: Path, sidecar: dict[str, Any], stats: dict[str, Any], *, horizon: int = 30, image_size: int = 256) -> list[str]:
-    """meta/norm.json + meta/native72.yaml of one dataset (its own norm: train it alone). Returns the files."""
-    root = Path(root)
+def _unusable(name: str, counts: dict[str, int], horizon: int) -> str:
+    why = (f"no episode is {horizon} frames long (longest {counts['longest']})" if counts["longest"] < horizon
+           else f"no {horizon} consecutive frames of an episode have its exported slots active")
+    return f"{name}: no valid chunk start at horizon {horizon} ({why})"
+
+
+def _copy(root: Path, dest: Path, sidecar: dict[str, Any], act: dict[str, dict[str, list[int]]], horizon: int,
+          files: dict[str, str] | None = None) -> dict[str, Any]:
+    import pyarrow as pa
+
+    from rhinovla_data.contract.sidecar import read_episodes
+    from rhinovla_data.tools.reference_copy import write_reference_copy
+
+    counts = {"valid": 0, "frames": 0}
+
+    def columns(table):
+        valid = valid_chunk_starts(table, act, horizon)
+        counts["valid"] += int(valid.sum())
+        counts["frames"] += len(valid)
+        return {VALID_CHUNK_START: pa.array(valid)}
+
+    return write_reference_copy(root, dest, columns=columns, features=VALID_FEATURE, episodes=read_episodes(root, sidecar),
+                                record={"horizon": horizon, "valid_chunk_starts": counts}, files=files)
+
+
+def export_dataset(root: Path, sidecar: dict[str, Any], stats: dict[str, Any], dest: Path, *, horizon: int = 30,
+                   image_size: int = 256) -> list[str]:
+    """The reference trainer's copy of one dataset at `dest` (tools/reference_copy.py), with its own
+    meta/norm.json and meta/native72.yaml (train it alone). Returns what was written.
+
+    Raises ExportError when the loader would find no valid chunk start at `horizon`.
+    """
+    root, dest = Path(root), Path(dest).absolute()
     act = activity(stats, _frames(root))
+    counts = chunk_start_counts(root, act, horizon)
+    if not counts["valid"]:
+        raise ExportError(f"{_unusable(str(root), counts, horizon)}; the reference trainer refuses it "
+                          "('no valid chunk starts'): export with a smaller --horizon")
     norm = reference_norm(stats, delta_stats([root], horizon), act, robot=str(sidecar.get("robot")),
                           instance_id=sidecar.get("instance_id"), dataset=root.name)
-    _write(root / NORM_JSON, norm)
-    _write(root / MAPPING_YAML, reference_mapping(sidecar, root, act, horizon=horizon, image_size=image_size), as_yaml=True)
-    valid, frames = write_valid_chunk_starts(root, act, horizon)
-    return [NORM_JSON, MAPPING_YAML, f"data: {VALID_CHUNK_START} ({valid} of {frames} chunk starts valid)"]
+    mapping = reference_mapping(sidecar, dest, act, dataset_id=root.name, horizon=horizon, image_size=image_size)
+    _copy(root, dest, sidecar, act, horizon, files={NORM_JSON: _dump(norm), MAPPING_YAML: _dump(mapping, as_yaml=True)})
+    return [str(dest), f"{NORM_JSON}, {MAPPING_YAML} in it",
+            f"{VALID_CHUNK_START}: {counts['valid']} of {counts['frames']} chunk starts valid"]
 
 
-def export_mixture(mix: Any, out: Path, *, image_size: int | None = None) -> dict[str, Path]:
-    """One shared norm.json over every dataset of a mixture, a mapping per dataset and the config block.
+def check_delta_slot_sets(per: dict[str, dict[str, dict[str, list[int]]]]) -> None:
+    """A delta mixture shares one norm whose `_meta` slot lists every source must match (L72
+    `_select_action_norm_stats`: "norm delta_from_state_slots do not match loader mapping"), so
+    every dataset needs the same delta_from_state and absolute slots."""
+    sets = {name: delta_slots(a) for name, a in per.items()}
+    first, (d0, a0) = next(iter(sets.items()))
+    differ = [f"{name}: delta {d} absolute {a}" for name, (d, a) in sets.items() if (d, a) != (d0, a0)]
+    if differ:
+        raise ExportError(
+            f"action_type {ACTION_TYPES[1]}: the datasets' slot sets differ ({first}: delta {d0} absolute {a0}; " + "; ".join(differ)
+            + "); the reference trainer checks every source against the one shared norm's _meta and refuses this mixture "
+            "(use absolute_joint_position, or mix datasets of the same slots)")
+
+
+def export_mixture(mix: Any, out: Path, *, image_size: int | None = None, leave_out_unusable: bool = False,
+                   action_type: str = ACTION_TYPES[0]) -> dict[str, Path]:
+    """One shared norm.json over the datasets of a mixture, a copy and a mapping per dataset, the config block.
 
     `mix` is a loaded `rhinovla_data.train.mixture.Mixture`. Activity is per dataset (its own
-    every-frame slots); the statistics pool all datasets' frames, as one norm file must serve all.
-    Returns {"norm": ..., "config": ..., <dataset name>: mapping path}.
+    every-frame slots); the statistics pool the exported datasets' frames, as one norm file must
+    serve all. A dataset without a valid chunk start at the mixture's horizon is refused
+    (ExportError naming every such dataset), or with `leave_out_unusable` left out (a warning;
+    the other datasets' p_i renormalized). A delta mixture must have equal slot sets
+    (`check_delta_slot_sets`). Returns {"norm", "config", <dataset name>: mapping path}.
     """
-    from rhinovla_data.contract.schema import view_registry
     from rhinovla_data.check.stats import stream_norm_stats
+    from rhinovla_data.contract.schema import view_registry
 
-    out = Path(out)
-    roots = [d.root for d in mix.datasets]
-    pooled = stream_norm_stats(roots)
-    frames = sum(_frames(r) for r in roots)
-    union = activity(pooled, frames)
+    if action_type not in ACTION_TYPES:
+        raise ExportError(f"action_type {action_type!r}: expected one of {', '.join(ACTION_TYPES)}")
+    out = Path(out).absolute()
     per = {d.name: activity(d.norm_stats, _frames(d.root)) for d in mix.datasets}
+    counts = {d.name: chunk_start_counts(d.root, per[d.name], mix.horizon) for d in mix.datasets}
+    unusable = [n for n, c in counts.items() if not c["valid"]]
+    if unusable and not leave_out_unusable:
+        raise ExportError("; ".join(_unusable(n, counts[n], mix.horizon) for n in unusable)
+                          + f". The reference trainer refuses a dataset without one ('no valid chunk starts'): lower the mixture's "
+                          "horizon, or pass --leave-out-unusable to export the mixture without them")
+    for n in unusable:
+        log.warning("%s; left out of the export (--leave-out-unusable)", _unusable(n, counts[n], mix.horizon))
+    kept = [(d, p) for d, p in zip(mix.datasets, mix.probabilities(), strict=True) if d.name not in unusable]
+    if not kept:
+        raise ExportError(f"{mix.path}: no dataset of the mixture has a valid chunk start at horizon {mix.horizon}")
+    if action_type == ACTION_TYPES[1]:
+        check_delta_slot_sets({d.name: per[d.name] for d, _ in kept})
+    roots = [d.root for d, _ in kept]
+    pooled = stream_norm_stats(roots)
+    union = activity(pooled, sum(_frames(r) for r in roots))
     # a slot is active for the shared norm where some dataset exports it active
-    shared = {k: {"every": sorted({s for a in per.values() for s in a[k]["every"]}), "partial": union[k]["partial"]} for k in KINDS}
+    shared = {k: {"every": sorted({s for d, _ in kept for s in per[d.name][k]["every"]}), "partial": union[k]["partial"]} for k in KINDS}
     norm = reference_norm(pooled, delta_stats(roots, mix.horizon), shared, robot="mixture", instance_id="per dataset", dataset=Path(mix.path).stem)
     written = {"norm": out / "norm.json"}
     _write(written["norm"], norm)
-    probs = mix.probabilities()
+    total = float(sum(p for _, p in kept))
     entries, views = [], []
-    for d, p in zip(mix.datasets, probs, strict=True):
+    for d, p in kept:
+        dest = out / d.name
+        _copy(d.root, dest, d.sidecar, per[d.name], mix.horizon)
         path = out / f"{d.name}.native72.yaml"
-        mapping = reference_mapping(d.sidecar, d.root, per[d.name], dataset_id=d.name, horizon=mix.horizon, image_size=image_size or mix.image_size)
+        mapping = reference_mapping(d.sidecar, dest, per[d.name], dataset_id=d.name, horizon=mix.horizon, image_size=image_size or mix.image_size)
         _write(path, mapping, as_yaml=True)
-        valid, n = write_valid_chunk_starts(d.root, per[d.name], mix.horizon)
-        if not valid:
-            log.warning("%s: no valid chunk start (no episode holds %d frames with its exported slots active); "
-                        "the reference trainer will draw nothing from it", d.name, mix.horizon)
         written[d.name] = path
-        entries.append({"id": d.name, "weight": float(p), "mapping_path": path, "samples": d.samples})
+        entries.append({"id": d.name, "weight": float(p) / total, "mapping_path": path, "samples": d.samples})
     for key in mix.views:  # the mixture's view order is the prompt's camera order
         ref = reference_view(*view_registry().parse_feature_key(key))
         if ref is not None:
             views.append(ref)
     written["config"] = out / "rhinovla_mixture.yaml"
-    _write(written["config"], mixture_config(entries, norm_path=written["norm"], views=views, seed=mix.seed), as_yaml=True)
+    _write(written["config"], mixture_config(entries, norm_path=written["norm"], views=views, seed=mix.seed, action_type=action_type),
+           as_yaml=True)
     return written

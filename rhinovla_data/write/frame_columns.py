@@ -1,8 +1,8 @@
 """Add or replace per-frame columns in every data file of a finished LeRobot v3.0 dataset.
 
-Used for lerobot's language columns (write/language.py) and the reference trainer's
-`valid_chunk_start` (tools/reference.py). Files are rewritten one row group per episode, as lerobot
-writes them, each to a temp file renamed over the old one; the `huggingface` schema metadata that
+Used for lerobot's language columns (write/language.py); `with_columns` / `without_columns` /
+`write_by_episode` also build the reference trainer's copy (tools/reference_copy.py). Files are
+rewritten one row group per episode, as lerobot writes them, each to a temp file renamed over the old one; the `huggingface` schema metadata that
 `datasets` stored is kept and extended; info.json declares the new features last.
 """
 
@@ -27,7 +27,7 @@ def set_frame_columns(root: str | Path, columns, features: dict[str, dict]) -> N
     root = Path(root)
     for f in sorted((root / "data").glob("chunk-*/file-*.parquet")):
         table = pq.read_table(f)
-        _write_by_episode(with_columns(table, columns(table)), f)
+        write_by_episode(with_columns(table, columns(table)), f)
     info_path = root / "meta" / "info.json"
     info = json.loads(info_path.read_text(encoding="utf-8"))
     info["features"].update(features)
@@ -39,6 +39,20 @@ def with_columns(table: pa.Table, new: dict[str, pa.Array]) -> pa.Table:
     keep = [n for n in table.column_names if n not in new]
     out = pa.Table.from_arrays([table.column(n) for n in keep] + list(new.values()), names=keep + list(new))
     return out.replace_schema_metadata(hf_metadata(table.schema.metadata, out.schema, list(new)))
+
+
+def without_columns(table: pa.Table, names: list[str]) -> pa.Table:
+    """`table` without the columns `names` (absent ones ignored), dropped from its `huggingface` metadata too."""
+    gone = [n for n in names if n in table.column_names]
+    out = table.drop_columns(gone)
+    meta = table.schema.metadata
+    if not gone or not meta or b"huggingface" not in meta:
+        return out
+    doc = json.loads(meta[b"huggingface"])
+    feats = doc.get("info", {}).get("features", {})
+    for n in gone:
+        feats.pop(n, None)
+    return out.replace_schema_metadata({**meta, b"huggingface": json.dumps(doc).encode()})
 
 
 def hf_metadata(meta: dict | None, schema: pa.Schema, new: list[str]) -> dict | None:
@@ -53,11 +67,11 @@ def hf_metadata(meta: dict | None, schema: pa.Schema, new: list[str]) -> dict | 
     return {**meta, b"huggingface": json.dumps(doc).encode()}
 
 
-def _write_by_episode(table: pa.Table, path: Path) -> None:
+def write_by_episode(table: pa.Table, path: Path) -> None:
     """One row group per episode (as lerobot writes them), via a temp file renamed over `path`."""
     ep = table.column("episode_index").to_pylist()
     starts = [i for i in range(len(ep)) if i == 0 or ep[i] != ep[i - 1]] + [len(ep)]
-    tmp = staging_dir(path, "language")
+    tmp = staging_dir(path, "columns")
     with pq.ParquetWriter(tmp, table.schema, compression="snappy", use_dictionary=True) as w:
         for a, b in zip(starts[:-1], starts[1:], strict=True):
             w.write_table(table.slice(a, b - a))
