@@ -2,7 +2,8 @@
 
 Streams the parquet files (exact quantiles, bounded memory; see rhinovla_data/check/stats.py) and
 writes them into the sidecar meta/rhinovla.json and, mask-aware, into lerobot's meta/stats.json
-(state and action), atomically (temp file + os.replace). With --export-reference also writes,
+and the per-episode statistics of meta/episodes (state and action), atomically (temp file +
+os.replace). With --export-reference also writes,
 under --out, the public RhinoVLA reference trainer's copy of each dataset (what its lerobot
 0.5.1 opens: no lerobot 0.6 language columns, a valid_chunk_start column, sub-tasks in
 meta/episode_segments.parquet, videos hard-linked) with its meta/norm.json and meta/native72.yaml.
@@ -44,6 +45,7 @@ def recompute(root: Path, *, export_reference: bool = False, horizon: int = 30, 
     from rhinovla_data.tools.migrate import migrate_mask_names
     from rhinovla_data.tools.reference import export_dataset
     from rhinovla_data.check.stats import dataset_norm_stats, sidecar_stats, write_masked_lerobot_stats
+    from rhinovla_data.write.episode_stats import refresh_episode_stats
     from rhinovla_data.write.writer import rebuild_sidecar
 
     root = Path(root)
@@ -57,6 +59,7 @@ def recompute(root: Path, *, export_reference: bool = False, horizon: int = 30, 
     if not isinstance(iid, int):
         raise RhinoVLAError(f"{path}: instance_id {iid!r} is not an integer")
     t0 = time.perf_counter()
+    episodes = refresh_episode_stats(root)  # meta/episodes state / action stats mask-aware (datasets written before they were)
     full = dataset_norm_stats(root)
     write_masked_lerobot_stats(root, full)  # lerobot's own meta/stats.json, mask-aware
     stats = sidecar_stats(full)
@@ -67,7 +70,7 @@ def recompute(root: Path, *, export_reference: bool = False, horizon: int = 30, 
     sidecar["active_state_slots"] = [d for d, n in enumerate(stats["state"]["count"]) if n]
     sidecar["active_action_slots"] = [d for d, n in enumerate(stats["action"]["count"]) if n]
     write_text_atomic(path, json.dumps(sidecar, indent=1))
-    written = [SIDECAR, "meta/stats.json"] + ([f"{len(migrated)} files with renamed masks"] if migrated else []) + ([EPISODES] if moved else [])
+    written = [SIDECAR, "meta/stats.json", f"meta/episodes ({episodes} episodes' stats)"] + ([f"{len(migrated)} files with renamed masks"] if migrated else []) + ([EPISODES] if moved else [])
     if export_reference:
         written += export_dataset(root, sidecar, stats, Path(out) / root.name, horizon=horizon, image_size=image_size)
     return {

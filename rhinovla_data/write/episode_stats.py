@@ -32,17 +32,21 @@ compute_stats = lazy_import("lerobot.datasets.compute_stats")
 BINS = 5000  # RunningQuantileStats' num_quantile_bins
 
 
-def episode_stats(episode_data: dict[str, np.ndarray], features: dict) -> dict[str, dict]:
-    """`compute_episode_stats(episode_data, features)`, keys in the same order, values equal.
+def episode_stats(episode_data: dict[str, np.ndarray], features: dict, masks: dict[str, np.ndarray] | None = None) -> dict[str, dict]:
+    """`compute_episode_stats(episode_data, features)`, keys in the same order, values equal;
+    masks: {column: (N, D) bool} for the columns whose statistics are mask-aware (state, action).
 
     (lerobot's RunningQuantileStats always uses DEFAULT_QUANTILES, whatever quantile_list
     compute_episode_stats is given, so this takes none.)"""
     quantiles = list(compute_stats.DEFAULT_QUANTILES)
+    masks = {k: m for k, m in (masks or {}).items() if k in episode_data and _maskable(episode_data[k], m)}
     fast = {k for k, v in episode_data.items() if _vectorizable(v, features[k])}
     rest = compute_stats.compute_episode_stats({k: v for k, v in episode_data.items() if k not in fast}, features)
     out = {}
     for key, values in episode_data.items():
-        if key in fast:
+        if key in masks:
+            out[key] = masked_column_stats(values, masks[key], quantiles)
+        elif key in fast:
             out[key] = column_stats(values.reshape(len(values), -1), quantiles)  # (N,) as lerobot's (N, 1): (1,) stats
         elif key in rest:
             out[key] = rest[key]
@@ -59,6 +63,63 @@ def _vectorizable(values, feature: dict) -> bool:
         and (values.dtype.kind in "biuf")
         and bool(np.isfinite(values).all())  # lerobot's histograms of inf / nan are its own; left to it
     )
+
+
+def slot_masks(episode_data: dict) -> dict[str, np.ndarray]:
+    """{state / action column: its mask column} of an episode's columns (those present)."""
+    from rhinovla_data.contract.columns import ACTION, ACTION_MASK, STATE, STATE_MASK
+
+    return {v: np.asarray(episode_data[m]) for v, m in ((STATE, STATE_MASK), (ACTION, ACTION_MASK)) if v in episode_data and m in episode_data}
+
+
+def mask_aware(stats: dict[str, dict], episode_data: dict) -> dict[str, dict]:
+    """lerobot's episode `stats` (compute_episode_stats of `episode_data`) with state and action mask-aware."""
+    quantiles = list(compute_stats.DEFAULT_QUANTILES)
+    for key, mask in slot_masks(episode_data).items():
+        values = np.asarray(episode_data[key])
+        if key in stats and _maskable(values, mask):
+            stats[key] = masked_column_stats(values, mask, quantiles)
+    return stats
+
+
+def _maskable(values, mask) -> bool:
+    values, mask = np.asarray(values), np.asarray(mask)
+    return values.ndim == 2 and values.shape == mask.shape and values.dtype.kind == "f" and bool(np.isfinite(values).all())
+
+
+# What a slot masked in every frame gets (check/stats.py IDENTITY, the stats.json rule): every
+# lerobot normalization mode maps its 0 to 0
+IDENTITY = {"min": -1.0, "max": 1.0, "mean": 0.0, "std": 1.0, "q01": -1.0, "q10": -1.0, "q50": 0.0, "q90": 1.0, "q99": 1.0}
+
+
+def masked_column_stats(values: np.ndarray, mask: np.ndarray, quantiles: list[float]) -> dict[str, np.ndarray]:
+    """`column_stats` of (N, D) `values` per slot over the frames where `mask` (N, D) is true; the
+    identity for a slot masked in every frame; `count` = [N]. Unmasked: `column_stats` itself.
+
+    Slots with the same mask column share one `column_stats` call on their common rows (most
+    episodes have two or three patterns: always active, never active, and a few partial ones)."""
+    mask = np.asarray(mask, dtype=bool)
+    if mask.all():
+        return column_stats(values, quantiles)
+    n, d = values.shape
+    dtype = np.result_type(values.dtype, np.float32)  # column_stats' min / max / mean / std
+    qkeys = [f"q{int(q * 100):02d}" for q in quantiles]
+    out = {k: np.empty(d, dtype) for k in ("min", "max", "mean", "std")}
+    out["count"] = np.array([n])
+    out |= {k: np.empty(d, np.float64) for k in qkeys}
+    patterns, which = np.unique(mask.T, axis=0, return_inverse=True)  # (P, N) distinct mask columns, (D,) their pattern
+    for p, rows in enumerate(patterns):
+        cols = np.flatnonzero(which.reshape(-1) == p)
+        if not rows.any():
+            for k in out:
+                if k != "count":
+                    out[k][cols] = IDENTITY[k]
+            continue
+        part = column_stats(values[rows][:, cols], quantiles)
+        for k in out:
+            if k != "count":
+                out[k][cols] = part[k]
+    return out
 
 
 def column_stats(values: np.ndarray, quantiles: list[float]) -> dict[str, np.ndarray]:
@@ -118,3 +179,48 @@ def _edges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 def _count_lt(ordered: np.ndarray, values: np.ndarray) -> np.ndarray:
     """Per column d: how many ordered[:, d] are < values[d] (searchsorted side='left')."""
     return (ordered < values[None, :]).sum(axis=0)
+
+
+def refresh_episode_stats(root) -> int:
+    """Make the state / action statistics of every row of a dataset's meta/episodes mask-aware
+    (datasets written before they were; `rhinovla-stats` calls it). Each episodes file is
+    rewritten (temp file + rename) with the same schema; returns the number of episodes.
+
+    The episodes' rows are read from the data files in one pass per file (an episode is
+    [dataset_from_index, dataset_to_index) of the global `index`, as lerobot records it)."""
+    from pathlib import Path
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from rhinovla_data.contract.atomic import staging_dir
+    from rhinovla_data.contract.columns import ACTION, ACTION_MASK, STATE, STATE_MASK, resolve
+    from rhinovla_data.contract.files import data_files, flat_column
+
+    root = Path(root)
+    quantiles = list(compute_stats.DEFAULT_QUANTILES)
+    stats: dict[int, dict[str, dict]] = {}
+    for f in data_files(root):
+        names = resolve([STATE, STATE_MASK, ACTION, ACTION_MASK], pq.ParquetFile(f).schema_arrow.names)
+        t = pq.read_table(f, columns=["episode_index", *names.values()])
+        ep = t.column("episode_index").to_numpy()
+        cols = {c: flat_column(t.column(n)) for c, n in names.items()}
+        bounds = np.flatnonzero(np.diff(ep)) + 1
+        for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, len(ep)], strict=True):
+            stats[int(ep[lo])] = {v: masked_column_stats(cols[v][lo:hi], cols[m][lo:hi].astype(bool), quantiles)
+                                  for v, m in ((STATE, STATE_MASK), (ACTION, ACTION_MASK))}
+    n = 0
+    for f in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
+        table = pq.read_table(f)
+        rows = [stats[int(e)] for e in table.column("episode_index").to_pylist()]
+        for key in (STATE, ACTION):
+            for stat in rows[0][key] if rows else ():
+                col = f"stats/{key}/{stat}"
+                if col in table.column_names:
+                    i = table.column_names.index(col)
+                    table = table.set_column(i, col, pa.array([np.asarray(r[key][stat]).tolist() for r in rows], type=table.schema.field(col).type))
+        tmp = staging_dir(f, "stats")
+        pq.write_table(table, tmp)
+        tmp.replace(f)
+        n += table.num_rows
+    return n

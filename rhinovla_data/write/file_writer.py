@@ -43,7 +43,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from rhinovla_data.contract.errors import RhinoVLAError
-from rhinovla_data.write.episode_stats import episode_stats
+from rhinovla_data.write.episode_stats import episode_stats, slot_masks
 
 MB = 1024**2  # lerobot's get_file_size_in_mb
 
@@ -208,7 +208,7 @@ class FileLevelDataset:
             task_index=np.array([task_index[t] for t in tasks], dtype=np.int64),
         )
         feats = {k: v for k, v in meta.features.items() if v["dtype"] not in ("video", "language")}  # lerobot gives language none
-        stats = episode_stats({k: _stats_view(data[k], feats[k]) for k in feats if k in data}, feats)
+        stats = episode_stats({k: _stats_view(data[k], feats[k]) for k in feats if k in data}, feats, masks=slot_masks(data))
         return PreparedEpisode(length, tasks, data, stats, at=self._position())
 
     def _position(self) -> tuple[int, int, int]:

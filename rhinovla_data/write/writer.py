@@ -96,6 +96,26 @@ def _no_noop_image_embedding():
         dw.embed_images = original
 
 
+@contextlib.contextmanager
+def _masked_episode_stats():
+    """lerobot's save_episode with state / action episode statistics mask-aware, as the
+    file-level writer computes them (write/episode_stats.py `mask_aware`)."""
+    import lerobot.datasets.dataset_writer as dw
+
+    from rhinovla_data.write.episode_stats import mask_aware
+
+    original = dw.compute_episode_stats
+
+    def masked(episode_data, features, *args, **kwargs):
+        return mask_aware(original(episode_data, features, *args, **kwargs), episode_data)
+
+    dw.compute_episode_stats = masked
+    try:
+        yield
+    finally:
+        dw.compute_episode_stats = original
+
+
 def provenance(mapping: RobotMapping) -> dict[str, Any]:
     """The `info` of the instance_id feature: which robot mapping and slot schema wrote the dataset."""
     return {
@@ -451,7 +471,7 @@ class SlotDatasetWriter:
             if problems:
                 raise FrameSourceError("; ".join(problems))
             if self.engine == "lerobot":
-                with _no_noop_image_embedding():
+                with _no_noop_image_embedding(), _masked_episode_stats():
                     ds.save_episode(episode_data=buf)
             else:
                 videos = {k: (path, stats, k not in copies) for k, (path, stats) in self._encoder.finish_episode().items()}
