@@ -195,8 +195,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stamps", choices=rosbag.STAMP_MODES, default="header", help="MCAP: header.timestamp when set (default), or the MCAP log time")
     p.add_argument("--task", metavar="TEXT", help="MCAP: task text (default: the file's name)")
     p.add_argument(
-        "--demo", choices=DEMOS,
-        help="generate a small input and convert it: mcap (protobuf MCAP with teleop targets), mcap-no-target (action = next "
+        "--demo", nargs="?", const="mcap", choices=DEMOS,
+        help="generate a small input and convert it: mcap (protobuf MCAP with teleop targets; the default), mcap-no-target (action = next "
         "state), lerobot (RoboCOIN 21-D release), galbot-lerobot (galbot-mcap2lerobot 23-D export), robocoin38 (38-D release)",
     )
 

@@ -19,7 +19,9 @@ from typing import Any
 
 from rhinovla_data.contract.errors import SchemaError
 from rhinovla_data.contract.problems import Problems, did_you_mean
-from rhinovla_data.contract.schema import SlotSpace, ViewRegistry, file_sha256, load_yaml, schema_dir, slot_space, view_registry
+from rhinovla_data.contract.schema import (
+    SlotSpace, ViewRegistry, file_sha256, load_yaml, parse_yaml_text, schema_dir, slot_space, view_registry,
+)
 from rhinovla_data.contract.units import RAW_UNITS, check_conversion
 
 TOP_KEYS = {
@@ -419,6 +421,16 @@ def layout_problems(mapping: RobotMapping, widths: dict[str, int]) -> list[str]:
                 if e.required:
                     problems.append(f"{kind}[{e.name}]: {'; '.join(why)}")
     return problems
+
+
+def mapping_from_text(text: str, path: str) -> RobotMapping:
+    """The mapping whose YAML file held exactly `text` (as a dataset records it), named by `path`
+    (where that file was); its sha256 is the text's, as `file_sha256` of that file was."""
+    import hashlib
+
+    mapping = parse_robot_mapping(parse_yaml_text(text, path), path)
+    mapping.__dict__["sha256"] = hashlib.sha256(text.encode("utf-8")).hexdigest()  # the cached_property's value: no file to read
+    return mapping
 
 
 def load_robot_mapping(path: str | Path) -> RobotMapping:

@@ -105,6 +105,16 @@ def load_yaml(path: Path) -> Any:
         raise SchemaError(str(path), [f"not valid YAML: {err}"]) from err
 
 
+def parse_yaml_text(text: str, where: str) -> Any:
+    """Parse YAML text (e.g. a mapping recorded in a dataset) as `load_yaml` parses a file; errors name `where`."""
+    import io
+
+    try:
+        return _load_bounded(io.StringIO(text))
+    except yaml.YAMLError as err:
+        raise SchemaError(where, [f"not valid YAML: {err}"]) from err
+
+
 def file_sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 

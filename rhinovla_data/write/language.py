@@ -88,7 +88,7 @@ def read_subtasks(root: str | Path, fps: int, lengths: dict[int, int]) -> dict[i
                     continue  # the persistent slice is the same on every frame: the first one is enough
                 rows = [r for r in (batch.column(PERSISTENT)[i].as_py() or []) if r.get("style") == "subtask"]
                 starts = [round(r["timestamp"] * fps) for r in rows]
-                ends = starts[1:] + [lengths.get(e, starts[-1] + 1 if starts else 0)]
+                ends = starts[1:] + [lengths.get(e, starts[-1] + 1)] if starts else []  # an episode without sub-tasks has none
                 out[e] = [{"start_frame": s, "end_frame": end, "text": r["content"], "skill": None}
                           for s, end, r in zip(starts, ends, rows, strict=True)]
     return dict(out)

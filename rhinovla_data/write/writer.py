@@ -36,15 +36,17 @@ import numpy as np
 from rhinovla_data.contract.atomic import staging_dir, swap_into_place
 from rhinovla_data.contract.columns import ACTION, ACTION_MASK, INSTANCE_ID, STATE, STATE_MASK
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
-from rhinovla_data.contract.mapping import RobotMapping, ViewSpec, get_robot_mapping
-from rhinovla_data.contract.schema import SLOT_DIM, slot_space, view_registry
+from rhinovla_data.contract.mapping import RobotMapping, ViewSpec, get_robot_mapping, mapping_from_text, robot_mappings
+from rhinovla_data.contract.schema import SLOT_DIM, file_sha256, slot_space, view_registry
 from rhinovla_data.contract.sidecar import (
     EPISODES,
+    QUARANTINE,
     SIDECAR,
     SIDECAR_FORMAT,
     Quarantined,
     SidecarError,
     read_episodes,
+    read_quarantine,
     write_episodes,
     write_quarantine,
     write_sidecar_doc,
@@ -117,14 +119,72 @@ def _masked_episode_stats():
 
 
 def provenance(mapping: RobotMapping) -> dict[str, Any]:
-    """The `info` of the instance_id feature: which robot mapping and slot schema wrote the dataset."""
-    return {
+    """The `info` of the instance_id feature: which robot mapping and slot schema wrote the dataset.
+
+    Besides the robot, file name and sha256: the file's absolute path and its whole text (a robot
+    YAML is a few KB), so `rebuild_sidecar` needs neither the file nor a shipped robot of that name
+    (a user's own YAML, or a shipped one changed since), and the text's sha256 proves it is the one."""
+    path = Path(mapping.path)
+    out = {
         "rhinovla.robot": mapping.robot,
         "rhinovla.instance_id": mapping.instance_id,
-        "rhinovla.mapping_file": Path(mapping.path).name,
+        "rhinovla.mapping_file": path.name,
         "rhinovla.mapping_sha256": mapping.sha256,
         "rhinovla.slot_schema_version": slot_space().version,
     }
+    if path.is_file():
+        out["rhinovla.mapping_path"] = str(path.absolute())
+        out["rhinovla.mapping_yaml"] = path.read_bytes().decode("utf-8")  # the exact bytes: sha256 of its UTF-8 is mapping_sha256
+    return out
+
+
+def recorded_mapping(info_path: Path, prov: dict[str, Any], robot: str | None = None) -> RobotMapping:
+    """The robot mapping that wrote a dataset, from info.json's provenance `prov` (see `provenance`).
+
+    `robot` (a shipped name or a YAML path, from --robot) must have the recorded sha256. Without
+    it: the recorded YAML text (its sha256 checked), else, for datasets converted before the text
+    was recorded, a shipped robot or the recorded path, if its sha256 still matches. Anything else
+    raises RhinoVLAError naming the fix."""
+    want, name, file = prov.get("rhinovla.mapping_sha256"), prov.get("rhinovla.robot"), prov.get("rhinovla.mapping_file")
+    where = f"{info_path}: features.{INSTANCE_ID}.info"
+    if robot:
+        try:
+            mapping = get_robot_mapping(robot)
+        except KeyError as err:
+            raise RhinoVLAError(f"--robot {robot}: {err.args[0]}") from err
+        if want and mapping.sha256 != want:
+            raise RhinoVLAError(
+                f"{where}: written with {file} sha256 {want[:12]}..., but {mapping.path} has {mapping.sha256[:12]}... (rule: statistics "
+                f"and view map come from the mapping that wrote the data; pass --robot with that file"
+                + (", or no --robot: info.json records its text)" if prov.get("rhinovla.mapping_yaml") else ")"))
+        return mapping
+    if not name:
+        raise RhinoVLAError(f"{where} records no robot mapping (datasets converted before it was recorded); pass --robot NAME|FILE.yaml")
+    text, path = prov.get("rhinovla.mapping_yaml"), prov.get("rhinovla.mapping_path")
+    if isinstance(text, str):
+        import hashlib
+
+        got = hashlib.sha256(text.encode("utf-8")).hexdigest()
+        if want and got != want:
+            raise RhinoVLAError(f"{where}.rhinovla.mapping_yaml: sha256 {got[:12]}... != rhinovla.mapping_sha256 {want[:12]}... "
+                                f"(the recorded mapping was edited); pass --robot with the file that converted the dataset")
+        if path and Path(path).is_file() and file_sha256(Path(path)) != want:
+            log.warning("%s changed since the dataset was converted; rebuilding with the mapping recorded in %s", path, info_path)
+        return mapping_from_text(text, path or str(file or f"{name}.yaml"))
+    candidates = [c for c in (path,) if c and Path(c).is_file()]
+    shipped = robot_mappings().get(name)
+    if shipped is not None:
+        candidates.insert(0, shipped.path)
+    for c in candidates:
+        if not want or file_sha256(Path(c)) == want:
+            return get_robot_mapping(str(c)) if c != getattr(shipped, "path", None) else shipped
+    sha = f" sha256 {want[:12]}..." if want else ""
+    if shipped is not None:
+        why = f"schemas/robots/{Path(shipped.path).name} changed since the dataset was converted"
+    else:
+        why = f"{name!r} is not a shipped robot (a user's own mapping file)"
+    raise RhinoVLAError(f"{where} records robot {name!r} ({file}{sha}) but not the mapping's text (converted before it was "
+                        f"recorded), and {why}: pass --robot /path/to/{file or name + '.yaml'} (the file that converted it)")
 
 
 def contract_features(mapping: RobotMapping, probes: dict[str, Probe]) -> dict[str, dict]:
@@ -197,7 +257,7 @@ def rebuild_sidecar(root: str | Path, robot: str | None = None) -> dict[str, Any
 
     For datasets that lerobot's edit tools (delete episodes, split, merge) rewrote: they keep
     info.json's features but drop our sidecar. The robot mapping is the one recorded in
-    `features.instance_id.info` (or `robot`, a name or YAML path, which must match its sha256).
+    `features.instance_id.info` (`recorded_mapping`; `robot`, a name or YAML path, must match its sha256).
     Per-episode entries of an existing sidecar with the same episode count are kept; otherwise
     source ids are gone with the edit and are recorded as unknown.
     """
@@ -207,19 +267,7 @@ def rebuild_sidecar(root: str | Path, robot: str | None = None) -> dict[str, Any
     info_path = root / "meta" / "info.json"
     info = json.loads(info_path.read_text(encoding="utf-8"))
     prov = (info["features"].get(INSTANCE_ID) or {}).get("info") or {}
-    name = robot or prov.get("rhinovla.robot")
-    if not name:
-        raise RhinoVLAError(
-            f"{info_path}: features.{INSTANCE_ID}.info records no robot mapping (datasets converted before it was recorded); "
-            "pass --robot NAME|FILE.yaml"
-        )
-    mapping = get_robot_mapping(name)
-    want = prov.get("rhinovla.mapping_sha256")
-    if want and mapping.sha256 != want:
-        raise RhinoVLAError(
-            f"{info_path}: written with {prov.get('rhinovla.mapping_file')} sha256 {want[:12]}..., but {mapping.path} has "
-            f"{mapping.sha256[:12]}... (rule: statistics and view map come from the mapping that wrote the data; pass --robot with that file)"
-        )
+    mapping = recorded_mapping(info_path, prov, robot)
     rows = []
     for f in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
         rows += pq.read_table(f, columns=["episode_index", "length", "tasks"]).to_pylist()
@@ -239,7 +287,10 @@ def rebuild_sidecar(root: str | Path, robot: str | None = None) -> dict[str, Any
              "warnings": ["source id unknown: the sidecar was rebuilt after a lerobot edit"], "fields": {}}
             for r in rows
         ]
-    quarantined = old.get("quarantined", 0) if old else 0
+    if old:
+        quarantined = old.get("quarantined", 0)
+    else:  # the sidecar is gone; a quarantine list kept beside it still counts
+        quarantined = len(read_quarantine(root)) if (root / QUARANTINE).is_file() else 0
     return write_sidecar(root, mapping, episodes, quarantined)
 
 
