@@ -10,11 +10,13 @@ One Rerun **recording per episode** (application id `rhinovla-inspect`, recordin
 `{robot}/{dataset dir}/episode_{N}`), so every episode has the same entity paths and the same
 blueprint; the viewer's recording list switches between episodes. Entity paths of a recording:
 
-    views/{role}_{modality}          rgb: the dataset's own mp4 as a static AssetVideo + one
-                                     VideoFrameReference per frame (no pixels re-logged: the .rrd
-                                     holds the mp4 bytes once); depth: DepthImage (meter=1000, mm)
-                                     every `depth_every` frames (Rerun's decoder cannot demux
-                                     lerobot's 12-bit HEVC depth mp4s)
+    views/{role}_{modality}          rgb: the episode's span of the dataset's (shared) mp4,
+                                     stream-copied into a small mp4 of its own (tools/video_span.py),
+                                     as a static AssetVideo + one VideoFrameReference per frame (no
+                                     pixels re-logged: the .rrd holds the episode's packets once);
+                                     depth: EncodedDepthImage (16-bit PNG, meter=1000, mm) every
+                                     `depth_every` frames (Rerun's decoder cannot demux lerobot's
+                                     12-bit HEVC depth mp4s)
     views/{role}_{modality}/label    static TextDocument with the View Registry tag `[role | modality]`
     state/{group}/{slot name}        Scalars, ACTIVE slots only (mask true in >= 1 frame), named
     action/{group}/{slot name}       by the slot label (`D14 gripper_0 closed_ratio`); masked frames
@@ -255,6 +257,16 @@ def load_episode(info: DatasetInfo, index: int, *, ds: Any = None, progress: boo
 # -- rerun logging ----------------------------------------------------------------------------
 
 
+def png16(img: np.ndarray) -> bytes:
+    """A uint16 HW depth image (mm) as a lossless 16-bit PNG (a third of the raw bytes or less)."""
+    import cv2
+
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(img, dtype=np.uint16))
+    if not ok:
+        raise RhinoVLAError(f"depth frame {img.shape} could not be PNG-encoded")
+    return buf.tobytes()
+
+
 def view_tag(role: str, modality: str) -> str:
     return f"[{role} | {modality}]"
 
@@ -350,6 +362,8 @@ def log_episode(rec: Any, info: DatasetInfo, data: EpisodeData, *, progress: boo
     """Log one episode into `rec` (see the module docstring for the entity paths)."""
     import rerun as rr
 
+    from rhinovla_data.tools.video_span import episode_span  # PyAV
+
     space = slot_space()
     rec.log("summary", rr.TextDocument(summary_markdown(info, data), media_type=rr.MediaType.MARKDOWN), static=True)
     if info.is_contract:
@@ -360,19 +374,21 @@ def log_episode(rec: Any, info: DatasetInfo, data: EpisodeData, *, progress: boo
         rec.log(f"{view_entity(role, modality)}/label", rr.TextDocument(view_tag(role, modality)), static=True)
     indexes = [rr.TimeColumn("frame", sequence=data.frame_index), rr.TimeColumn("time", duration=data.time_s)]
 
-    for k, ref in data.videos.items():  # the dataset's own mp4 bytes, referenced frame by frame
+    for k, ref in data.videos.items():  # the episode's span of the dataset's mp4, stream-copied, referenced frame by frame
         entity = view_entity(*info.view(k))
-        asset = rr.AssetVideo(path=ref.path)
+        seg = episode_span(ref.path, ref.from_s, ref.to_s)
+        asset = rr.AssetVideo(contents=seg.data, media_type="video/mp4")
         rec.log(entity, asset, static=True)
-        pts = asset.read_frame_timestamps_nanos()  # exact frame times in the (shared) file
-        want = np.rint((ref.from_s + data.time_s) * 1e9).astype(np.int64)
-        nearest = pts[np.clip(np.searchsorted(pts, want), 0, len(pts) - 1)] if len(pts) else want
-        rec.send_columns(entity, indexes=indexes, columns=rr.VideoFrameReference.columns_nanos(nearest))
+        pts = np.sort(asset.read_frame_timestamps_nanos())  # the copy's frame times, as Rerun reads them
+        # episode frame j is the copy's (lead + j)-th frame in display order; a span shorter than
+        # the episode (a damaged file) repeats its last frame
+        frames = pts[np.minimum(seg.lead + np.arange(data.length), len(pts) - 1)] if len(pts) else np.zeros(data.length, np.int64)
+        rec.send_columns(entity, indexes=indexes, columns=rr.VideoFrameReference.columns_nanos(frames))
     for k, (picked, frames) in data.depth.items():
         entity = view_entity(*info.view(k))
         for t, img in tqdm(list(zip(picked, frames, strict=True)), desc=f"episode {data.index}: depth", unit="frame", disable=not progress, leave=False):
             _set_frame(rec, data.frame_index[t], data.time_s[t])
-            rec.log(entity, rr.DepthImage(img, meter=1000.0))
+            rec.log(entity, rr.EncodedDepthImage(png16(img), media_type="image/png", meter=1000.0))
 
     for kind, values, mask, names in (("state", data.state, data.state_mask, data.state_names),
                                       ("action", data.action, data.action_mask, data.action_names)):

@@ -25,6 +25,7 @@ import tempfile
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
+from typing import BinaryIO
 
 import av
 import numpy as np
@@ -86,14 +87,23 @@ def check_remuxable(path: str | Path, fps: int, n_frames: int, reference: Stream
     return sig
 
 
-def remux(src: str | Path, dst: Path) -> None:
-    """Copy the first video stream of `src` into a new mp4 at `dst`, timestamps starting at 0."""
-    with av.open(str(src)) as inp, av.open(str(dst), "w") as out:
+def remux(src: str | Path, dst: str | Path | BinaryIO, packets: range | None = None) -> None:
+    """Copy the first video stream of `src` into a new mp4 at `dst` (a path or a writable binary
+    file), timestamps starting at 0. packets: only the packets at these positions of the stream's
+    decode order (a span that starts at a keyframe; rhinovla_data.tools.video_span)."""
+    target = str(dst) if isinstance(dst, (str, Path)) else dst
+    with av.open(str(src)) as inp, av.open(target, "w", format="mp4") as out:
         s_in = inp.streams.video[0]
         s_out = out.add_stream_from_template(s_in, opaque=True)
         offset = None
+        i = -1
         for packet in inp.demux(s_in):
             if packet.dts is None:  # the demuxer's flush packet
+                continue
+            i += 1
+            if packets is not None and i not in packets:
+                if i >= packets.stop:
+                    break
                 continue
             if offset is None:
                 offset = packet.dts

@@ -109,10 +109,10 @@ def test_rrd_has_the_views_masks_and_text_entities(saved):
     assert len(rrd.recordings) == 1 and rrd.recordings[0].application_id == "rhinovla-inspect"
     for e in [*VIEWS, "masks/state", "masks/action", "task", "subtasks", "summary"]:
         assert e in rrd.entities, f"{e} missing; got {sorted(rrd.entities)}"
-    # rgb: the dataset's own mp4 once (static AssetVideo) + a frame reference per frame; no pixels re-logged
+    # rgb: the episode's span of the dataset's mp4 once (static AssetVideo) + a frame reference per frame; no pixels re-logged
     assert {"AssetVideo:blob", "VideoFrameReference:timestamp"} <= rrd.columns["views/head_rgb"]
     assert "Image:buffer" not in rrd.columns["views/head_rgb"]
-    assert "DepthImage:buffer" in rrd.columns["views/head_depth"] and rrd.static["views/head_depth"] == {}
+    assert "EncodedDepthImage:blob" in rrd.columns["views/head_depth"] and rrd.static["views/head_depth"] == {}
     assert rrd.static["views/left_wrist_rgb/label"]["TextDocument:text"] == [["[left_wrist | rgb]"]]
     assert rrd.static["views/head_depth/label"]["TextDocument:text"] == [["[head | depth]"]]
     assert rrd.rows["task"] == 1 and rrd.rows["subtasks"] == 2  # the fixture's two sub-task segments
@@ -126,26 +126,69 @@ def test_one_frame_reference_per_frame_and_depth_at_its_stride(saved):
         assert rrd.rows["views/head_depth"] == -(-n // 10)  # --depth-every 10 (the default)
 
 
-def test_frame_references_point_into_the_episodes_span_of_the_shared_mp4(datasets, saved):
+def test_frame_references_point_into_the_copy_of_the_episodes_span(datasets, saved):
+    """Issue 28 item 5: only the episode's span of the shared v3.0 mp4 is in its recording."""
+    import rerun as rr
+
+    from rhinovla_data.tools.video_span import episode_span
+
     _, g1, _ = datasets
-    rrd = saved[INVERTED]  # the second episode of the file: its frames start at its from_timestamp
-    (blob,) = rrd.static["views/head_rgb"]["AssetVideo:blob"]
-    mp4 = g1 / "videos" / "observation.images.head_rgb" / "chunk-000" / "file-000.mp4"
-    assert bytes(blob[0] if isinstance(blob[0], list) else blob) == mp4.read_bytes()
-    ep = pq.read_table(next((g1 / "meta" / "episodes").rglob("*.parquet"))).to_pylist()[INVERTED]
-    ts = np.asarray(rrd.temporal["views/head_rgb"]["VideoFrameReference:timestamp"], dtype=np.int64).reshape(-1)
-    assert ts.min() == pytest.approx(ep["videos/observation.images.head_rgb/from_timestamp"] * 1e9, abs=1e6)
-    assert ts.max() < ep["videos/observation.images.head_rgb/to_timestamp"] * 1e9
+    for ep, rrd in saved.items():  # episode 1 is the second episode of the shared file
+        row = pq.read_table(next((g1 / "meta" / "episodes").rglob("*.parquet"))).to_pylist()[ep]
+        for view in ("head_rgb", "left_wrist_rgb", "right_wrist_rgb"):
+            key = f"observation.images.{view}"
+            (blob,) = rrd.static[f"views/{view}"]["AssetVideo:blob"]
+            blob = bytes(blob[0] if isinstance(blob[0], list) else blob)
+            mp4 = g1 / "videos" / key / "chunk-000" / "file-000.mp4"
+            seg = episode_span(mp4, row[f"videos/{key}/from_timestamp"], row[f"videos/{key}/to_timestamp"])
+            assert blob == seg.data and len(blob) < mp4.stat().st_size
+            ts = np.asarray(rrd.temporal[f"views/{view}"]["VideoFrameReference:timestamp"], dtype=np.int64).reshape(-1)
+            frames = np.sort(rr.AssetVideo(contents=blob, media_type="video/mp4").read_frame_timestamps_nanos())
+            # frame j of the episode is the copy's (lead + j)-th frame (tests/rhinovla_data/tools/test_video_span.py decodes them)
+            np.testing.assert_array_equal(ts, frames[seg.lead:seg.lead + row["length"]])
 
 
-def test_rrd_size_is_the_mp4_plus_a_constant_on_a_real_dataset(real_data, tmp_path, capsys):
-    """A real SO-101 episode (386 frames of a 480x640 camera): raw images would be ~350 MB."""
+def own_video_bytes(root: Path, episode: int) -> int:
+    """What an episode's frames take in the dataset's mp4s (every view)."""
+    from rhinovla_data.tools.video_span import episode_span
+
+    row = next(r for f in sorted((root / "meta" / "episodes").rglob("*.parquet")) for r in pq.read_table(f).to_pylist() if r["episode_index"] == episode)
+    keys = [k for k, v in json.loads((root / "meta" / "info.json").read_text())["features"].items() if v["dtype"] == "video"]
+    return sum(episode_span(root / "videos" / k / f"chunk-{row[f'videos/{k}/chunk_index']:03d}" / f"file-{row[f'videos/{k}/file_index']:03d}.mp4",
+                            row[f"videos/{k}/from_timestamp"], row[f"videos/{k}/to_timestamp"]).own_bytes for k in keys)
+
+
+BOUND = lambda own: own * 1.2 + 512 * 1024  # noqa: E731 - issue 28 item 5
+
+
+def test_each_episodes_rrd_is_bounded_by_its_own_video_bytes(demo_dir, datasets, tmp_path):
+    """Several episodes and views (three rgb + depth) of shared files."""
+    for root in (demo_dir / "demo" / "agibot_g1", demo_dir / "demo" / "galbot_g1", datasets[1]):
+        n = json.loads((root / "meta" / "info.json").read_text())["total_episodes"]
+        for ep in sorted({0, n // 2, n - 1}):
+            out = tmp_path / f"{root.name}_{ep}.rrd"
+            inspect_dataset(root, [ep], save=out)
+            assert out.stat().st_size <= BOUND(own_video_bytes(root, ep)), (root.name, ep, out.stat().st_size, own_video_bytes(root, ep))
+
+
+def test_rrd_size_on_a_real_dataset_and_against_rerun_s_own_lerobot_reader(real_data, tmp_path, capsys):
+    """A real SO-101 dataset (5 episodes of ~380 frames in one 3.5 MB AV1 file): each episode's
+    recording holds its own span, not the file (was: the whole file per episode)."""
+    from rerun.experimental import LeRobotReader
+
     root = real_data / "lerobot_v30_so101"
-    out = tmp_path / "so101.rrd"
-    assert main([str(root), "--episode", "1", "--save", str(out)]) == 0
     mp4 = sum(f.stat().st_size for f in (root / "videos").rglob("*.mp4"))
-    assert out.stat().st_size <= mp4 + 512 * 1024, (out.stat().st_size, mp4)
-    rrd = Rrd(out)
+    reader = LeRobotReader(root)
+    for ep in (0, 1, 4):
+        out = tmp_path / f"so101_{ep}.rrd"
+        assert main([str(root), "--episode", str(ep), "--save", str(out)]) == 0
+        own = own_video_bytes(root, ep)
+        assert out.stat().st_size <= BOUND(own) and out.stat().st_size < mp4 / 2, (ep, out.stat().st_size, own, mp4)
+        theirs = tmp_path / f"lerobot_reader_{ep}.rrd"
+        reader.stream(ep).write_rrd(str(theirs), application_id="lerobot", recording_id=f"episode_{ep}")
+        # the same order of size (ours adds a blueprint, mask tensors and slot names: a constant)
+        assert out.stat().st_size <= theirs.stat().st_size + 256 * 1024, (ep, out.stat().st_size, theirs.stat().st_size)
+    rrd = Rrd(tmp_path / "so101_1.rrd")
     assert rrd.rows["views/wrist_rgb"] == 386
     names = json.loads((root / "meta" / "info.json").read_text())["features"]["observation.state"]["names"]["motors"]  # nested names
     assert {f"state/{n}" for n in names} <= rrd.entities and rrd.series_names()[f"state/{names[0]}"] == names[0]
