@@ -8,7 +8,7 @@ import sys
 import time
 from urllib.parse import quote
 
-from rhinovla_cli.common import add_log_level, setup_logging
+from rhinovla_cli.common import add_log_level, add_repo_id, dataset_dirs, setup_logging
 from rhinovla_cli.table import format_table
 from rhinovla_data.contract.errors import RhinoVLAError
 
@@ -17,6 +17,7 @@ EPILOG = """examples:
   rhinovla-inspect out/agibot_demo --episode 0 2 --save ep.rrd    # then: rerun ep.rrd
   rhinovla-inspect out/agibot_demo --episode 1 --serve            # remote browser / viewer
   rhinovla-inspect --compare out/g1 out/g1_dex --png masks.png --save compare.rrd
+  rhinovla-inspect --repo-id rhinovla/g1 --episode 0 --save ep0.rrd   # $HF_LEROBOT_HOME/rhinovla/g1
 
 One Rerun recording per episode, all with the same entity paths:
   views/{role}_{modality}  (+ /label "[role | modality]"): rgb = the dataset's own mp4 (AssetVideo) with a
@@ -33,8 +34,9 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rhinovla-inspect", description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("datasets", nargs="+", metavar="DATASET_DIR",
+    p.add_argument("datasets", nargs="*", metavar="DATASET_DIR",
                    help="dataset written by rhinovla-convert, or any LeRobot v3.0 dataset (several with --compare)")
+    add_repo_id(p)
     p.add_argument("--episode", "--episodes", dest="episodes", type=int, nargs="+", metavar="N",
                    help="dataset episode indices (0-based, as in meta/episodes; not source ids) (default: all)")
     p.add_argument("--depth-every", type=int, default=10, metavar="N",
@@ -136,6 +138,9 @@ def main(argv: list[str] | None = None) -> int:
     if not args.compare and not (args.save or args.spawn or args.serve):
         p.error("choose an output: --save OUT.rrd, --spawn or --serve")
     try:
+        args.datasets = dataset_dirs(args)
+        if not args.datasets:
+            p.error("give DATASET_DIR... or --repo-id USER/NAME")
         return _run_compare(args) if args.compare else _run_inspect(args)
     except RhinoVLAError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -6,13 +6,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from rhinovla_cli.common import add_log_level, setup_logging
+from rhinovla_cli.common import add_log_level, add_repo_id, dataset_dirs, setup_logging
 from rhinovla_cli.table import format_table
 
 EPILOG = """examples:
   rhinovla-validate out/agibot_demo
   rhinovla-validate out/a out/b --no-decode
   rhinovla-validate out/agibot_demo --full     # decode every frame of every video
+  rhinovla-validate --repo-id rhinovla/g1      # $HF_LEROBOT_HOME/rhinovla/g1, as rhinovla-convert --repo-id wrote it
 
 Exit status 0 only when every dataset satisfies every rule; 1 on any violation; 2 when a
 DATASET_DIR does not exist (usage)."""
@@ -22,7 +23,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="rhinovla-validate", description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("datasets", nargs="+", metavar="DATASET_DIR")
+    p.add_argument("datasets", nargs="*", metavar="DATASET_DIR")
+    add_repo_id(p)
     p.add_argument("--no-decode", action="store_true", help="skip decoding the first/last frame of each episode")
     p.add_argument("--full", action="store_true", help="decode EVERY frame of every video and check each episode frame is at its "
                    "timestamp (catches a corrupt frame mid-GOP; costs a full decode, reported in seconds per 1000 frames)")
@@ -30,7 +32,14 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     setup_logging(args.log_level)
     from rhinovla_data.check.validate import validate_dataset  # pyarrow: imported after parsing, so --help stays fast
+    from rhinovla_data.contract.errors import RhinoVLAError
 
+    try:
+        args.datasets = dataset_dirs(args)
+    except RhinoVLAError as err:
+        p.error(str(err))
+    if not args.datasets:
+        p.error("give DATASET_DIR... or --repo-id USER/NAME")
     missing = [d for d in args.datasets if not Path(d).is_dir()]
     if missing:  # a usage error, like the other commands: nothing to validate
         for d in missing:
