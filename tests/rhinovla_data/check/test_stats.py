@@ -210,14 +210,15 @@ def test_rhinovla_stats_recomputes_a_stale_sidecar_atomically_and_exports_refere
     doc["norm_stats"]["0"]["state"]["count"][0] += 5  # stale
     side.write_text(json.dumps(doc))
     assert not validate_dataset(ds, decode_frames=False).ok
-    assert stats_main([str(ds), "--export-reference"]) == 0
+    ref = tmp_path / "ref" / "ds"  # the reference trainer's copy (tests/rhinovla_data/tools/test_reference.py)
+    assert stats_main([str(ds), "--export-reference", "--horizon", "8", "--out", str(ref.parent)]) == 0  # 17-frame episodes
     assert "meta/norm.json" in capsys.readouterr().out
     fixed = json.loads(side.read_text())
     assert fixed["norm_stats"]["0"]["state"]["count"] == good["state"]["count"]
     assert validate_dataset(ds, decode_frames=False).ok
     assert not [p for p in (ds / "meta").iterdir() if p.name.endswith(".tmp")]  # temp files renamed away
 
-    norm = json.loads((ds / "meta" / "norm.json").read_text())
+    norm = json.loads((ref / "meta" / "norm.json").read_text())
     st = fixed["norm_stats"]["0"]
     frames = json.loads((ds / "meta" / "info.json").read_text())["total_frames"]
     for kind in ("state", "action"):
@@ -238,7 +239,7 @@ def test_rhinovla_stats_recomputes_a_stale_sidecar_atomically_and_exports_refere
     lift = next(x for x in meta["norm_diagnostics"]["state"] if x["dim"] == 52)
     assert lift["std_floored"] and norm["state_std"][52] == 1.0
 
-    mapping = yaml.safe_load((ds / "meta" / "native72.yaml").read_text())
+    mapping = yaml.safe_load((ref / "meta" / "native72.yaml").read_text())
     entry = mapping["datasets"][0]
     assert mapping["target_dim"] == 72 and entry["active_action_slots"] == every["action"]
     assert entry["rhinovla_left_out_action_slots"] == meta["left_out_action_dims"]
