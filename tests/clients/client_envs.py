@@ -9,7 +9,8 @@ reuses it:
     $RHINOVLA_CLIENT_ENVS, else $XDG_CACHE_HOME/rhinovla/client-envs, else ~/.cache/rhinovla/client-envs
 
 uv takes the wheels from its cache (hard links when the cache is on the same file system, so the
-project's torch is not stored twice) and downloads only what the project does not already use.
+project's torch is not stored twice): it first installs `--offline` (from the cache alone, no
+network), and only when the cache lacks a wheel asks the registry for it.
 A build is staged beside its final name and renamed when complete, under a file lock (several
 pytest processes may ask at once). A build that fails, e.g. without network to PyPI, FAILS the
 test with uv's own message: CI has registry access, and skipping would hide the client.
@@ -48,15 +49,19 @@ def uv_binary() -> str:
     return exe
 
 
-def _run(cmd: list[str], what: str) -> None:
+def _run(cmd: list[str], what: str, fail: bool = True) -> bool:
+    """True when `cmd` succeeded; else fails the test with uv's message (or returns False, `fail=False`)."""
     # run from the project (a pyenv `uv` shim resolves there); its [tool.uv] settings apply, the
     # flags below override the one that must differ (no bytecode compiled at install time)
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=1800)
     if r.returncode != 0:
+        if not fail:
+            return False
         tail = (r.stderr or r.stdout)[-3000:]
         network = any(w in tail.lower() for w in ("failed to fetch", "dns", "connect", "network", "timed out", "offline"))
         hint = " (no network to PyPI? CI has registry access; this machine needs it once, after that the env is cached)" if network else ""
         pytest.fail(f"building the client environment failed at {what}{hint}:\n$ {' '.join(cmd)}\n{tail}")
+    return True
 
 
 def client_python(name: str) -> Path:
@@ -79,8 +84,11 @@ def client_python(name: str) -> Path:
         t0 = time.perf_counter()
         uv = uv_binary()
         _run([uv, "venv", "--quiet", "--python", sys.executable, str(stage)], "uv venv")
-        _run([uv, "pip", "install", "--python", str(stage / "bin" / "python"), "--no-deps", "--no-compile-bytecode",
-              "-r", str(req)], f"uv pip install -r {req.name}")
+        install = [uv, "pip", "install", "--python", str(stage / "bin" / "python"), "--no-deps", "--no-compile-bytecode", "-r", str(req)]
+        # uv's cache first, without network (a machine that ran the suite once, or synced the project,
+        # holds most wheels); the registry only for what the cache lacks
+        if not _run(install + ["--offline"], f"uv pip install --offline -r {req.name}", fail=False):
+            _run(install, f"uv pip install -r {req.name}")
         receipt = {"requirements": req.name, "sha256": hashlib.sha256(text.encode()).hexdigest(), "python": sys.version.split()[0],
                    "build_seconds": round(time.perf_counter() - t0, 1)}
         (stage / done.name).write_text(json.dumps(receipt, indent=1), encoding="utf-8")

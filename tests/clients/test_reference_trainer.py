@@ -98,6 +98,9 @@ def probe_args(cases: dict, data: Path) -> list[str]:
     return args + ["--open", str(data / "demo" / "agibot_g1")]
 
 
+# a hang guard, not a bound: on a fresh machine the first run also builds the environment (uv, from
+# its cache where it can) and the demo datasets; pytest-timeout counts fixture setup
+@pytest.mark.timeout(1800)
 def test_lerobot_051_opens_every_export_and_reads_its_chunks(exports, lerobot051):
     cases, before, data = exports
     assert set(cases) == {"agibot_g1", "agibot_g1_dexhand", "galbot_g1", "agibot_g1_small"}
@@ -106,6 +109,7 @@ def test_lerobot_051_opens_every_export_and_reads_its_chunks(exports, lerobot051
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(3600)  # its first run downloads ~3 GB of CUDA 12.8 wheels
 def test_lerobot_051_with_every_reference_pin_decodes_the_exported_views(exports, lerobot051_torch210):
     cases, before, data = exports
     report = run_client(lerobot051_torch210, PROBE, *probe_args(cases, data))

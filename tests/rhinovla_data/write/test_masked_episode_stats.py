@@ -10,6 +10,7 @@ AgiBot G1 dataset (tests/conftest.py) has such a case: episode 3's head commands
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -158,3 +159,32 @@ def pa_zeros_like(col):
     import pyarrow as pa
 
     return pa.array([[0.0] * len(v) for v in col.to_pylist()], type=col.type)
+
+
+def test_partially_masked_slots_under_lerobots_normalizer_are_what_the_readme_says(demo_dir):
+    """Issue 28 item 6: a slot masked in SOME frames holds 0 there, and lerobot normalizes that 0
+    with the slot's active statistics; the README's example (AgiBot G1 action slot 52) is this run's."""
+    root = demo_dir / "demo" / "agibot_g1"
+    cols = read_vector_columns(root, [ACTION, ACTION_MASK])
+    v, m = cols[ACTION], cols[ACTION_MASK].astype(bool)
+    partial = [j for j in range(72) if m[:, j].any() and not m[:, j].all()]
+    assert 52 in partial and (v[~m] == 0).all()
+    ds = LeRobotDataset("rhinovla/g1", root=root, video_backend="pyav")
+    features, stats = dataset_to_policy_features(ds.meta.features), ds.meta.stats[ACTION]
+    out = {}
+    for mode in MODES:
+        step = NormalizerProcessorStep(features=features, norm_map={FeatureType.STATE: mode, FeatureType.ACTION: mode}, stats=ds.meta.stats)
+        out[mode] = step._normalize_action(torch.as_tensor(v), inverse=False).numpy()
+    mean, std = np.asarray(stats["mean"]), np.asarray(stats["std"])
+    lo, hi = np.asarray(stats["min"]), np.asarray(stats["max"])
+    for j in partial:  # at its masked frames: the active statistics applied to 0
+        masked = out[NormalizationMode.MEAN_STD][~m[:, j], j]
+        assert masked == pytest.approx(-mean[j] / (std[j] + 1e-8), rel=1e-5)
+        assert out[NormalizationMode.MIN_MAX][~m[:, j], j] == pytest.approx(2 * (0 - lo[j]) / (hi[j] - lo[j]) - 1, rel=1e-5, abs=1e-6)
+    # the README's example, read out of it
+    text = (Path(__file__).resolve().parents[3] / "README.md").read_text(encoding="utf-8")
+    (example,) = re.findall(r"action slot 52 \(`torso_lift`,\s+masked in (\d+)% of the frames\) becomes (-?[\d.]+) there", text)
+    assert round(100 * (1 - m[:, 52].mean())) == int(example[0])
+    assert round(float(out[NormalizationMode.MEAN_STD][~m[:, 52], 52][0]), 1) == float(example[1])
+    for mode in MODES[1:]:  # "far outside [-1, 1] under MIN_MAX / QUANTILES"
+        assert (np.abs(out[mode][~m[:, 52], 52]) > 10).all(), mode
