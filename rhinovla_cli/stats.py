@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rebuild", action="store_true", help="rebuild meta/rhinovla.json of a dataset edited by lerobot's tools "
                    "(delete episodes, split, merge drop it) from the data and the mapping recorded in meta/info.json")
     p.add_argument("--robot", metavar="NAME|FILE.yaml", help="with --rebuild: the mapping, when info.json records none")
-    p.add_argument("--export-reference", action="store_true", help="also write meta/norm.json and meta/native72.yaml for the reference trainer")
+    p.add_argument("--export-reference", action="store_true", help="also write a copy for the reference trainer under --out (what its lerobot 0.5.1 opens, with meta/norm.json and meta/native72.yaml)")
     p.add_argument("--horizon", type=int, default=30, help="action_horizon written into the reference mapping (default 30)")
     p.add_argument("--image-size", type=int, default=256, help="image_size written into the reference mapping (default 256)")
     add_log_level(p, default="info")

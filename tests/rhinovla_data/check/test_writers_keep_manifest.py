@@ -1,6 +1,6 @@
 """Every writer of a finished dataset leaves its integrity manifest current, so the validator never
-flags a tool's own output: rhinovla-stats (recompute, --export-reference, --migrate, --rebuild,
---export-reference --mix); lerobot's own edit tools (delete_episodes, split) drop it, their
+flags a tool's own output: rhinovla-stats (recompute, --migrate, --rebuild; --export-reference and
+--export-reference --mix write a copy under --out and leave the dataset's data as it was); lerobot's own edit tools (delete_episodes, split) drop it, their
 outputs validate without it (with a note) once --rebuild has restored the sidecar, and --rebuild
 writes a new one."""
 
@@ -33,14 +33,17 @@ def _current(root) -> None:
 
 
 @pytest.mark.parametrize("args", [[], ["--export-reference"], ["--rebuild"], ["--export-reference", "--rebuild"]])
-def test_rhinovla_stats_outputs_validate_with_a_current_manifest(ds, args):
+def test_rhinovla_stats_outputs_validate_with_a_current_manifest(ds, tmp_path, args):
     before = json.loads((ds / MANIFEST).read_text())["files"]
-    assert stats_main([str(ds), *args]) == 0
+    export = ["--horizon", "4", "--out", str(tmp_path / "ref")] if "--export-reference" in args else []
+    assert stats_main([str(ds), *args, *export]) == 0
     _current(ds)
     after = json.loads((ds / MANIFEST).read_text())["files"]
-    if "--export-reference" in args:  # files it added and rewrote are listed with their new bytes
-        assert {"meta/norm.json", "meta/native72.yaml"} <= set(after)
-        assert after["data/chunk-000/file-000.parquet"] != before["data/chunk-000/file-000.parquet"]
+    data = sorted(k for k in after if k.startswith(("data/", "videos/")))
+    assert data == sorted(k for k in before if k.startswith(("data/", "videos/")))
+    assert all(after[k] == before[k] for k in data)  # the export is a copy: the dataset's data files are as they were
+    if export:
+        assert (tmp_path / "ref" / ds.name / "meta" / "norm.json").is_file()
 
 
 def test_rhinovla_stats_keeps_an_earlier_edit_elsewhere_visible(ds):
@@ -59,7 +62,7 @@ def test_migrate_rewrites_every_file_and_refreshes_the_manifest(ds):
     _current(ds)
 
 
-def test_mixture_export_refreshes_each_datasets_manifest(ds, tmp_path):
+def test_mixture_export_leaves_each_datasets_manifest_current(ds, tmp_path):
     other = tmp_path / "other"
     shutil.copytree(ds, other)
     mix = tmp_path / "mix.yaml"
@@ -67,7 +70,7 @@ def test_mixture_export_refreshes_each_datasets_manifest(ds, tmp_path):
         {"name": "a", "path": str(ds)}, {"name": "b", "path": str(other)}]}))
     assert stats_main(["--export-reference", "--mix", str(mix), "--out", str(tmp_path / "ref")]) == 0
     for root in (ds, other):
-        assert "valid_chunk_start" in json.loads((root / "meta" / "info.json").read_text())["features"]
+        assert "valid_chunk_start" not in json.loads((root / "meta" / "info.json").read_text())["features"]  # only in the copies
         _current(root)
 
 
