@@ -22,8 +22,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
-import json
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,9 +32,11 @@ import numpy as np
 
 from converters.registry import Invocation
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
+from rhinovla_data.contract.inputs import InputError, read_json, require_regular
 from rhinovla_data.contract.lazy import lazy_import
 from rhinovla_data.contract.mapping import RobotMapping, ViewSpec, get_robot_mapping
 from rhinovla_data.contract.problems import check_selection
+from rhinovla_data.contract.text import TextError, as_text
 from rhinovla_data.sources.frames import FrameSource, PngSequence, VideoFile
 from rhinovla_data.write.assemble import assemble
 from rhinovla_data.write.episode import SlotEpisode, Subtask, View
@@ -67,16 +69,31 @@ class EpisodeRef:
         return self.task_id if self.a2d_dir else f"task_{self.task_id}/episode_{self.episode_id}"
 
 
-def texts(info: dict[str, Any]) -> tuple[str, dict[str, str]]:
-    """(instruction, originals): the English task name where one is given (with the scene text
-    only when it is English too), else task_name + init_scene_text; originals that were not used."""
-    name, scene = info.get("task_name") or "", info.get("init_scene_text")
-    english = " ".join(str(info.get("english_task_name") or "").split())
+def texts(info: dict[str, Any], where: str = "task_info") -> tuple[str, dict[str, str], list[str]]:
+    """(instruction, originals, notes): the English task name where one is given (with the scene text
+    only when it is English too), else task_name + init_scene_text; originals that were not used.
+
+    Each field goes through contract.text.as_text: a list of texts is joined (noted), a field that
+    is not text raises TextError when it is the task name used, and is dropped (noted) otherwise."""
+    notes: list[str] = []
+
+    def text(key: str, required: bool) -> str:
+        try:
+            value, note = as_text(info.get(key), f"{where}.{key}")
+        except TextError as err:
+            if required:
+                raise
+            notes.append(f"{err}; left out")
+            return ""
+        if note:
+            notes.append(note)
+        return value
+
+    english = text("english_task_name", False)
     if not english:
-        return compose_task(name, scene), {}
-    originals = {k: str(info[k]) for k in ("task_name", "init_scene_text") if info.get(k)}
-    english_scene = info.get("english_init_scene_text")
-    return compose_task(english, english_scene), originals
+        return compose_task(text("task_name", True), text("init_scene_text", False)), {}, notes
+    originals = {k: v for k in ("task_name", "init_scene_text") if (v := text(k, False))}
+    return compose_task(english, text("english_init_scene_text", False)), originals, notes
 
 
 def compose_task(task_name: str, init_scene_text: str | None) -> str:
@@ -90,9 +107,9 @@ def compose_task(task_name: str, init_scene_text: str | None) -> str:
 
 def _load_task_info(path: Path) -> tuple[dict[str, dict], str | None]:
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as err:
-        return {}, f"{path}: unreadable task_info ({err})"
+        doc = read_json(path, "task_info")  # a FIFO, a device, bytes that are not UTF-8, text that is not JSON: named
+    except InputError as err:
+        return {}, str(err)
     if not isinstance(doc, list):
         return {}, f"{path}: task_info must be a JSON list of episode objects, got {type(doc).__name__}"
     return {str(e.get("episode_id")): e for e in doc if isinstance(e, dict)}, None
@@ -170,13 +187,11 @@ def discover_a2d(root: Path, dirs: list[Path], episodes: list[str] | None) -> tu
         rel = d.relative_to(root).as_posix() if d != root else d.name
         info_file = d / "data_info.json"
         try:
-            info = json.loads(info_file.read_text(encoding="utf-8"))
-            if not isinstance(info, dict):
-                raise ValueError(f"a JSON object, got {type(info).__name__}")
-        except FileNotFoundError:
-            info = None
-        except (OSError, ValueError) as err:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
-            errors.append(EpisodeError(rel, [f"{info_file}: unreadable data_info.json ({err})"], file=str(info_file)))
+            info = read_json(info_file, "data_info.json") if os.path.lexists(info_file) else None
+            if info is not None and not isinstance(info, dict):
+                raise InputError(info_file, f"data_info.json must be a JSON object, got {type(info).__name__}")
+        except InputError as err:  # a FIFO, not UTF-8, not JSON, ...
+            errors.append(EpisodeError(rel, [str(err)], file=str(info_file)))
             continue
         refs.append(EpisodeRef(rel, d.name, info, str(info_file), a2d_dir=str(d)))
     return refs, errors
@@ -184,24 +199,32 @@ def discover_a2d(root: Path, dirs: list[Path], episodes: list[str] | None) -> tu
 
 def _subtasks(ref: EpisodeRef, n: int, warnings: list[str]) -> list[Subtask]:
     out = []
-    configs = ((ref.info or {}).get("label_info") or {}).get("action_config") or []
-    for k, c in enumerate(configs):
+    label = (ref.info or {}).get("label_info")
+    configs = (label.get("action_config") if isinstance(label, dict) else None) or []
+    for k, c in enumerate(configs if isinstance(configs, list) else []):
+        where = f"{ref.info_file}: episode {ref.episode_id} action_config[{k}]"
         try:
             s, e = int(c["start_frame"]), int(c["end_frame"])
-            original = str(c.get("action_text") or "")
-            text = " ".join(str(c.get("english_action_text") or original).split())
+            original, note = as_text(c.get("action_text"), f"{where}.action_text")
+            english, english_note = as_text(c.get("english_action_text"), f"{where}.english_action_text")
+            skill = as_text(c.get("skill"), f"{where}.skill")[0] or None
+            text = english or original
             if not text:
                 raise KeyError("action_text")
-        except (KeyError, TypeError, ValueError, AttributeError):
-            warnings.append(f"{ref.info_file}: episode {ref.episode_id} action_config[{k}] lacks start_frame/end_frame/action_text; dropped")
+        except TextError as err:
+            warnings.append(f"{err}; sub-task dropped")
             continue
+        except (KeyError, TypeError, ValueError, AttributeError):
+            warnings.append(f"{where} lacks start_frame/end_frame/action_text; dropped")
+            continue
+        warnings += [n for n in (note, english_note) if n]
         if not 0 <= s < e or s >= n:
             warnings.append(f"{ref.info_file}: action_config[{k}] frames [{s}, {e}) outside the episode's {n} frames; dropped")
             continue
         if e > n:
             warnings.append(f"{ref.info_file}: action_config[{k}] end_frame {e} > {n} frames; clipped")
             e = n
-        out.append(Subtask(s, e, text, c.get("skill"), original if original and original != text else None))
+        out.append(Subtask(s, e, text, skill, original if original and original != text else None))
     return out
 
 
@@ -212,7 +235,8 @@ def _view_source(obs_dir: Path, pattern: str, n: int) -> FrameSource:
 
 
 def _present(obs_dir: Path, pattern: str) -> bool:
-    return (obs_dir / pattern.format(frame=0)).is_file() if "{frame" in pattern else (obs_dir / pattern).is_file()
+    # exists, not is_file: a FIFO or directory in a camera's place is refused by name when read (frames.py), not skipped
+    return (obs_dir / pattern.format(frame=0)).exists() if "{frame" in pattern else (obs_dir / pattern).exists()
 
 
 def _obs_dir(raw_root: Path, ref: EpisodeRef) -> Path:
@@ -251,6 +275,8 @@ def _h5_getter(f: h5py.File, refused: dict[str, str]):
     Nothing is read whose declared size the file cannot hold (or, once `limit_rows` is set, that
     is longer than the episode): such a field reads as absent and `refused[key]` says why, so an
     optional one is masked and a required one quarantines the episode, never an allocation of GBs.
+    `declared_rows(key)` gives a field's row count from its shape alone (to bound the timestamp,
+    which defines the episode's length, by the state fields before it is read).
     """
     frames = sorted((k for k in f if k.isdigit() and isinstance(f[k], h5py.Group)), key=int)
     size = Path(f.filename).stat().st_size
@@ -269,6 +295,15 @@ def _h5_getter(f: h5py.File, refused: dict[str, str]):
             return True
         return False
 
+    def declared_rows(key: str) -> int | None:
+        """The rows a field declares (its shape, nothing read); None when absent or not a dataset."""
+        node = f.get(key)
+        if isinstance(node, h5py.Dataset):
+            return int(node.shape[0]) if node.shape else 1
+        if frames and key in f[frames[0]]:
+            return len(frames)
+        return None
+
     def get(key: str) -> np.ndarray | None:
         node = f.get(key)
         if isinstance(node, h5py.Dataset):
@@ -280,7 +315,7 @@ def _h5_getter(f: h5py.File, refused: dict[str, str]):
             return None
         return np.stack([r[()] for r in rows])
 
-    return get, len(frames), limit_rows
+    return get, declared_rows, len(frames), limit_rows
 
 
 def load_episode(raw_root: str | Path, ref: EpisodeRef, mapping: RobotMapping) -> SlotEpisode:
@@ -288,22 +323,38 @@ def load_episode(raw_root: str | Path, ref: EpisodeRef, mapping: RobotMapping) -
     root = Path(raw_root)
     h5_path = Path(ref.a2d_dir) / A2D_H5 if ref.a2d_dir else root / "proprio_stats" / ref.task_id / ref.episode_id / H5_NAME
     problems: list[str] = []
+    task, originals, text_notes = "", {}, []
     if ref.info is None:
         problems.append(f"{ref.info_file}: {'missing' if ref.a2d_dir else f'task_info has no entry for episode {ref.episode_id}'}")
-    elif not str(ref.info.get("english_task_name") or ref.info.get("task_name") or "").strip():
-        problems.append(f"{ref.info_file}: episode {ref.episode_id} has no task_name (task text is required)")
-    if not h5_path.exists():
+    else:
+        try:
+            task, originals, text_notes = texts(ref.info, f"{ref.info_file}: episode {ref.episode_id}")
+        except TextError as err:
+            problems.append(str(err))
+        else:
+            if not task:
+                problems.append(f"{ref.info_file}: episode {ref.episode_id} has no task_name (task text is required)")
+    if not os.path.lexists(h5_path):
         problems.append(f"{h5_path}: proprio_stats file missing")
         raise EpisodeError(ref.source_id, problems, file=str(h5_path))
     try:
+        require_regular(h5_path, "HDF5 file")  # h5py would block on a FIFO forever
         f = h5py.File(h5_path, "r")
+    except InputError as err:
+        raise EpisodeError(ref.source_id, problems + [str(err)], file=str(h5_path)) from err
     except OSError as err:
         raise EpisodeError(ref.source_id, problems + [f"unreadable HDF5 ({err})"], file=str(h5_path)) from err
     with f:
         refused: dict[str, str] = {}
-        get, grouped, limit_rows = _h5_getter(f, refused)
+        get, declared_rows, grouped, limit_rows = _h5_getter(f, refused)
+        # The timestamp defines the episode's frames, so the row cap of the other fields comes from it;
+        # it is itself bounded by the state the mapping reads (a 12-row state beside an 8e6-row timestamp)
+        state_rows = [r for r in (declared_rows(s.field) for e in mapping.state for s in e.sources) if r]
+        if state_rows:
+            limit_rows.append(max(state_rows))
         ts = get("timestamp")
         ts = ts if ts is not None else get("main_timestamp")
+        limit_rows.clear()
         if ts is None or ts.size == 0:
             why = "; ".join(f"{k}: {v}" for k, v in refused.items())
             problems.append(f"field timestamp: missing or empty (it defines the episode's frames){' (' + why + ')' if why else ''}")
@@ -327,7 +378,7 @@ def load_episode(raw_root: str | Path, ref: EpisodeRef, mapping: RobotMapping) -
         if found is not None:  # else: the writer quarantines the episode, naming the view
             views.append(View(spec, _view_source(obs_dir, found, n)))
     info = ref.info or {}
-    task, originals = texts(info)
+    warnings += text_notes
     metadata: dict[str, Any] = {"episode_id": ref.episode_id}
     if ref.a2d_dir:
         metadata.update({"layout": "a2d", "episode_dir": ref.a2d_dir, **({"h5_layout": "frame_groups"} if grouped else {})})
@@ -379,7 +430,7 @@ def convert(
     is written. Bad episodes are quarantined (see the returned summary and meta/quarantine.json).
     Runs sharded (rhinovla_data.write.shards): `options.workers` processes or Ray, resumable.
     """
-    mapping = get_robot_mapping(robot)
+    mapping = get_robot_mapping(robot, NAME)
     refs, errors = discover(raw_root, tasks, episodes)
     root = str(Path(raw_root).absolute())
     mapping = encode_mixed_views(mapping, refs, root)
@@ -390,7 +441,7 @@ def convert(
 
 
 def from_args(args: argparse.Namespace) -> Invocation:
-    get_robot_mapping(args.robot)  # a schema error stops here, before anything is generated or written
+    get_robot_mapping(args.robot, NAME)  # a schema error stops here, before anything is generated or written
     return Invocation(args.raw_root, args.robot, {"tasks": args.tasks, "episodes": args.episodes})
 
 

@@ -134,7 +134,7 @@ def convert(
     is written); `episodes` keeps only these episode indices of every archive; `key_frames` cuts
     recordings at their Task Frames. Bad archives and episodes are quarantined.
     """
-    mapping = options.select(get_robot_mapping(robot))
+    mapping = options.select(get_robot_mapping(robot, NAME))
     # The archives are opened (and .tar.gz extracted) once in this process; sharded workers
     # would each need their own extraction. Refuse rather than silently run serially.
     options.require_in_process("agibot-g2 converts in one process (the archives are extracted once)")
@@ -168,7 +168,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def from_args(args: argparse.Namespace) -> Invocation:
-    get_robot_mapping(args.robot)  # a schema error stops here, before anything is generated or written
+    get_robot_mapping(args.robot, NAME)  # a schema error stops here, before anything is generated or written
     return Invocation(args.src, args.robot, {"episodes": args.episodes, "key_frames": not args.no_key_frames})
 
 

@@ -156,7 +156,7 @@ def convert(
     *, settings: rosbag.Settings = rosbag.Settings(),
 ) -> WriteSummary:
     """Convert Galbot G1 recordings (protobuf MCAP files or LeRobot releases) into one dataset."""
-    mapping = get_robot_mapping(robot)
+    mapping = get_robot_mapping(robot, NAME)
     src = Path(src)
     if not src.exists():
         raise RhinoVLAError(f"{src}: does not exist")
@@ -202,7 +202,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def from_args(args: argparse.Namespace) -> Invocation:
-    get_robot_mapping(args.robot)  # a schema error stops here, before anything is generated or written
+    get_robot_mapping(args.robot, NAME)  # a schema error stops here, before anything is generated or written
     settings = rosbag.Settings(tolerance_ms=args.tolerance_ms, stamps=args.stamps, task=args.task)
     settings.check()
     return Invocation(args.src, args.robot, {"settings": settings})

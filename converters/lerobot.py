@@ -48,7 +48,7 @@ def convert(
     """
     if not robot:
         raise RhinoVLAError("give --robot FILE.yaml (the robot mapping: which feature column is which slot)")
-    mapping = options.select(get_robot_mapping(robot))
+    mapping = options.select(get_robot_mapping(robot, NAME))
     options.require_in_process("lerobot: the datasets are opened (and archives extracted) once, in this process")
     with contextlib.ExitStack() as stack:
         archives, refs, errors = open_archives(src, mapping, stack, episodes=set(episodes) if episodes else None)
@@ -70,7 +70,7 @@ def from_args(args: argparse.Namespace) -> Invocation:
     robot = args.robot or ("unitree_g1_dex1" if args.demo else None)
     if not robot:
         raise RhinoVLAError("give --robot NAME|FILE.yaml (the robot mapping: which feature column is which slot)")
-    get_robot_mapping(robot)  # a schema error stops here, before anything is generated or written
+    get_robot_mapping(robot, NAME)  # a schema error stops here, before anything is generated or written
     return Invocation(args.src, robot, {"episodes": args.episodes})
 
 

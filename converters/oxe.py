@@ -113,7 +113,7 @@ _FOOTER = struct.Struct("<I")
 def dataset_mapping(dataset: str, robot: str | None = None) -> RobotMapping:
     """The mapping of an OXE dataset name (or an explicit mapping YAML). Unknown names list the known ones."""
     if robot:
-        return get_robot_mapping(robot)
+        return get_robot_mapping(robot, NAME)
     if dataset not in DATASETS:
         raise RhinoVLAError(f"unknown OXE dataset {dataset!r}; known datasets: {', '.join(DATASETS)}")
     return get_robot_mapping(f"oxe_{dataset}")

@@ -5,14 +5,12 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
-import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
 from converters.registry import CONVERTERS, Converter, load_converters
-from rhinovla_cli.common import LOG_LEVELS, add_log_level, setup_logging
+from rhinovla_cli.common import LOG_LEVELS, add_log_level, setup_logging, stops_on_signals
 from rhinovla_cli.table import format_table
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.mapping import get_robot_mapping, robot_mappings
@@ -198,6 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@stops_on_signals
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -208,21 +207,14 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     t0 = time.perf_counter()
-    # SIGTERM (kill, a scheduler's timeout) unwinds like Ctrl-C: workers stop, temp trees are removed
-    previous = signal.signal(signal.SIGTERM, _terminate) if threading.current_thread() is threading.main_thread() else None
+    # SIGTERM (kill, a scheduler's timeout) unwinds like Ctrl-C (workers stop, temp trees are removed), within a grace: @stops_on_signals
     try:
         return run(CONVERTERS[args.family], args)
     except (RhinoVLAError, KeyError) as err:
         print(f"error: {err.args[0] if isinstance(err, KeyError) else err}", file=sys.stderr)
         return 2
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
         logging.getLogger(__name__).debug("took %.1fs", time.perf_counter() - t0)
-
-
-def _terminate(signum: int, _frame) -> None:
-    raise SystemExit(128 + signum)
 
 
 if __name__ == "__main__":

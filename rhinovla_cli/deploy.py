@@ -21,7 +21,7 @@ import json
 import sys
 from pathlib import Path
 
-from rhinovla_cli.common import add_log_level, setup_logging
+from rhinovla_cli.common import add_log_level, setup_logging, stops_on_signals
 from rhinovla_data.contract.errors import RhinoVLAError
 
 
@@ -224,6 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@stops_on_signals
 def main(argv: list[str] | None = None) -> int:
     p = build_parser()
     add_log_level(p)

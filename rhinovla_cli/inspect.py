@@ -8,7 +8,7 @@ import sys
 import time
 from urllib.parse import quote
 
-from rhinovla_cli.common import add_log_level, setup_logging
+from rhinovla_cli.common import add_log_level, setup_logging, stops_on_signals
 from rhinovla_cli.table import format_table
 from rhinovla_data.contract.errors import RhinoVLAError
 
@@ -128,6 +128,7 @@ def _run_compare(args: argparse.Namespace) -> int:
     return code
 
 
+@stops_on_signals
 def main(argv: list[str] | None = None) -> int:
     p = _parser()
     add_log_level(p)

@@ -12,7 +12,7 @@ import json
 import sys
 import time
 
-from rhinovla_cli.common import add_log_level, setup_logging
+from rhinovla_cli.common import add_log_level, error_text, setup_logging, stops_on_signals, whole
 from rhinovla_cli.demos import build_demo
 from rhinovla_cli.table import format_table
 from rhinovla_data.contract.errors import RhinoVLAError
@@ -60,16 +60,17 @@ def _draw(mix: Mixture, batches: int, batch_size: int, workers: int) -> list[lis
     return rows
 
 
+@stops_on_signals
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="rhinovla-mix", description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("mix", metavar="MIX.yaml")
     p.add_argument("--dry-run", action="store_true", help="print N_i, p_i and expected samples per epoch, load nothing else")
     p.add_argument("--json", action="store_true", help='print {"datasets": [{name, root, samples, p}], "alpha"} and exit')
     p.add_argument("--data-dir", default=None, help=f"root of relative dataset paths (default ${DATA_DIR_ENV} or the file's data_dir)")
-    p.add_argument("--epoch-samples", type=int, default=None, help="samples per epoch for the expected counts (default sum N_i)")
-    p.add_argument("--batches", type=int, default=2, help="batches to draw without --dry-run (default 2)")
-    p.add_argument("--batch-size", type=int, default=8)
-    p.add_argument("--workers", type=int, default=0)
+    p.add_argument("--epoch-samples", type=whole(1), default=None, help="samples per epoch for the expected counts (default sum N_i)")
+    p.add_argument("--batches", type=whole(1), default=2, help="batches to draw without --dry-run (default 2)")
+    p.add_argument("--batch-size", type=whole(1), default=8)
+    p.add_argument("--workers", type=whole(0), default=0)
     add_log_level(p, default="info")
     args = p.parse_args(argv)
     setup_logging(args.log_level, fmt="%(message)s")
@@ -79,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         mix = load_mixture(args.mix, builder=build_demo, data_dir=args.data_dir)
     except RhinoVLAError as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"error: {error_text(err)}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(plan_json(mix), indent=1))
@@ -94,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rows = _draw(mix, args.batches, args.batch_size, args.workers)
     except RhinoVLAError as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"error: {error_text(err)}", file=sys.stderr)
         return 2
     print(format_table(["batch", "state", "actions", "views present", "images", "seconds"], rows))
     return 0

@@ -16,10 +16,11 @@ import argparse
 import json
 import sys
 
-from rhinovla_cli.common import add_log_level, setup_logging
+from rhinovla_cli.common import add_log_level, setup_logging, stops_on_signals
 from rhinovla_model.config import PRESETS  # plain dataclasses, no torch
 
 
+@stops_on_signals
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="rhinovla-model", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)

@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from rhinovla_cli.common import add_log_level, setup_logging
+from rhinovla_cli.common import add_log_level, setup_logging, stops_on_signals
 from rhinovla_cli.table import format_table
 from rhinovla_data.contract.atomic import write_text_atomic
 from rhinovla_data.contract.errors import RhinoVLAError
@@ -95,6 +95,7 @@ def _export_mix(args: argparse.Namespace) -> int:
     return 0
 
 
+@stops_on_signals
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="rhinovla-stats", description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter

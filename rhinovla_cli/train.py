@@ -33,7 +33,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from rhinovla_cli.common import add_log_level, setup_logging
+from rhinovla_cli.common import add_log_level, error_text, finite, setup_logging, stops_on_signals, whole
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_model.config import PRESETS  # plain dataclasses, no torch
 
@@ -50,32 +50,33 @@ def build_demo(name: str, out_dir: Path) -> object:
     return build(name, out_dir)
 
 
+@stops_on_signals
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="rhinovla-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--mix", required=True, help="mixture YAML (configs/mix.yaml)")
     p.add_argument("--preset", default="tiny", choices=list(PRESETS))
-    p.add_argument("--max-steps", type=int, default=1000)
+    p.add_argument("--max-steps", type=whole(1), default=1000)
     p.add_argument("--out", default=None, help="RUN_DIR (default out/runs/{preset}-{UTC time}); refused if it exists, unless --resume")
     p.add_argument("--resume", action="store_true", help="continue RUN_DIR from its latest checkpoint")
     p.add_argument("--post-train", action="store_true", help="train only --instance's adapter, starting from --from")
-    p.add_argument("--instance", type=int, default=None)
+    p.add_argument("--instance", type=whole(0), default=None)
     p.add_argument("--from", dest="from_ckpt", default=None, help="pre-trained run dir or checkpoint dir (post-training)")
     p.add_argument("--vlm-path", default=None, help="local Qwen3-VL dir (weights + tokenizer); never downloaded")
     p.add_argument("--data-dir", default=None, help="root of relative dataset paths (default $RHINOVLA_DATA_DIR or the file's data_dir)")
-    p.add_argument("--batch-size", type=int, default=None)
-    p.add_argument("--workers", type=int, default=None, dest="num_workers")
-    p.add_argument("--lr", type=float, default=None)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--save-every", type=int, default=None)
-    p.add_argument("--val-every", type=int, default=None)
-    p.add_argument("--warmup-steps", type=int, default=None, help="LR warmup steps (default: the preset's)")
-    p.add_argument("--stop-at", type=int, default=None, help="stop after this step; the schedule still plans --max-steps")
+    p.add_argument("--batch-size", type=whole(1), default=None)
+    p.add_argument("--workers", type=whole(0), default=None, dest="num_workers")
+    p.add_argument("--lr", type=finite(0), default=None)
+    p.add_argument("--seed", type=whole(0), default=0)
+    p.add_argument("--save-every", type=whole(1), default=None)
+    p.add_argument("--val-every", type=whole(1), default=None)
+    p.add_argument("--warmup-steps", type=whole(0), default=None, help="LR warmup steps (default: the preset's)")
+    p.add_argument("--stop-at", type=whole(1), default=None, help="stop after this step; the schedule still plans --max-steps")
     p.add_argument("--replan-schedule", action="store_true", help="--resume: accept a changed --max-steps / --warmup-steps / --lr")
     p.add_argument("--precision", default="fp32", choices=["fp32", "bf16"], help="bf16: autocast, frozen VLM weights in bf16")
     p.add_argument("--grad-checkpointing", action="store_true", help="recompute VLM and expert layers in backward (less memory)")
     p.add_argument("--no-progress", action="store_true")
     add_log_level(p, default="info")
-    a = p.parse_args(argv)
+    a = p.parse_args(argv)  # numeric options are checked here (type=whole / finite): 0, negative, nan exit 2
     setup_logging(a.log_level, fmt="%(message)s")
     from rhinovla_model.train import TrainOptions, run  # torch: imported only after parsing, so --help stays fast
 
@@ -83,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         s = run(opts, builder=build_demo)  # the CLI layer injects the demo builder
     except RhinoVLAError as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"error: {error_text(err)}", file=sys.stderr)
         return 2
     val = s["val"] or {}
     if s["rank"] != 0:  # data parallel: rank 0 reports

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from rhinovla_cli.common import add_log_level, setup_logging
+from rhinovla_cli.common import add_log_level, setup_logging, stops_on_signals
 from rhinovla_cli.table import format_table
 
 EPILOG = """examples:
@@ -18,6 +18,7 @@ Exit status 0 only when every dataset satisfies every rule; 1 on any violation; 
 DATASET_DIR does not exist (usage)."""
 
 
+@stops_on_signals
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="rhinovla-validate", description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter

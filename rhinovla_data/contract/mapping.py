@@ -46,6 +46,7 @@ ACTION_FROM = {
     "next_state": "derive action[t] = state[t+1] for the copied entry (and, with derive_missing_actions: true, for an action entry not recorded at all whose state slots are); the last frame is masked",
     "mask": "mask the copied entry's action slots",
 }
+MAX_INSTANCE_ID = 2**63 - 1  # instance_id is an int64 column of every frame
 # Default bound on the median |closed ratio(state) - closed ratio(action)| of a gripper pair.
 AGREEMENT_MAX = 0.1
 
@@ -348,8 +349,11 @@ def parse_robot_mapping(doc: Any, path: str, space: SlotSpace | None = None, reg
             f"slot_schema_version: {doc['slot_schema_version']!r} but {Path(space.path).name} is version {space.version}"
         )
     iid = doc.get("instance_id")
-    if "instance_id" in doc and (not isinstance(iid, int) or isinstance(iid, bool) or iid < 0):
-        problems.append(f"instance_id: expected an integer >= 0, got {iid!r}")
+    if "instance_id" in doc and (not isinstance(iid, int) or isinstance(iid, bool) or not 0 <= iid <= MAX_INSTANCE_ID):
+        problems.append(f"instance_id: expected an integer in [0, {MAX_INSTANCE_ID}] (the dataset's int64 column), got {iid!r}")
+    for key in ("robot", "converter"):  # names: a robot's, and the raw-format family that reads it
+        if key in doc and (not isinstance(doc[key], str) or not doc[key].strip()):
+            problems.append(f"{key}: expected a name, got {doc[key]!r}")
     fps = doc.get("fps")
     if "fps" in doc and (not isinstance(fps, int) or isinstance(fps, bool) or fps <= 0):
         problems.append(f"fps: expected a positive integer, got {fps!r}")
@@ -446,8 +450,27 @@ def robot_mappings(directory: str | None = None) -> dict[str, RobotMapping]:
     return out
 
 
-def get_robot_mapping(name_or_path: str) -> RobotMapping:
-    """A shipped robot by name, or a mapping YAML by path. Unknown names list the known ones."""
+def family_key(name: str) -> str:
+    """A converter family as robot YAMLs name it (`agibot-g2` is written `agibot_g2`)."""
+    return name.replace("-", "_")
+
+
+def get_robot_mapping(name_or_path: str, family: str | None = None) -> RobotMapping:
+    """A shipped robot by name, or a mapping YAML by path. Unknown names list the known ones.
+
+    `family`: the converter family that will read the raw data (`rhinovla-convert FAMILY`); a
+    mapping whose `converter:` names another family is refused (SchemaError naming both): its
+    field names describe another raw format, so it would read the wrong fields or none."""
+    mapping = _robot_mapping(name_or_path)
+    if family is not None and family_key(mapping.converter) != family_key(family):
+        raise SchemaError(mapping.path, [
+            f"converter: {mapping.converter!r}, but this is `rhinovla-convert {family}` (rule: a mapping is read by the family "
+            f"its converter: names; use `rhinovla-convert {mapping.converter.replace('_', '-')}`, or a mapping with converter: {family_key(family)})"
+        ])
+    return mapping
+
+
+def _robot_mapping(name_or_path: str) -> RobotMapping:
     if name_or_path.endswith((".yaml", ".yml")) or "/" in name_or_path or Path(name_or_path).exists():
         mapping = load_robot_mapping(name_or_path)  # a path (a directory or a typo'd file is named as such)
         shipped = robot_mappings()

@@ -22,6 +22,8 @@ import numpy as np
 import yaml
 
 from rhinovla_data.contract.errors import SchemaError
+from rhinovla_data.contract.inputs import RULE as INPUT_RULE
+from rhinovla_data.contract.inputs import file_kind
 from rhinovla_data.contract.problems import Problems
 
 SLOT_DIM = 72
@@ -89,7 +91,12 @@ def schema_dir() -> Path:
 
 
 def load_yaml(path: Path) -> Any:
-    """Parse one YAML file; a syntax error becomes a SchemaError naming the file."""
+    """Parse one YAML file; a syntax error becomes a SchemaError naming the file.
+
+    A FIFO or device is refused before it is opened (opening a FIFO blocks until a writer comes)."""
+    kind = file_kind(path)
+    if kind not in (None, "missing", "a directory"):  # those two: named by the open below
+        raise SchemaError(str(path), [kind if kind.startswith("unreadable") else f"is {kind}, not a YAML file ({INPUT_RULE})"])
     try:
         with open(path, encoding="utf-8") as f:
             return _load_bounded(f)

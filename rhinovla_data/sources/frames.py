@@ -18,6 +18,7 @@ from typing import Protocol, TypeVar
 
 import numpy as np
 
+from rhinovla_data.contract.inputs import InputError, require_regular
 from rhinovla_data.contract.lazy import lazy_import
 
 av = lazy_import("av")  # imported on first use: `--help` stays fast
@@ -31,6 +32,14 @@ DECODE_THREADS = max(1, min(4, os.cpu_count() or 1))
 
 class FrameSourceError(Exception):
     """A camera source cannot be read; the message names the file and what failed."""
+
+
+def regular(path: str | Path, what: str) -> None:
+    """FrameSourceError unless `path` is a regular file (a FIFO would block PyAV or OpenCV forever)."""
+    try:
+        require_regular(path, what)
+    except InputError as err:
+        raise FrameSourceError(str(err)) from None
 
 
 @dataclass(frozen=True)
@@ -61,6 +70,7 @@ class VideoFile:
 
     def probe(self) -> Probe:
         try:
+            regular(self.path, "video file")
             with av.open(self.path) as container:
                 if not container.streams.video:
                     raise FrameSourceError(f"{self.path}: corrupt or unreadable video (no video stream)")
@@ -79,6 +89,7 @@ class VideoFile:
 
     def frames(self) -> Iterator[np.ndarray]:
         try:
+            regular(self.path, "video file")
             with av.open(self.path) as container:
                 stream = container.streams.video[0]
                 stream.thread_type = "AUTO"
@@ -129,6 +140,7 @@ class PngSequence:
         return Path(self.directory) / self.pattern.format(frame=i)
 
     def _read(self, i: int) -> np.ndarray:
+        regular(self._file(i), "image file")
         img = cv2.imread(str(self._file(i)), cv2.IMREAD_UNCHANGED)
         if img is None:
             raise FrameSourceError(f"{self._file(i)}: image missing or fails to decode")

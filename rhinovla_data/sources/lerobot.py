@@ -54,7 +54,6 @@ at those positions (None when neither names them).
 
 from __future__ import annotations
 
-import json
 import shutil
 import tarfile
 from collections.abc import Iterator
@@ -65,9 +64,11 @@ from typing import Any
 import numpy as np
 
 from rhinovla_data.contract.errors import RhinoVLAError
+from rhinovla_data.contract.inputs import InputError, read_json, read_jsonl
 from rhinovla_data.contract.lazy import lazy_import
+from rhinovla_data.contract.text import TextError, as_text
 from rhinovla_data.contract.scratch import make_scratch, remove_scratch
-from rhinovla_data.sources.frames import FrameSource, FrameSourceError, Probe, VideoFile, settled
+from rhinovla_data.sources.frames import FrameSource, FrameSourceError, Probe, VideoFile, regular, settled
 
 av = lazy_import("av")  # imported on first use: `--help` stays fast
 pa = lazy_import("pyarrow")
@@ -100,20 +101,54 @@ MAX_EXPANSION = 100  # extracted bytes per archive byte: media and parquet barel
 MIN_EXTRACT_CAP = 256 << 20
 
 
+MAX_MEMBERS = 100_000  # tar members (files and directories); a 10,000-episode v2.1 dataset with 4 cameras has ~50,000
+MAX_NAME = 4096  # bytes of one member name (PATH_MAX); a GNU long-name or pax header longer than this is not read
+MAX_DEPTH = 32  # path components of one member; a LeRobot dataset needs 5
+MAX_HEADER = 1 << 20  # bytes of one pax extended header
+
+
+class _CappedTarInfo(tarfile.TarInfo):
+    """tarfile's member header, refusing a long-name or pax header that declares more than a name
+    can need: tarfile would read it into memory whole (a 1 GB "name") before we see it."""
+
+    def _proc_gnulong(self, tarfile_):
+        if self.size > MAX_NAME:
+            raise tarfile.HeaderError(f"a member name of {self.size:,} bytes (cap {MAX_NAME}; rule: no archive bombs)")
+        return super()._proc_gnulong(tarfile_)
+
+    def _proc_pax(self, tarfile_):
+        if self.size > MAX_HEADER:
+            raise tarfile.HeaderError(f"a pax header of {self.size:,} bytes (cap {MAX_HEADER:,}; rule: no archive bombs)")
+        return super()._proc_pax(tarfile_)
+
+
 def safe_extract(archive: str | Path, dest: str | Path) -> None:
     """Extract the dataset files of a tar archive after checking every member; raises LeRobotSourceError.
 
     Refused before anything is written: absolute paths, `..`, links and device files, a file
     given twice (which copy is meant is ambiguous), and more bytes than the dataset can need
-    (MAX_EXPANSION x the archive's size, at least MIN_EXTRACT_CAP) or than the disk has free.
+    (MAX_EXPANSION x the archive's size, at least MIN_EXTRACT_CAP) or than the disk has free;
+    more than MAX_MEMBERS members, names over MAX_NAME bytes or MAX_DEPTH directories deep
+    (headers are read one at a time, so a bomb of millions of empty members stops at the cap).
     Only DATASET_SUFFIXES files (and directories) are extracted.
     """
     archive, dest = Path(archive), Path(dest)
     try:
-        with tarfile.open(archive, "r:*") as tar:
+        regular(archive, "archive")
+    except FrameSourceError as err:
+        raise LeRobotSourceError(str(err)) from None
+    try:
+        with tarfile.open(archive, "r:*", tarinfo=_CappedTarInfo) as tar:
             members, seen = [], {}
-            for m in tar.getmembers():
+            for count, m in enumerate(tar, 1):  # streamed: a header-count bomb stops at the cap, not after 2.5 M headers
+                if count > MAX_MEMBERS:
+                    raise LeRobotSourceError(
+                        f"{archive}: more than {MAX_MEMBERS:,} members (rule: no archive bombs; a LeRobot dataset has a few files per "
+                        "episode). If it is genuine, unpack it yourself and pass the folder"
+                    )
                 name = m.name
+                if len(Path(name).parts) > MAX_DEPTH:
+                    raise LeRobotSourceError(f"{archive}: member {name[:120]!r}... is {len(Path(name).parts)} directories deep (cap {MAX_DEPTH}; rule: no archive bombs)")
                 parts = Path(name).parts
                 if name.startswith(("/", "\\")) or Path(name).is_absolute() or ".." in parts:
                     raise LeRobotSourceError(f"{archive}: unsafe member {name!r} (absolute path or '..')")
@@ -216,6 +251,7 @@ class VideoSegment:
 
     def _open(self):
         try:
+            regular(self.path, "video file")
             container = av.open(self.path)
         except FileNotFoundError as err:
             raise FrameSourceError(f"{self.path}: file not found") from err
@@ -357,9 +393,9 @@ class LeRobotSource:
     def _load_meta(self) -> None:
         info_file = self.root / INFO
         try:
-            self.info: dict[str, Any] = json.loads(info_file.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as err:
-            raise LeRobotSourceError(f"{self.describe(info_file)}: unreadable ({err})") from err
+            self.info: dict[str, Any] = read_json(info_file, "info.json")
+        except InputError as err:  # a FIFO, not UTF-8, not JSON
+            raise LeRobotSourceError(f"{self.describe(info_file)}: {err.problem}") from err
         if not isinstance(self.info, dict):
             raise LeRobotSourceError(f"{self.describe(info_file)}: must be a JSON object")
         self.version: str = str(self.info.get("codebase_version", ""))
@@ -383,49 +419,76 @@ class LeRobotSource:
     def _jsonl(self, rel: str) -> list[dict[str, Any]]:
         path = self.root / rel
         try:
-            lines = path.read_text(encoding="utf-8").splitlines()
-        except OSError as err:
-            raise LeRobotSourceError(f"{self.describe(path)}: unreadable ({err})") from err
-        rows = []
-        for i, line in enumerate(lines):
-            if not line.strip():
-                continue
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError as err:
-                raise LeRobotSourceError(f"{self.describe(path)}: line {i + 1}: invalid JSON ({err})") from err
+            rows = read_jsonl(path, Path(rel).name)
+        except InputError as err:  # missing, a FIFO, not UTF-8, a line that is not JSON
+            raise LeRobotSourceError(f"{self.describe(path)}: {err.problem}") from err
+        bad = next((i for i, r in enumerate(rows) if not isinstance(r, dict)), None)
+        if bad is not None:
+            raise LeRobotSourceError(f"{self.describe(path)}: row {bad + 1} is a {type(rows[bad]).__name__}, not a JSON object")
         return rows
 
+    def _text(self, value: Any, where: str) -> str:
+        """A task text of the metadata (contract.text: a list is joined; a number or mapping is refused)."""
+        try:
+            return as_text(value, where)[0]
+        except TextError as err:
+            raise LeRobotSourceError(str(err)) from err
+
     def _load_v21(self) -> tuple[dict[int, str], list[LeRobotEpisode]]:
-        tasks = {int(r["task_index"]): str(r["task"]) for r in self._jsonl("meta/tasks.jsonl")}
+        tasks_file = self.describe(self.root / "meta/tasks.jsonl")
+        tasks = {}
+        for i, r in enumerate(self._jsonl("meta/tasks.jsonl"), 1):
+            try:
+                tasks[int(r["task_index"])] = self._text(r["task"], f"{tasks_file}: row {i}.task")
+            except (KeyError, TypeError, ValueError) as err:
+                raise LeRobotSourceError(f"{tasks_file}: bad row {r!r} ({err})") from err
         episodes = []
+        ep_file = self.describe(self.root / "meta/episodes.jsonl")
         for r in self._jsonl("meta/episodes.jsonl"):
             try:
                 t = r.get("tasks") or []
-                episodes.append(LeRobotEpisode(int(r["episode_index"]), int(r["length"]), tuple(map(str, t if isinstance(t, list) else [t])), r))
+                texts = tuple(self._text(x, f"{ep_file}: episode {r.get('episode_index')!r}.tasks") for x in (t if isinstance(t, list) else [t]))
+                episodes.append(LeRobotEpisode(int(r["episode_index"]), int(r["length"]), texts, r))
             except (KeyError, TypeError, ValueError) as err:
-                raise LeRobotSourceError(f"{self.describe(self.root / 'meta/episodes.jsonl')}: bad row {r!r} ({err})") from err
+                raise LeRobotSourceError(f"{ep_file}: bad row {r!r} ({err})") from err
         return tasks, sorted(episodes, key=lambda e: e.index)
+
+    def _parquet(self, path: Path, columns: list[str] | None = None) -> pa.Table:
+        try:
+            regular(path, "parquet file")
+            return pq.read_table(path, columns=columns)
+        except FrameSourceError as err:
+            raise LeRobotSourceError(f"{self.describe(path)}: {str(err).removeprefix(f'{path}: ')}") from err
+        except (pa.ArrowException, OSError) as err:  # truncated, garbled
+            raise LeRobotSourceError(f"{self.describe(path)}: unreadable parquet ({err})") from err
 
     def _load_v30(self) -> tuple[dict[int, str], list[LeRobotEpisode]]:
         tasks: dict[int, str] = {}
         tpath = self.root / "meta/tasks.parquet"
         if tpath.exists():
-            df = pq.read_table(tpath).to_pandas()
-            if "task" in df.columns:
-                tasks = {int(i): str(t) for i, t in zip(df["task_index"], df["task"], strict=True)}
-            else:
-                tasks = {int(i): str(t) for t, i in zip(df.index, df["task_index"], strict=True)}
+            df = self._parquet(tpath).to_pandas()
+            where = self.describe(tpath)
+            try:
+                if "task" in df.columns:
+                    tasks = {int(i): self._text(t, f"{where}: task_index {i}") for i, t in zip(df["task_index"], df["task"], strict=True)}
+                else:
+                    tasks = {int(i): self._text(t, f"{where}: task_index {i}") for t, i in zip(df.index, df["task_index"], strict=True)}
+            except (KeyError, TypeError, ValueError) as err:
+                raise LeRobotSourceError(f"{where}: not a task table ({type(err).__name__}: {err})") from err
         files = sorted((self.root / "meta/episodes").glob("chunk-*/file-*.parquet"))
         if not files:
             raise LeRobotSourceError(f"{self.describe(self.root / 'meta/episodes')}: no episode metadata files")
         episodes = []
         for f in files:
-            schema = pq.read_schema(f)
+            schema = self._parquet(f).schema
             cols = [c for c in schema.names if not c.startswith("stats/")]
-            rows = pq.read_table(f, columns=cols).to_pylist()
+            rows = self._parquet(f, cols).to_pylist()
             for r in rows:
-                episodes.append(LeRobotEpisode(int(r["episode_index"]), int(r["length"]), tuple(map(str, r.get("tasks") or [])), r))
+                try:
+                    texts = tuple(self._text(x, f"{self.describe(f)}: episode {r.get('episode_index')!r}.tasks") for x in r.get("tasks") or [])
+                    episodes.append(LeRobotEpisode(int(r["episode_index"]), int(r["length"]), texts, r))
+                except (KeyError, TypeError, ValueError) as err:
+                    raise LeRobotSourceError(f"{self.describe(f)}: bad row ({type(err).__name__}: {err})") from err
         return tasks, sorted(episodes, key=lambda e: e.index)
 
     def episode(self, index: int) -> LeRobotEpisode:
@@ -451,12 +514,9 @@ class LeRobotSource:
     def _table(self, path: Path) -> pa.Table:
         if self._table_cache is not None and self._table_cache[0] == path:
             return self._table_cache[1]
-        try:
-            table = pq.read_table(path)
-        except FileNotFoundError as err:
-            raise LeRobotSourceError(f"{self.describe(path)}: data file missing") from err
-        except (pa.ArrowException, OSError) as err:
-            raise LeRobotSourceError(f"{self.describe(path)}: unreadable parquet ({err})") from err
+        if not path.exists():
+            raise LeRobotSourceError(f"{self.describe(path)}: data file missing")
+        table = self._parquet(path)
         self._table_cache = (path, table)
         return table
 

@@ -42,25 +42,18 @@ import torch
 from torch.utils.data import Dataset
 
 from rhinovla_data.contract.columns import VECTORS
+from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.files import read_vector_columns
 from rhinovla_data.contract.norm_stats import KINDS, StatsError
 from rhinovla_data.contract.schema import slot_space, view_registry
 from rhinovla_data.contract.sidecar import SIDECAR
 from rhinovla_data.train.images import resize
-from rhinovla_data.train.mixture import MixDataset, Mixture
+from rhinovla_data.train.mixture import MixDataset, Mixture, slot_weights
 from rhinovla_data.train.normalize import Normalizer
 
 TOLERANCE_S = 1e-4  # lerobot's default timestamp tolerance
 VECTOR_COLUMNS = list(VECTORS)
 SCALAR_COLUMNS = ["episode_index", "frame_index", "timestamp", "task_index", "index", "instance_id"]
-
-
-def slot_weights(loss_weights: dict[str, float]) -> np.ndarray:
-    """(72,) float32 per-slot weight from {slot group: weight}; default 1.0, reserved always 0."""
-    space = slot_space()
-    w = np.array([float(loss_weights.get(s.group, 1.0)) for s in space.slots], dtype=np.float32)
-    w[list(space.reserved_indices)] = 0.0
-    return w
 
 
 # -- per-dataset tables ----------------------------------------------------------------------
@@ -86,7 +79,37 @@ class _Table:
     normalizer: Normalizer
 
 
+class DatasetReadError(RhinoVLAError):
+    """A file of a mixture dataset cannot be read (truncated parquet or mp4, ...): names the dataset, file, episode."""
+
+
+READ_ERRORS = (OSError, ValueError, KeyError, IndexError, TypeError)  # pyarrow's ArrowInvalid is a ValueError, PyAV's errors OSError / ValueError
+
+
+def _unreadable(d: MixDataset, err: BaseException) -> DatasetReadError:
+    """The named error for a data or metadata file of `d` that failed to read, naming the file that fails."""
+    import pyarrow.parquet as pq
+
+    files = sorted((d.root / "data").glob("chunk-*/file-*.parquet")) + sorted((d.root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+    for f in files:
+        try:
+            pq.read_table(f)
+        except READ_ERRORS as why:
+            return DatasetReadError(f"mixture dataset {d.name!r}: {f}: unreadable parquet ({why}) (rule: every file of a training "
+                                    "dataset reads; rhinovla-validate names the damage, reconvert or restore the file)")
+    return DatasetReadError(f"mixture dataset {d.name!r} ({d.root}): cannot be read ({type(err).__name__}: {err})")
+
+
 def _load_table(d: MixDataset, mode: str) -> _Table:
+    try:
+        return _read_table(d, mode)
+    except (StatsError, DatasetReadError):
+        raise
+    except READ_ERRORS as err:
+        raise _unreadable(d, err) from err
+
+
+def _read_table(d: MixDataset, mode: str) -> _Table:
     import pyarrow.parquet as pq
     from lerobot.configs.video import DepthEncoderConfig
     from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
@@ -215,6 +238,12 @@ class FrameReader:
             raise ValueError(f"{path}: nearest frame to {ts:.4f} s is {best_dist:.4f} s away (tolerance {self.tolerance_s} s)")
         return best.to_ndarray(format="gray12le") if depth else best.to_ndarray(format="rgb24")
 
+    def forget(self, path: str) -> None:
+        """Close the container of `path` (after a failed read; the next read reopens it)."""
+        c = self._open.pop(path, None)
+        if c is not None:
+            c.close()
+
     def close(self) -> None:
         while self._open:
             self._open.popitem()[1].close()
@@ -319,7 +348,15 @@ class MixtureDataset(Dataset):
             path, from_ts = t.video[ep, key]
             ts = from_ts + float(t.timestamp[row])
             is_depth = key in t.depth
-            img = self.reader.frame(path, ts, is_depth)
+            try:
+                img = self.reader.frame(path, ts, is_depth)
+            except READ_ERRORS as err:
+                self.reader.forget(path)
+                raise DatasetReadError(
+                    f"mixture dataset {t.mix.name!r}: {path}: episode {ep}, view {key}, frame at {ts:.4f} s cannot be decoded "
+                    f"({type(err).__name__}: {err}) (rule: every frame of a training dataset decodes; rhinovla-validate --full "
+                    "finds such files)"
+                ) from err
             frames[key] = _dequantize(img, t.depth[key]) if is_depth else img
         return i, RawSample(
             state=t.state[row],
@@ -447,6 +484,7 @@ def batches_equal(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
 
 
 __all__ = [
+    "DatasetReadError",
     "FrameReader",
     "LeRobotMixtureDataset",
     "MixtureDataset",

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -60,6 +61,8 @@ DEFAULTS: dict[str, Any] = {
     "data_dir": "data",
 }
 TOP_KEYS = (*DEFAULTS, "datasets")
+MAX_IMAGE_SIZE = 2048  # pixels per side: 3 views x 2048^2 x 3 bytes = 38 MB a sample; 30000 would be 8 GB
+MAX_HORIZON = 1000  # action steps per chunk
 ENTRY_KEYS = ("name", "path", "weight", "demo")
 
 Builder = Callable[[str, Path], Any]
@@ -116,8 +119,34 @@ def mixture_probabilities(sizes: list[int], alpha: float, weights: list[float] |
     w = np.ones_like(n) if weights is None else np.asarray(weights, dtype=np.float64)
     if n.ndim != 1 or not len(n) or (n <= 0).any():
         raise ValueError(f"dataset sizes must be positive, got {list(sizes)}")
+    if w.shape != n.shape or not np.isfinite(w).all() or (w <= 0).any():
+        raise ValueError(f"dataset weights must be finite numbers > 0, one per dataset, got {list(weights or [])}")
+    if not math.isfinite(alpha) or alpha < 0:
+        raise ValueError(f"alpha must be a finite number >= 0, got {alpha!r}")
     score = w * n**alpha
-    return score / score.sum()
+    p = score / score.sum()
+    if not np.isfinite(p).all():  # sizes**alpha overflowed float64
+        raise ValueError(f"p_i = w_i N_i^alpha / sum_j w_j N_j^alpha is not finite for sizes {list(sizes)}, alpha {alpha!r}")
+    return p
+
+
+def slot_weights(loss_weights: dict[str, float]) -> np.ndarray:
+    """(72,) float32 per-slot loss weight from {slot group: weight}; default 1.0, reserved always 0."""
+    space = slot_space()
+    w = np.array([float(loss_weights.get(s.group, 1.0)) for s in space.slots], dtype=np.float32)
+    w[list(space.reserved_indices)] = 0.0
+    return w
+
+
+def number_problem(v: Any, kind: type, low: float, strict: bool, high: float | None = None) -> str | None:
+    """What a config number should have been (`an integer > 0`), or None when `v` is one.
+
+    Booleans are not numbers here; floats must be finite (YAML `.nan` / `.inf` pass every `<` test)."""
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and (kind is float or isinstance(v, int))
+    if ok and math.isfinite(v) and (v > low if strict else v >= low) and (high is None or v <= high):
+        return None
+    kind_name = "an integer" if kind is int else "a finite number"
+    return f"{kind_name} {'>' if strict else '>='} {low:g}" + (f" and <= {high:g}" if high is not None else "")
 
 
 def repo_root_of(path: Path) -> Path:
@@ -168,17 +197,15 @@ def load_mixture(
     problems.unknown_keys("", doc, TOP_KEYS)
     cfg = {**DEFAULTS, **{k: v for k, v in doc.items() if k in DEFAULTS}}
 
-    def number(key: str, kind: type, low: float, strict: bool) -> None:
-        v = cfg[key]
-        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and (kind is float or isinstance(v, int))
-        if not ok or (v <= low if strict else v < low):
-            want = f"{'an integer' if kind is int else 'a number'} {'>' if strict else '>='} {low:g}"
-            problems.append(f"{key}: expected {want}, got {v!r}")
+    def number(key: str, kind: type, low: float, strict: bool, high: float | None = None) -> None:
+        want = number_problem(cfg[key], kind, low, strict, high)
+        if want:
+            problems.append(f"{key}: expected {want}, got {cfg[key]!r}")
 
     number("alpha", float, 0, strict=False)
-    number("horizon", int, 0, strict=True)
-    number("image_size", int, 0, strict=True)
-    number("seed", int, 0, strict=False)
+    number("horizon", int, 0, strict=True, high=MAX_HORIZON)
+    number("image_size", int, 0, strict=True, high=MAX_IMAGE_SIZE)
+    number("seed", int, 0, strict=False, high=2**63 - 1)
     if cfg["missing_view"] not in MISSING_VIEW:
         problems.append(f"missing_view: {cfg['missing_view']!r} is not one of {', '.join(MISSING_VIEW)}")
     if cfg["normalization"] not in MODES:
@@ -191,8 +218,8 @@ def load_mixture(
     for group, w in weights.items():
         if group not in space.groups:
             problems.append(f"loss_weights.{group}: unknown slot group (known: {', '.join(space.groups)})")
-        elif not isinstance(w, (int, float)) or isinstance(w, bool) or w < 0:
-            problems.append(f"loss_weights.{group}: expected a number >= 0, got {w!r}")
+        elif number_problem(w, float, 0, strict=False):
+            problems.append(f"loss_weights.{group}: expected {number_problem(w, float, 0, strict=False)}, got {w!r}")
         elif group == space.reserved_group and w != 0:
             problems.append(f"loss_weights.{group}: reserved slots are never supervised; weight must be 0, got {w!r}")
     views: list[str] = []
@@ -231,8 +258,8 @@ def load_mixture(
             problems.append(f"{where}.name: {name!r} already used by datasets[{names[name]}]")
         names[name] = i
         weight = e.get("weight", 1.0)
-        if not isinstance(weight, (int, float)) or isinstance(weight, bool) or weight <= 0:
-            problems.append(f"{where}.weight: expected a number > 0, got {weight!r}")
+        if number_problem(weight, float, 0, strict=True):
+            problems.append(f"{where}.weight: expected {number_problem(weight, float, 0, strict=True)}, got {weight!r}")
             weight = 1.0
         demo = e.get("demo")
         root = Path(e["path"]) if Path(e["path"]).is_absolute() else base / e["path"]
@@ -297,6 +324,14 @@ def load_mixture(
             problems.append(f"datasets[{i}]: {d.root} lacks view(s) {', '.join(lacking)} (missing_view: error; use drop to mask them)")
         elif len(lacking) == len(views):
             problems.append(f"datasets[{i}]: {d.root} has none of the requested views {', '.join(views)} (it has {', '.join(d.view_map)})")
+    supervised = sorted({i for d in datasets for i in d.sidecar.get("active_action_slots") or []})
+    valid = all(g in space.groups and not number_problem(w, float, 0, strict=False) for g, w in weights.items())
+    if supervised and valid and not slot_weights(weights)[supervised].any():
+        groups = sorted({space.slots[i].group for i in supervised})
+        problems.append(
+            f"loss_weights: every slot group the mixture's actions supervise ({', '.join(groups)}) has weight 0, so the loss "
+            "would be exactly 0 (rule: at least one supervised slot group has a weight > 0)"
+        )
     if datasets and not any(d.sidecar.get("active_action_slots") for d in datasets):
         problems.append(
             "datasets: no dataset of this mixture has an active action slot, so the action loss would be exactly 0 "

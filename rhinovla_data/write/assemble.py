@@ -168,8 +168,22 @@ def _frame_index(src: Source, get: FieldGetter, m: int, n: int, found: list[str]
 
 
 def _read_source(kind: str, src: Source, arr: np.ndarray, get: FieldGetter, n: int, found: list[str], subfields, names):
-    """(values (n, k) float64 raw, valid (n,) bool, raw columns) of one source, or None (`found` says why)."""
-    arr = _as_2d(np.asarray(arr))
+    """(values (n, k) float64 raw, valid (n,) bool, raw columns) of one source, or None (`found` says why).
+
+    A field is (frames,) or (frames, columns): the mapping's `index` / `names` count columns of that
+    layout. A field with more axes, e.g. (T, 14, 2) pairs, is refused rather than flattened, which
+    would put pair members where the mapping expects joints (28 "columns" read as 14 joints)."""
+    arr = np.asarray(arr)
+    if arr.ndim == 0:
+        found.append(f"field {src.describe()}: a single value, not one row per frame")
+        return None
+    if arr.ndim > 2:
+        found.append(
+            f"field {src.describe()}: shape {arr.shape} has {arr.ndim} axes; the mapping reads columns of a (frames,) or "
+            f"(frames, columns) field (rule: a field's layout is the one the mapping declares; it is never flattened)"
+        )
+        return None
+    arr = _as_2d(arr)
     cols = _columns(src, arr.shape, subfields, names, found)
     if cols is None:
         return None

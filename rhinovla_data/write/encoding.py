@@ -138,8 +138,14 @@ class CopiedStreamCheck:
                 stream = c.streams.video[0]
                 stream.thread_type = "AUTO"
                 stream.codec_context.thread_count = self.threads  # 0: the decoder's own choice
+                size = (stream.codec_context.height, stream.codec_context.width)  # what the container declares, and the dataset records
                 with settled(stream):  # a corrupt packet stops the loop: drain the frame threads before the free (deadlock)
                     for frame in c.decode(stream):
+                        size = size if all(size) else (frame.height, frame.width)  # a container that declares none
+                        if (frame.height, frame.width) != size:  # a mid-file change (any codec): copied as is, it would reach training
+                            self.error = (f"{self.path}: frame {n} is {frame.height}x{frame.width}, the stream declares {size[0]}x{size[1]} "
+                                          "(rule: one frame size per video; a mid-file change is never copied or rescaled silently)")
+                            return
                         sample.add(frame)
                         n += 1
             sample.flush()

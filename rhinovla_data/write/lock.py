@@ -34,7 +34,13 @@ def output_lock(out_dir: str | Path) -> Iterator[Path]:
     except OSError as err:
         raise RhinoVLAError(f"{path.parent}: cannot write output here ({err.strerror})") from err
     while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        except OSError as err:  # EACCES / EPERM / EROFS: a parent this user may not write; ELOOP: the lock name is a symlink
+            raise RhinoVLAError(
+                f"{path}: cannot create the output's lock file ({err.strerror}); {path.parent} must be writable to write "
+                f"{Path(out_dir).name} there (choose another --out, or fix the permissions)"
+            ) from err
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as err:
@@ -57,8 +63,11 @@ def output_lock(out_dir: str | Path) -> Iterator[Path]:
             break
         os.close(fd)
     try:
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
+        try:
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()}\n".encode())
+        except OSError as err:  # a full disk already: nothing of the run was written yet
+            raise RhinoVLAError(f"{path}: cannot write the output's lock file ({err.strerror}); nothing was written") from err
         yield path
     finally:
         with contextlib.suppress(OSError):

@@ -5,12 +5,15 @@
 - OUT_DIR inside an input (or equal to it) is refused: the run's work directory and output would
   sit in the tree being discovered, and the next run would read them as episodes.
 - An input inside OUT_DIR is refused with --overwrite: replacing OUT_DIR would delete the input.
+- OUT_DIR that is a symbolic link (dangling, a loop, or to a directory) is refused: the finished
+  output is renamed onto the name, so the link would be replaced instead of its target written.
 - --overwrite replaces only a LeRobot dataset (meta/info.json) or an empty directory; anything
   else at OUT_DIR (a file, a folder of other things) is left alone and named.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -27,11 +30,27 @@ def _sources(sources: object) -> list[Path]:
     return [Path(s) for s in sources if isinstance(s, (str, Path))] if isinstance(sources, Iterable) else []
 
 
+def _real(path: str | Path, what: str) -> Path:
+    try:
+        return Path(path).absolute().resolve()
+    except (OSError, RuntimeError) as err:  # RuntimeError: a symlink loop on the way
+        raise RhinoVLAError(f"{what} {path}: cannot be resolved ({err})") from err
+
+
 def check_output(out: str | Path, sources: object = None, *, overwrite: bool = False) -> None:
     """Refuse an OUT_DIR that overlaps the input or that --overwrite must not replace (RhinoVLAError, exit 2)."""
-    target = Path(out).absolute().resolve()
+    if Path(out).is_symlink():  # dangling, a loop, or to a directory: the finished output is renamed onto the link itself
+        try:
+            to = f" to {os.readlink(out)}"
+        except OSError:
+            to = ""
+        raise RhinoVLAError(
+            f"--out {out}: is a symbolic link{to}; the output is built beside OUT_DIR and renamed onto it, which would "
+            "replace the link, not write where it points (give the real directory, or another --out)"
+        )
+    target = _real(out, "--out")
     for src in _sources(sources):
-        s = src.absolute().resolve()
+        s = _real(src, "input")
         if target == s or target.is_relative_to(s):
             raise RhinoVLAError(
                 f"--out {out}: inside the input {src} (rule: write outside the input; its work directory and output "

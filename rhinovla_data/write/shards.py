@@ -50,6 +50,7 @@ from typing import TYPE_CHECKING, Any
 
 from rhinovla_data.contract.atomic import recover_swap, staging_dir, swap_into_place, write_json_atomic
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
+from rhinovla_data.contract.inputs import InputError, read_json
 from rhinovla_data.contract.mapping import RobotMapping, ViewSpec
 from rhinovla_data.contract.sidecar import (
     SIDECAR,
@@ -63,7 +64,7 @@ from rhinovla_data.contract.sidecar import (
 )
 from rhinovla_data.contract import heap
 from rhinovla_data.write.episode import SlotEpisode
-from rhinovla_data.write.faults import disk_failure, tree_size
+from rhinovla_data.write.faults import DiskError, disk_failure, tree_size
 from rhinovla_data.write.lock import output_lock
 from rhinovla_data.write.output import check_output
 from rhinovla_data.write.summary import WriteSummary, summarize_checks
@@ -321,7 +322,14 @@ def convert_sharded(
     optional views absent from every episode, found with `has_view`, are left out of it).
     """
     with output_lock(out_dir), _pool(options, load) as pool:  # local workers start now, while the run is planned
-        return _convert_locked(pool, refs, load, mapping, out_dir, options, describe, pre_quarantined, has_view, prefetch)
+        try:
+            return _convert_locked(pool, refs, load, mapping, out_dir, options, describe, pre_quarantined, has_view, prefetch)
+        except DiskError as err:
+            out = Path(out_dir).absolute()
+            if not out.exists():
+                raise
+            # the old OUT_DIR is replaced only by a finished, valid output, so a failed run leaves it as it was
+            raise DiskError(f"{err}. {out}: the dataset already there was not replaced and is as it was before this run") from err
 
 
 def _pool(options: RunOptions, load) -> LocalPool | RayPool:
@@ -355,7 +363,7 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
     if work.exists():
         if not resume:
             raise RhinoVLAError(f"{work}: an unfinished conversion is there; re-run the same command with --resume to finish it, or delete it")
-        old = json.loads((work / PLAN).read_text()) if (work / PLAN).exists() else None
+        old = _read_plan(work) if (work / PLAN).exists() else None
         if old is not None and old != plan:
             diff = ", ".join(f"{k}: {old.get(k)!r} -> {plan[k]!r}" for k in plan if old.get(k) != plan[k])
             raise RhinoVLAError(f"{work}: --resume with different inputs ({diff}); use the same arguments or delete {work}")
@@ -366,7 +374,10 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
             shards_dir.mkdir(parents=True)
         except OSError as err:
             raise RhinoVLAError(f"{out.parent}: cannot write output here ({err.strerror})") from err
-    write_json_atomic(work / PLAN, plan)
+    try:
+        write_json_atomic(work / PLAN, plan)
+    except OSError as err:
+        raise disk_failure(err, f"writing {PLAN} of the run", work) or err
     for stale in shards_dir.glob(".shard-*"):  # partial shards and markers of a killed run
         shutil.rmtree(stale, ignore_errors=True) if stale.is_dir() else stale.unlink(missing_ok=True)
 
@@ -420,7 +431,7 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
                 f"{err} The finished shards stay in {work}: fix the cause, then re-run the same command with --resume "
                 f"(it merges them again), or delete {work} to convert from scratch.", err.report,
             ) from err
-        named = disk_failure(err, f"merging the finished shards into {out.name}", out.parent, keep=work, need=tree_size(shards_dir)) if isinstance(err, OSError) else None
+        named = disk_failure(err, f"merging the finished shards into {out.name}", out.parent, keep=work, need=tree_size(shards_dir))
         if named is None:
             raise
         raise named from err
@@ -430,6 +441,27 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
     summary.shards = len(tasks)
     shutil.rmtree(work, ignore_errors=True)
     return summary
+
+
+def _read_plan(work: Path) -> dict[str, Any]:
+    """The plan of the interrupted run in `work`; RhinoVLAError (exit 2) when it cannot be read.
+
+    plan.json is written atomically, so a truncated or garbled one was damaged after the run (disk,
+    hand edit): the episode list and shard size that the finished shards were made with are then
+    unknown, and keeping those shards could drop or duplicate episodes."""
+    path = work / PLAN
+    try:
+        doc = read_json(path, PLAN)
+    except InputError as err:
+        doc, problem = None, err.problem
+    else:
+        problem = None if isinstance(doc, dict) and doc.get("format") == "rhinovla-plan/1" else "not a rhinovla-plan/1 object"
+    if problem:
+        raise RhinoVLAError(
+            f"{path}: {problem}; it records which episodes the finished shards of the interrupted run hold, so --resume "
+            f"cannot reuse them safely. Delete {work} and convert again without --resume"
+        )
+    return doc
 
 
 def _summary_of_finished_shard(shard: Path, robot: str) -> WriteSummary:
