@@ -144,7 +144,7 @@ def discover(
     seen: set[str] = set()
     for tid in task_ids:
         info_path = root / "task_info" / f"task_{tid}.json"
-        infos, problem = _load_task_info(info_path) if info_path.exists() else ({}, None)
+        infos, problem = _load_task_info(info_path) if os.path.lexists(info_path) else ({}, None)
         proprio_dir = root / "proprio_stats" / tid
         on_disk = {p.name for p in proprio_dir.iterdir() if p.is_dir()} if proprio_dir.is_dir() else set()
         seen |= on_disk | set(infos)
@@ -235,8 +235,8 @@ def _view_source(obs_dir: Path, pattern: str, n: int) -> FrameSource:
 
 
 def _present(obs_dir: Path, pattern: str) -> bool:
-    # exists, not is_file: a FIFO or directory in a camera's place is refused by name when read (frames.py), not skipped
-    return (obs_dir / pattern.format(frame=0)).exists() if "{frame" in pattern else (obs_dir / pattern).exists()
+    # lexists, not is_file: a FIFO, directory or dangling link in a camera's place is refused by name when read (frames.py), not skipped
+    return os.path.lexists(obs_dir / (pattern.format(frame=0) if "{frame" in pattern else pattern))
 
 
 def _obs_dir(raw_root: Path, ref: EpisodeRef) -> Path:

@@ -152,7 +152,7 @@ class PngSequence:
 
     def probe(self) -> Probe:
         present = 0
-        while self._file(present).exists():
+        while os.path.lexists(self._file(present)):  # a FIFO or dangling link among the frames is named when read
             present += 1
         if present == 0:
             raise FrameSourceError(f"{self.path}: no images (expected frame 0 at {self._file(0)})")

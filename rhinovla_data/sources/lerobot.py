@@ -54,6 +54,7 @@ at those positions (None when neither names them).
 
 from __future__ import annotations
 
+import os
 import shutil
 import tarfile
 from collections.abc import Iterator
@@ -187,7 +188,7 @@ def safe_extract(archive: str | Path, dest: str | Path) -> None:
 
 
 def _find_dataset_root(top: Path, label: str) -> Path:
-    if (top / INFO).is_file():
+    if os.path.lexists(top / INFO):  # not is_file: an info.json that is a FIFO or a directory is named when read
         return top
     found = [p.parent.parent for p in sorted(top.glob("*/meta/info.json"))] + [
         p.parent.parent for p in sorted(top.glob("*/*/meta/info.json"))

@@ -137,7 +137,7 @@ def test_other_mapping_rules_are_all_reported_at_once():
     msg = _problems(doc)
     for expected in (
         "slot_schema_version: 99 but slots72.yaml is version 1",
-        "instance_id: expected an integer >= 0, got -1",
+        "instance_id: expected an integer in [0, 9223372036854775807] (the dataset's int64 column), got -1",
         "state[left_arm].sources[0].index: expected 7 column indices >= 0 (one per slot), got [0, 1, 2]",
         "state[left_gripper].conversion.closed: missing (required by 'closed_ratio')",
         "views[head_color]: unknown view role 'chest'",

@@ -116,8 +116,8 @@ def test_every_problem_of_a_file_is_reported_with_file_and_key(demo_dir, tmp_pat
         load_mixture(path)
     assert problems(err) == [
         "shuffle: unknown key (known: alpha, horizon, image_size, views, missing_view, normalization, loss_weights, seed, data_dir, datasets)",
-        "alpha: expected a number >= 0, got -1",
-        "horizon: expected an integer > 0, got 0",
+        "alpha: expected a finite number >= 0, got -1",
+        "horizon: expected an integer > 0 and <= 1000, got 0",
         "missing_view: 'skip' is not one of drop, error",
         "normalization: 'minmax' is not one of quantile, zscore",
         "loss_weights.fingers: unknown slot group (known: arm_0, arm_1, grippers, hand_0, hand_1, head, torso, folded_leg, waist, base, reserved)",
@@ -126,7 +126,7 @@ def test_every_problem_of_a_file_is_reported_with_file_and_key(demo_dir, tmp_pat
         "(head, head_left, head_right, head_back, front, overhead, left_wrist, right_wrist, wrist, back_left, back_right, third_person) and modality (rgb, depth, rgbd)",
         "datasets[0].wieght: unknown key (known: name, path, weight, demo)",
         f"datasets[1].path: {tmp_path / 'nowhere'} does not exist (rule: only `demo:` entries are built on first use)",
-        "datasets[2].weight: expected a number > 0, got 0",
+        "datasets[2].weight: expected a finite number > 0, got 0",
     ]
     assert str(err.value).startswith(f"11 problem(s) in {path}:\n  {path}: shuffle: unknown key")
 
