@@ -205,7 +205,7 @@ def load_mixture(
     number("alpha", float, 0, strict=False)
     number("horizon", int, 0, strict=True, high=MAX_HORIZON)
     number("image_size", int, 0, strict=True, high=MAX_IMAGE_SIZE)
-    number("seed", int, 0, strict=False, high=2**63 - 1)
+    number("seed", int, 0, strict=False)
     if cfg["missing_view"] not in MISSING_VIEW:
         problems.append(f"missing_view: {cfg['missing_view']!r} is not one of {', '.join(MISSING_VIEW)}")
     if cfg["normalization"] not in MODES:
