@@ -139,6 +139,7 @@ def safe_extract(archive: str | Path, dest: str | Path) -> None:
     except FrameSourceError as err:
         raise LeRobotSourceError(str(err)) from None
     try:
+        root = str(dest.resolve())
         with tarfile.open(archive, "r:*", tarinfo=_CappedTarInfo) as tar:
             members, seen = [], {}
             for count, m in enumerate(tar, 1):  # streamed: a header-count bomb stops at the cap, not after 2.5 M headers
@@ -148,15 +149,16 @@ def safe_extract(archive: str | Path, dest: str | Path) -> None:
                         "episode). If it is genuine, unpack it yourself and pass the folder"
                     )
                 name = m.name
-                if len(Path(name).parts) > MAX_DEPTH:
-                    raise LeRobotSourceError(f"{archive}: member {name[:120]!r}... is {len(Path(name).parts)} directories deep (cap {MAX_DEPTH}; rule: no archive bombs)")
-                parts = Path(name).parts
+                parts = [p for p in name.replace("\\", "/").split("/") if p not in ("", ".")]
+                if len(parts) > MAX_DEPTH:
+                    raise LeRobotSourceError(f"{archive}: member {name[:120]!r}... is {len(parts)} directories deep (cap {MAX_DEPTH}; rule: no archive bombs)")
                 if name.startswith(("/", "\\")) or Path(name).is_absolute() or ".." in parts:
                     raise LeRobotSourceError(f"{archive}: unsafe member {name!r} (absolute path or '..')")
                 if not (m.isfile() or m.isdir()):
                     raise LeRobotSourceError(f"{archive}: unsafe member {name!r} (links and device files are refused)")
-                target = (dest / name).resolve()
-                if not target.is_relative_to(dest.resolve()):
+                # no link is ever extracted and nothing is yet, so a normalized path cannot leave `dest` but by its text
+                target = os.path.normpath(os.path.join(root, name))
+                if target != root and not target.startswith(root + os.sep):
                     raise LeRobotSourceError(f"{archive}: unsafe member {name!r} (escapes the extraction directory)")
                 if m.isdir():
                     members.append(m)
