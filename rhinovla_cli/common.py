@@ -99,7 +99,18 @@ class Stopped(SystemExit):
         super().__init__(128 + signum)
 
 
-def _raise_stopped(signum: int, _frame) -> None:
+_stopping: list[int] = []  # the signal that began an unwind (then the process is ending)
+
+
+def _on_signal(signum: int, _frame) -> None:
+    """First SIGTERM / SIGINT: unwind (Stopped / KeyboardInterrupt). Later ones change nothing here:
+    the watcher (see _watch) sees them through the wakeup pipe and ends the process at once, so no
+    KeyboardInterrupt lands in interpreter shutdown while it joins a stuck thread."""
+    if _stopping:
+        return
+    _stopping.append(signum)
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt
     raise Stopped(signum)
 
 
@@ -186,18 +197,22 @@ def stop_on_signals(grace: float | None = None) -> Iterator[None]:
     read_fd, write_fd = os.pipe()
     os.set_blocking(write_fd, False)
     previous_fd = signal.set_wakeup_fd(write_fd, warn_on_full_buffer=False)
-    # SIGINT keeps Python's KeyboardInterrupt (code that stops a loop on Ctrl-C still sees it)
-    previous = {s: signal.signal(s, _raise_stopped if s == signal.SIGTERM else signal.default_int_handler) for s in STOP_SIGNALS}
+    # SIGINT still raises KeyboardInterrupt (code that stops a loop on Ctrl-C sees it)
+    _stopping.clear()
+    previous = {s: signal.signal(s, _on_signal) for s in STOP_SIGNALS}
     _active.extend([read_fd, write_fd])
-    threading.Thread(target=_watch, args=(read_fd, grace), name="rhinovla-stop-watch", daemon=True).start()
+    watcher = threading.Thread(target=_watch, args=(read_fd, grace), name="rhinovla-stop-watch", daemon=True)
+    watcher.fork_safe = True  # select/read only, no lock: forking beside it is safe (write/workers.can_fork_here)
+    watcher.start()
     try:
         yield
     finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-        signal.set_wakeup_fd(previous_fd)
-        _active.clear()
-        os.close(write_fd)  # the watcher sees EOF and ends (or keeps a signalled command's deadline)
+        if not _stopping:  # a stopped command is ending the process: its handlers and watcher stay to the end
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+            signal.set_wakeup_fd(previous_fd)
+            _active.clear()
+            os.close(write_fd)  # the watcher sees EOF and ends
 
 
 def stops_on_signals(main: Callable[..., int]) -> Callable[..., int]:

@@ -98,8 +98,10 @@ def prestart(preload: Iterable[str] = ()) -> None:
 
 def can_fork_here() -> bool:
     """Forking this process is safe: Linux, and no thread but this one (a forked child inherits
-    only the calling thread, with every lock another thread held locked forever)."""
-    return sys.platform.startswith("linux") and threading.active_count() == 1
+    only the calling thread, with every lock another thread held locked forever). A thread marked
+    `fork_safe` (it takes no lock a child could need, e.g. the command line's signal watcher) does not count."""
+    others = [t for t in threading.enumerate() if t is not threading.current_thread() and not getattr(t, "fork_safe", False)]
+    return sys.platform.startswith("linux") and not others
 
 
 def _import_all(modules: Iterable[str]) -> None:
