@@ -1,22 +1,22 @@
 """Bad inputs and faults against the real commands, each classified by what actually happened.
 
-    uv run python bench/attacks.py                 # every attempt -> bench/results/attacks.md
-    uv run python bench/attacks.py --only yaml     # attempts whose name contains "yaml"
+    uv run python bench/attacks.py                     # every attempt -> bench/results/attacks.md
+    uv run python bench/attacks.py --only yaml         # attempts whose name contains "yaml"
+    uv run python bench/attacks.py --item "29.4"       # attempts of one issue section or class
 
 Each attempt builds its input with the fixture generators (layouts named in their docstrings) or
-from ../shared/data/real, runs one command in a subprocess (`python -c "...main()"`, the same code as
-the console scripts) with its memory watched, and is classified as in issue 17's attempt table:
+from ../shared/data/real, runs one command in a subprocess (`python -c "...main()"`, the same code
+as the console scripts) with its memory and time watched, and is classified (bench/attack_kit.py):
+named / correct / crash / silent / unbounded / lost.
 
-- named: exit 1 or 2 (or the bad episode quarantined) with a message holding the expected phrase
-  (the file / field / rule broken), no traceback;
-- correct: the input is acceptable and the command did the right thing (checked by an oracle);
-- crash: a traceback or a signal;
-- silent: exit 0 (or a wrong exit) where the input should have been refused, or an oracle fails;
-- unbounded: over the memory cap (MAX_RSS, the process tree) or the time limit;
-- lost: a dataset that existed and was valid before the attempt is gone or no longer validates.
-
-These are the attempts listed in issue 17 (reconstructed from its text: the reporter's own scripts
-were not published), one or more per listed input.
+Two sets: issue 17's attempts (reconstructed from its text), and issue 29's classes, several
+members each: tampered finished datasets (29.1), crashes where a named error belongs (29.2),
+silent wrong output (29.3) and unbounded runs (29.4). An issue-29 item names its class and who
+fixes it: [D] the classes of this branch (inputs, output and disk, numbers, text, HDF5 layout,
+frame sizes, signals, caps), [B] the readers of bags, RLDS, TFRecord and images, [C] integrity
+of finished datasets and shard checksums on --resume. Faults are real where the kernel can make
+them (RLIMIT_FSIZE for EFBIG, FIFOs, /dev/zero, SIGTERM); a full disk during the merge and a
+lock file the user may not create (as root) are injected by a prelude in the child.
 """
 
 from __future__ import annotations
@@ -31,137 +31,38 @@ import subprocess
 import sys
 import tarfile
 import tempfile
-import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import psutil
+from attack_kit import (
+    ATTEMPTS, CATEGORIES, ENTRY, MAX_RSS, REAL, ROOT, TIME_LIMIT, Attempt, agibot, attempt, converted, drop_cache,
+    quarantined, refused, replace_in_robot, run_attempt, small, validates,
+)
 
-ROOT = Path(__file__).resolve().parents[1]
-REAL = ROOT.parent / "shared" / "data" / "real"
-MAX_RSS = 3 << 30  # process tree; the worst attempts of the issue peaked at 2.9-3.3 GB
-TIME_LIMIT = 300
-ENTRY = {
-    "convert": "rhinovla_cli.convert",
-    "validate": "rhinovla_cli.validate",
-}
+# == issue 17 ========================================================================================
 
-
-@dataclass
-class Attempt:
-    argv: list[str]
-    phrase: str | None = None  # refusal expected: the message (stderr/stdout or quarantine reason) holds it
-    oracle: Callable[[], str | None] | None = None  # success expected: returns what is wrong, or None
-    precious: Path | None = None  # a valid dataset that must survive
-    keep: Path | None = None  # a file that must survive
-    command: str = "convert"
-    during: Callable[[subprocess.Popen], str | None] | None = None  # runs alongside (faults); returns a problem or None
-    ok: str = "as expected"  # what a passing `during` check showed
-
-
-@dataclass
-class Result:
-    name: str
-    item: str
-    category: str
-    detail: str
-    seconds: float
-    peak_mb: float = 0.0
-    extra: dict = field(default_factory=dict)
-
-
-# -- inputs -------------------------------------------------------------------------------------
-
-
-def agibot(tmp: Path, *eps) -> Path:
-    from converters.fixtures.agibot import small_episode, write_raw_tree
-
-    return write_raw_tree(tmp / "raw", [e if not isinstance(e, int) else small_episode(e) for e in (eps or (9001, 9002))])
-
-
-def small(eid: int, **kw):
-    from converters.fixtures.agibot import small_episode
-
-    return small_episode(eid, **kw)
-
-
-def converted(tmp: Path, name: str = "old") -> Path:
-    """A valid dataset made by the real converter (the thing an attempt must not lose)."""
-    from converters.agibot import convert
-    from rhinovla_data.write.shards import RunOptions
-
-    out = tmp / name
-    convert(agibot(tmp / f"{name}_src", 9101, 9102), out, options=RunOptions(progress=False))
-    return out
-
-
-def quarantined(out: Path, phrase: str) -> Callable[[], str | None]:
-    def check() -> str | None:
-        for p in (out / "meta" / "quarantine.json", out.parent / f"{out.name}.quarantine.json"):
-            if p.exists():
-                reasons = " ".join(r for e in json.loads(p.read_text())["episodes"] for r in e["reasons"])
-                return None if phrase in reasons else f"quarantined, but no reason holds {phrase!r}: {reasons[:200]}"
-        return "nothing quarantined"
-
-    return check
-
-
-def validates(out: Path, **kw) -> Callable[[], str | None]:
-    def check() -> str | None:
-        from rhinovla_data.check.validate import validate_dataset
-
-        if not out.exists():
-            return f"{out} not written"
-        report = validate_dataset(out, **kw)
-        return None if report.ok else report.format()[-300:]
-
-    return check
-
-
-def replace_in_robot(tmp: Path, old: str, new: str, name: str = "robot.yaml", robot: str = "agibot_g1") -> Path:
-    from rhinovla_data.contract.mapping import robot_mappings
-
-    text = Path(robot_mappings()[robot].path).read_text()
-    assert old in text, old
-    p = tmp / name
-    p.write_text(text.replace(old, new, 1))
-    return p
-
-
-# -- attempts -------------------------------------------------------------------------------------
-ATTEMPTS: dict[str, tuple[str, Callable[[Path], Attempt]]] = {}
-
-
-def attempt(name: str, item: str):
-    def register(fn):
-        ATTEMPTS[name] = (item, fn)
-        return fn
-
-    return register
-
-
-@attempt("corrupt media bytes in a copied mp4", "1")
+@attempt("corrupt media bytes in a copied mp4", "17.1")
 def _(t):
     raw = agibot(t, 9001, small(9002, damaged_video=("hand_left_color", "flip_packet")))
     return Attempt(["agibot", str(raw), "--out", str(t / "out")], oracle=quarantined(t / "out", "hand_left_color.mp4: corrupt"))
 
 
-@attempt("truncated faststart mp4", "1")
+@attempt("truncated faststart mp4", "17.1")
 def _(t):
     raw = agibot(t, 9001, small(9002, damaged_video=("head_color", "truncate_faststart")))
     return Attempt(["agibot", str(raw), "--out", str(t / "out")], oracle=quarantined(t / "out", "corrupt or truncated video"))
 
 
-@attempt("--overwrite with a corrupt mp4 keeps the old dataset", "1")
+@attempt("--overwrite with a corrupt mp4 keeps the old dataset", "17.1")
 def _(t):
     old = converted(t)
     raw = agibot(t, small(9003, damaged_video=("head_color", "flip_packet")))
     return Attempt(["agibot", str(raw), "--out", str(old), "--overwrite"], phrase="corrupt", precious=old)
 
 
-@attempt("validate --full finds a corrupt frame mid-GOP", "1")
+@attempt("validate --full finds a corrupt frame mid-GOP", "17.1")
 def _(t):
     from converters.fixtures.lerobot import damage_mp4
 
@@ -171,7 +72,7 @@ def _(t):
     return Attempt([str(out), "--full"], phrase="FAIL  every video frame decodes", command="validate")
 
 
-@attempt("1-frame episode in a shard with longer ones", "3")
+@attempt("1-frame episode in a shard with longer ones", "17.3")
 def _(t):
     raw = agibot(t, 9001, small(9002, n_frames=1), 9003)
 
@@ -187,7 +88,7 @@ def _(t):
     return Attempt(["agibot", str(raw), "--out", str(t / "out")], oracle=ok)
 
 
-@attempt("TFRecord length field claims 2^60 bytes", "4")
+@attempt("TFRecord length field claims 2^60 bytes", "17.4")
 def _(t):
     from converters.fixtures import oxe as fx
     from rhinovla_data.sources.tfrecord import masked_crc32c
@@ -215,23 +116,23 @@ for _name, (_old, _new, _phrase) in {
     ".inf conversion parameter": ("open: 0.0,", "open: .inf,", "expected a finite number, got inf"),
     "instance_id of another robot": ("instance_id: 0\n", "instance_id: 1\n", "instance_id: 1 is already robot"),
 }.items():
-    attempt(_name, "5")(_robot_attempt(_old, _new, _phrase))
+    attempt(_name, "17.5")(_robot_attempt(_old, _new, _phrase))
 
 
-@attempt("--robot is a directory", "5")
+@attempt("--robot is a directory", "17.5")
 def _(t):
     (t / "robots").mkdir()
     return Attempt(["agibot", str(agibot(t)), "--robot", str(t / "robots") + "/", "--out", str(t / "out")], phrase="is a directory, not a YAML file")
 
 
-@attempt("--robot with non-UTF-8 bytes", "5")
+@attempt("--robot with non-UTF-8 bytes", "17.5")
 def _(t):
     p = replace_in_robot(t, "fps: 30\n", "fps: 30\n")
     p.write_bytes(p.read_bytes().replace(b"AgiBot", "AgiBot \u00e9".encode("latin-1"), 1))
     return Attempt(["agibot", str(agibot(t)), "--robot", str(p), "--out", str(t / "out")], phrase="not UTF-8 text")
 
 
-@attempt("YAML alias bomb as --robot", "8")
+@attempt("YAML alias bomb as --robot", "17.8")
 def _(t):
     p = replace_in_robot(t, "fps: 30\n", "fps: 30\n")
     rows = ['a0: &a0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
@@ -240,7 +141,7 @@ def _(t):
     return Attempt(["agibot", str(agibot(t)), "--robot", str(p), "--out", str(t / "out")], phrase="aliases expand")
 
 
-@attempt("column index 72 (real SO-101 v3.0)", "5")
+@attempt("column index 72 (real SO-101 v3.0)", "17.5")
 def _(t):
     text = (ROOT / "tests/converters/data/so101_ros.yaml").read_text()
     p = t / "so101.yaml"
@@ -248,17 +149,17 @@ def _(t):
     return Attempt(["lerobot", str(REAL / "lerobot_v30_so101"), "--robot", str(p), "--out", str(t / "out")], phrase="mapping reads column 72")
 
 
-@attempt("--shard-size -1", "5")
+@attempt("--shard-size -1", "17.5")
 def _(t):
     return Attempt(["agibot", str(agibot(t)), "--shard-size", "-1", "--out", str(t / "out")], phrase="--shard-size: expected a whole number >= 1")
 
 
-@attempt("--workers 0", "5")
+@attempt("--workers 0", "17.5")
 def _(t):
     return Attempt(["agibot", str(agibot(t)), "--workers", "0", "--out", str(t / "out")], phrase="--workers: expected a whole number >= 1")
 
 
-@attempt("unknown --episodes id", "5")
+@attempt("unknown --episodes id", "17.5")
 def _(t):
     return Attempt(["agibot", str(agibot(t)), "--episodes", "9001", "123", "--out", str(t / "out")], phrase="--episodes 123: not in the source")
 
@@ -293,10 +194,10 @@ for _name, (_rel, _change, _phrase) in {
     "sidecar fps differs from the data": ("meta/rhinovla.json", lambda d: d.update(fps=15), "meta/rhinovla.json.fps: 15 != meta/info.json fps 30"),
     "quarantine.json not a report": ("meta/quarantine.json", lambda d: d.update(count="many"), "FAIL  quarantine list well-formed"),
 }.items():
-    attempt(_name, "6")(lambda t, _rel=_rel, _change=_change, _phrase=_phrase: _edited(t, _edit_json(_rel, _change), _phrase))
+    attempt(_name, "17.6")(lambda t, _rel=_rel, _change=_change, _phrase=_phrase: _edited(t, _edit_json(_rel, _change), _phrase))
 
 
-@attempt("truncated data parquet", "6")
+@attempt("truncated data parquet", "17.6")
 def _(t):
     def cut(out: Path) -> None:
         p = sorted((out / "data").rglob("*.parquet"))[0]
@@ -312,7 +213,7 @@ def _v21(t: Path):
     return root
 
 
-@attempt("duplicate archive member", "7")
+@attempt("duplicate archive member", "17.7")
 def _(t):
     root = _v21(t)
     archive = t / "dup.tar.gz"
@@ -322,7 +223,7 @@ def _(t):
     return Attempt(["lerobot", str(archive), "--robot", "unitree_g1_dex1", "--out", str(t / "out")], phrase="appears twice")
 
 
-@attempt("parquet holding another episode's rows", "7")
+@attempt("parquet holding another episode's rows", "17.7")
 def _(t):
     root = _v21(t)
     d = root / "data/chunk-000"
@@ -331,7 +232,7 @@ def _(t):
                    oracle=quarantined(t / "out", "episode_index column holds 0"))
 
 
-@attempt("tar.gz bomb (1 GiB of zeros)", "8")
+@attempt("tar.gz bomb (1 GiB of zeros)", "17.8")
 def _(t):
     root = _v21(t)
     archive = t / "bomb.tar.gz"
@@ -352,7 +253,7 @@ def _(t):
     return Attempt(["lerobot", str(archive), "--robot", "unitree_g1_dex1", "--out", str(t / "out")], phrase="over the cap")
 
 
-@attempt("HDF5 declaring 10^8 rows", "8")
+@attempt("HDF5 declaring 10^8 rows", "17.8")
 def _(t):
     import h5py
 
@@ -363,13 +264,13 @@ def _(t):
     return Attempt(["agibot", str(raw), "--out", str(t / "out")], oracle=quarantined(t / "out", "more than the"))
 
 
-@attempt("--out inside the input", "10")
+@attempt("--out inside the input", "17.10")
 def _(t):
     raw = agibot(t)
     return Attempt(["agibot", str(raw), "--out", str(raw / "out")], phrase="inside the input")
 
 
-@attempt("--overwrite a directory that is not a dataset", "10")
+@attempt("--overwrite a directory that is not a dataset", "17.10")
 def _(t):
     d = t / "notes"
     d.mkdir()
@@ -378,7 +279,7 @@ def _(t):
     return Attempt(["agibot", str(agibot(t)), "--out", str(d), "--overwrite"], phrase="not a LeRobot dataset", keep=d / "thesis.tex")
 
 
-@attempt("--reencode a 15 fps source", "10")
+@attempt("--reencode a 15 fps source", "17.10")
 def _(t):
     from converters.fixtures.agibot import expected_rgb
     from converters.fixtures.lerobot import write_mp4
@@ -389,7 +290,7 @@ def _(t):
     return Attempt(["agibot", str(raw), "--out", str(t / "out"), "--reencode"], oracle=quarantined(t / "out", "video runs at 15 fps"))
 
 
-@attempt("episode with no active slot", "10")
+@attempt("episode with no active slot", "17.10")
 def _(t):
     p = replace_in_robot(t, "fps: 30\n", "fps: 30\n")
     p.write_text(p.read_text().replace("    required: false\n", "").replace("    unit:", "    required: false\n    unit:"))
@@ -399,7 +300,7 @@ def _(t):
     return Attempt(["agibot", str(raw), "--robot", str(p), "--out", str(t / "out")], oracle=quarantined(t / "out", "no active slot"))
 
 
-@attempt("a second run (and a --resume) on the same OUT while one writes", "2")
+@attempt("a second run (and a --resume) on the same OUT while one writes", "17.2")
 def _(t):
     raw = agibot(t, *range(9001, 9009))
     code = f"import sys; from {ENTRY['convert']} import main; sys.exit(main(sys.argv[1:]))"
@@ -422,7 +323,7 @@ def _(t):
                    ok="both refused with exit 2 naming the holder; the first run's output validates")
 
 
-@attempt("kill -9 of the main process with --workers 2", "9")
+@attempt("kill -9 of the main process with --workers 2", "17.9")
 def _(t):
     raw = agibot(t, *range(9001, 9013))
     seen: set[int] = set()
@@ -446,7 +347,7 @@ def _(t):
                    ok="every worker exited with its parent")
 
 
-@attempt("--demo leaves nothing in the temp dir", "9")
+@attempt("--demo leaves nothing in the temp dir", "17.9")
 def _(t):
     before = set(Path(tempfile.gettempdir()).iterdir())
 
@@ -458,108 +359,990 @@ def _(t):
     return Attempt(["agibot", "--demo", "--out", str(t / "out")], oracle=clean)
 
 
-# -- running ---------------------------------------------------------------------------------------
+# == issue 29: reliability by class =================================================================
+# item "29.<section> <class> [<owner>]": D = this branch's classes; B (readers of bags, RLDS,
+# TFRecord, images) and C (integrity of finished datasets, shard checksums) are fixed elsewhere.
+
+C_TAMPER = "29.1 tampering [C]"
+D_OUT = "29.2 output and disk [D]"
+D_PLAN = "29.2 resume plan [D]"
+C_SHARD = "29.2 resume shards [C]"
+D_VALUES = "29.2 values and JSON [D]"
+B_RLDS = "29.2 RLDS metadata [B]"
+D_TRAIN = "29.2 training data [D]"
+D_NUMBERS = "29.3 numeric config [D]"
+D_FAMILY = "29.3 mapping family [D]"
+D_LAYOUT = "29.3 HDF5 layout [D]"
+D_TEXT = "29.3 text fields [D]"
+D_SIZE = "29.3 video frame size [D]"
+B_DEPTH = "29.3 depth [B]"
+B_TFREC = "29.3 TFRecord shards [B]"
+B_BAGS = "29.3 bags [B]"
+C_CHECKSUM = "29.3 resume checksums [C]"
+D_FILES = "29.4 non-regular inputs, signals [D]"
+D_SIZES = "29.4 sizes and counts [D]"
+B_BOMBS = "29.4 image bombs [B]"
+B_CLOCK = "29.4 clock jump [B]"
+BOMB_RSS = 2 << 30  # a 48x64 conversion peaks near 1 GB; a decoded 30000x30000 picture is 1.8-2.7 GB more
 
 
-def _watch(proc: subprocess.Popen, peak: list[float], stop: threading.Event) -> None:
-    while not stop.is_set() and proc.poll() is None:
+def _agibot_run(t: Path, raw: Path, *extra: str) -> list[str]:
+    return ["agibot", str(raw), "--out", str(t / "out"), *extra]
+
+
+# -- 29.1 a finished dataset tampered with, then validated ------------------------------------------
+
+
+def _tamper(t: Path, edit: Callable[[Path], None], full: bool = False) -> Attempt:
+    out = converted(t, "ds")
+    edit(out)
+    return Attempt([str(out), *(["--full"] if full else [])], phrase="INVALID", command="validate")
+
+
+def _table(path: Path, change: Callable) -> None:
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(path)
+    pq.write_table(change(t), path)
+
+
+def _swap_rows(out: Path) -> None:
+    import pyarrow as pa
+
+    def change(t):
+        idx = list(range(t.num_rows))
+        idx[1], idx[2] = idx[2], idx[1]
+        return t.take(pa.array(idx))
+
+    _table(sorted((out / "data").rglob("*.parquet"))[0], change)
+
+
+def _state_float64(out: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    def change(t):
+        i = t.schema.get_field_index("observation.state")
+        col = t.column(i)
+        wide = pa.array([[float(x) for x in row] for row in col.to_pylist()], type=pa.list_(pa.float64(), 72))
+        return t.set_column(i, pa.field("observation.state", wide.type), wide)
+
+    assert pc is not None
+    _table(sorted((out / "data").rglob("*.parquet"))[0], change)
+
+
+def _videos(out: Path, view: str) -> list[Path]:
+    return sorted((out / "videos" / f"observation.images.{view}").rglob("*.mp4"))
+
+
+def _reencode(path: Path, frame_fn, size=None) -> None:
+    """Decode `path`, change every frame with `frame_fn` (rgb array -> rgb array), encode it back (H.264, same fps)."""
+    import av
+    import numpy as np
+
+    with av.open(str(path)) as c:
+        s = c.streams.video[0]
+        rate = s.average_rate
+        frames = [f.to_ndarray(format="rgb24") for f in c.decode(s)]
+    frames = frame_fn(frames)
+    h, w = size or frames[0].shape[:2]
+    tmp = path.with_suffix(".tmp.mp4")
+    with av.open(str(tmp), "w") as o:
+        st = o.add_stream("libx264", rate=rate, options={"preset": "ultrafast", "crf": "18"})
+        st.width, st.height, st.pix_fmt = w, h, "yuv420p"
+        for i, img in enumerate(frames):
+            if img.shape[:2] != (h, w):
+                import cv2
+
+                img = cv2.resize(img, (w, h))
+            vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")
+            vf.pts = i
+            for p in st.encode(vf):
+                o.mux(p)
+        for p in st.encode(None):
+            o.mux(p)
+    tmp.replace(path)
+
+
+def _json_edit(rel: str, change: Callable[[dict], None]) -> Callable[[Path], None]:
+    def edit(out: Path) -> None:
+        p = out / rel
+        doc = json.loads(p.read_text())
+        change(doc)
+        p.write_text(json.dumps(doc))
+
+    return edit
+
+
+def _jsonl_edit(rel: str, change: Callable[[list], None]) -> Callable[[Path], None]:
+    def edit(out: Path) -> None:
+        p = out / rel
+        rows = [json.loads(x) for x in p.read_text().splitlines() if x.strip()]
+        change(rows)
+        p.write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+    return edit
+
+
+def _first_video_feature(doc: dict) -> dict:
+    return next(v for v in doc["features"].values() if v.get("dtype") == "video")
+
+
+def _image_stats_mean(doc: dict) -> None:
+    key = next(k for k in doc if k.startswith("observation.images.") and "rgb" in k)
+    doc[key]["mean"] = [[[0.9]], [[0.1]], [[0.5]]]
+
+
+def _episodes_file_index(out: Path) -> None:
+    import pyarrow as pa
+
+    def change(t):
+        col = "data/file_index"
+        return t.set_column(t.schema.get_field_index(col), col, pa.array([7] * t.num_rows, type=t.schema.field(col).type))
+
+    _table(sorted((out / "meta" / "episodes").rglob("*.parquet"))[0], change)
+
+
+TAMPERINGS: dict[str, tuple[Callable[[Path], None], bool]] = {
+    "two frames swapped in the data": (_swap_rows, False),
+    "state stored as float64": (_state_float64, False),
+    "a video's colours inverted": (lambda o: _reencode(_videos(o, "head_rgb")[0], lambda fs: [255 - f for f in fs]), True),
+    "a video replaced by another camera's": (lambda o: shutil.copy(_videos(o, "left_wrist_rgb")[0], _videos(o, "head_rgb")[0]), True),
+    "a video at half resolution": (lambda o: _reencode(_videos(o, "head_rgb")[0], lambda fs: fs, size=(24, 32)), True),
+    "two video frames swapped": (lambda o: _reencode(_videos(o, "head_rgb")[0], lambda fs: [fs[1], fs[0], *fs[2:]]), True),
+    "image statistics edited": (_json_edit("meta/stats.json", _image_stats_mean), False),
+    "info.json video shape edited": (_json_edit("meta/info.json", lambda d: _first_video_feature(d).update(shape=[96, 128, 3])), False),
+    "info.json depth_unit edited": (_json_edit("meta/info.json", lambda d: d["features"]["observation.images.head_depth"]["info"].update(depth_unit="m")), False),
+    "sidecar view map edited": (_json_edit("meta/rhinovla.json", lambda d: next(iter(d["view_map"].values())).update(role="front")), False),
+    "sidecar mapping document edited": (_json_edit("meta/rhinovla.json", lambda d: d["mapping"].update(fps=15) if isinstance(d.get("mapping"), dict) else d.update(mapping={"fps": 15})), False),
+    "sidecar slot_schema_sha256 edited": (_json_edit("meta/rhinovla.json", lambda d: d.update(slot_schema_sha256="0" * 64)), False),
+    "sidecar task text differs from tasks.parquet": (_jsonl_edit("meta/rhinovla_episodes.jsonl", lambda rows: rows[0].update(task="Juggle three eggs")), False),
+    "two sidecar entries claim one source episode": (_jsonl_edit("meta/rhinovla_episodes.jsonl", lambda rows: rows[1].update(source=rows[0]["source"])), False),
+    "sub-task frames differ from the language columns": (_jsonl_edit("meta/rhinovla_episodes.jsonl", lambda rows: rows[0]["subtasks"][0].update(end_frame=3)), False),
+    "meta/episodes file_index names a missing file": (_episodes_file_index, False),
+}
+for _name, (_edit, _full) in TAMPERINGS.items():
+    attempt(f"tampered: {_name}", C_TAMPER)(lambda t, _edit=_edit, _full=_full: _tamper(t, _edit, _full))
+
+
+# -- 29.2 crashes where a named error belongs -------------------------------------------------------
+
+DENY_LOCK = """
+import errno, os
+_open = os.open
+def _deny(path, flags, *a, **k):
+    if str(path).endswith(".lock"):
+        raise PermissionError(errno.EACCES, "Permission denied", str(path))
+    return _open(path, flags, *a, **k)
+os.open = _deny
+"""
+
+
+@attempt("--out parent not writable (EACCES on the lock file)", D_OUT)
+def _(t):
+    parent = t / "ro"
+    parent.mkdir()
+    prelude = ""
+    if os.geteuid() == 0:  # root writes into a read-only directory: the kernel's answer to a user is injected
+        prelude = DENY_LOCK
+    else:
+        parent.chmod(0o555)
+    return Attempt(_agibot_run(parent, agibot(t)), phrase="cannot create the output's lock file", prelude=prelude)
+
+
+@attempt("--out a dangling symlink", D_OUT)
+def _(t):
+    (t / "out").symlink_to(t / "nowhere")
+    return Attempt(_agibot_run(t, agibot(t)), phrase="is a symbolic link")
+
+
+@attempt("--out a symlink loop", D_OUT)
+def _(t):
+    (t / "out").symlink_to(t / "out")
+    return Attempt(_agibot_run(t, agibot(t)), phrase="is a symbolic link")
+
+
+@attempt("--out a file", D_OUT)
+def _(t):
+    (t / "out").write_text("notes")
+    return Attempt(_agibot_run(t, agibot(t), "--overwrite"), phrase="exists and is not a directory", keep=t / "out")
+
+
+@attempt("--out under a file", D_OUT)
+def _(t):
+    (t / "f").write_text("notes")
+    return Attempt(["agibot", str(agibot(t)), "--out", str(t / "f" / "out")], phrase="cannot write output here")
+
+
+@attempt("disk full writing shards (real EFBIG: RLIMIT_FSIZE 20 kB)", D_OUT)
+def _(t):
+    return Attempt(_agibot_run(t, agibot(t)), phrase="file too large", fsize=20_000)
+
+
+MERGE_FULL = """
+import errno, rhinovla_data.write.shards as _s
+def _full(root, *a, **k):
+    raise OSError({code}, __import__("os").strerror({code}), str(root) + "/meta/rhinovla.json")
+_s.write_sidecar = _full
+"""
+
+
+@attempt("disk full during the merge (ENOSPC injected)", D_OUT)
+def _(t):
+    return Attempt(_agibot_run(t, agibot(t), "--shard-size", "1"), phrase="no space left on the device while merging",
+                   prelude=MERGE_FULL.format(code=28))
+
+
+@attempt("file too large during the merge under --overwrite (EFBIG injected)", D_OUT)
+def _(t):
+    old = converted(t, "out")
+    return Attempt(_agibot_run(t, agibot(t, 9003, 9004), "--shard-size", "1", "--overwrite"), phrase="the dataset already there was not replaced",
+                   prelude=MERGE_FULL.format(code=27), precious=old)
+
+
+@attempt("disk full writing shards under --overwrite (real EFBIG)", D_OUT)
+def _(t):
+    old = converted(t, "out")
+    return Attempt(_agibot_run(t, agibot(t, 9003, 9004), "--overwrite"), phrase="the dataset already there was not replaced",
+                   fsize=20_000, precious=old)
+
+
+def _interrupted(t: Path, raw: Path, shard_size: int = 1) -> Path:
+    """A conversion stopped after its shards and before the merge (the state kill -9 leaves); returns the work dir."""
+    import rhinovla_data.write.shards as shards
+    from converters.agibot import convert
+    from rhinovla_data.write.shards import RunOptions
+
+    real = shards._merge
+
+    def stop(*a, **k):
+        raise KeyboardInterrupt
+
+    shards._merge = stop
+    try:
+        convert(raw, t / "out", options=RunOptions(shard_size=shard_size, progress=False))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        shards._merge = real
+    return t / ".out.work"
+
+
+@attempt("truncated plan.json on --resume", D_PLAN)
+def _(t):
+    raw = agibot(t)
+    plan = _interrupted(t, raw) / "plan.json"
+    plan.write_bytes(plan.read_bytes()[:40])
+    return Attempt(_agibot_run(t, raw, "--shard-size", "1", "--resume"), phrase="--resume cannot reuse them safely")
+
+
+@attempt("plan.json not JSON on --resume", D_PLAN)
+def _(t):
+    raw = agibot(t)
+    (_interrupted(t, raw) / "plan.json").write_bytes(b"\xff\xfe garbage")
+    return Attempt(_agibot_run(t, raw, "--shard-size", "1", "--resume"), phrase="--resume cannot reuse them safely")
+
+
+def _resumed_whole(t: Path, n: int) -> Callable[[], str | None]:
+    def check() -> str | None:
+        from rhinovla_data.contract.sidecar import read_sidecar
+
+        bad = validates(t / "out")()
+        if bad:
+            return bad
+        got = read_sidecar(t / "out")["episode_count"]
+        return None if got == n else f"{got} of {n} episodes"
+
+    return check
+
+
+@attempt("a finished shard's parquet truncated, then --resume", C_SHARD)
+def _(t):
+    raw = agibot(t)
+    work = _interrupted(t, raw)
+    p = sorted((work / "shards" / "shard-00000" / "data").rglob("*.parquet"))[0]
+    p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
+    return Attempt(_agibot_run(t, raw, "--shard-size", "1", "--resume"), oracle=_resumed_whole(t, 2))
+
+
+def _robot_value(old: str, new: str, phrase: str):
+    def make(t):
+        return Attempt(_agibot_run(t, agibot(t), "--robot", str(replace_in_robot(t, old, new))), phrase=phrase)
+
+    return make
+
+
+for _v in ("9223372036854775808", "18446744073709551616", "-3", "1.5", "true"):
+    attempt(f"instance_id: {_v}", D_VALUES)(_robot_value("instance_id: 0\n", f"instance_id: {_v}\n", "instance_id: expected an integer in [0, "))
+
+
+def _bad_task_info(data: bytes, phrase: str):
+    def make(t):
+        raw = agibot(t)
+        (raw / "task_info" / "task_327.json").write_bytes(data)
+        return Attempt(_agibot_run(t, raw), oracle=quarantined(t / "out", phrase))
+
+    return make
+
+
+attempt("task_info with invalid UTF-8", D_VALUES)(_bad_task_info('[{"episode_id": 9001, "task_name": "caf\u00e9"}]'.encode("latin-1"), "task_info is not UTF-8 text"))
+attempt("task_info truncated", D_VALUES)(_bad_task_info(b'[{"episode_id": 9001, "task_na', "task_info is not valid JSON"))
+
+
+@attempt("A2D data_info.json with invalid UTF-8", D_VALUES)
+def _(t):
+    from converters.fixtures.agibot import A2DEpisode, write_a2d_episode
+
+    root = t / "a2d"
+    for eid in (12052353, 12052354):
+        write_a2d_episode(root, A2DEpisode(eid))
+    next(root.rglob("data_info.json")).write_bytes(b'{"task_name": "\xff"}')
+    return Attempt(["agibot", str(root), "--out", str(t / "out")], oracle=quarantined(t / "out", "data_info.json is not UTF-8 text"))
+
+
+def _v21_damaged(rel: str, data: bytes, phrase: str):
+    def make(t):
+        root = _v21(t)
+        (root / rel).write_bytes(data)
+        return Attempt(["lerobot", str(root), "--robot", "unitree_g1_dex1", "--out", str(t / "out")], oracle=refused(t / "out", phrase))
+
+    return make
+
+
+attempt("LeRobot info.json with invalid UTF-8", D_VALUES)(_v21_damaged("meta/info.json", b'{"fps": 30, "name": "\xff"}', "info.json is not UTF-8 text"))
+attempt("LeRobot episodes.jsonl not JSON", D_VALUES)(_v21_damaged("meta/episodes.jsonl", b'{"episode_index": 0, "len\n', "episodes.jsonl is not valid JSON"))
+
+
+def _rlds(t: Path, episodes=None, shards: int = 1) -> Path:
+    from converters.fixtures import oxe as fx
+
+    return fx.write_rlds(t / "bridge", "bridge", episodes or [fx.OxeEpisode(seed=i, n_steps=6) for i in range(4)], shards=shards)
+
+
+@attempt("RLDS features.json not JSON", B_RLDS)
+def _(t):
+    src = _rlds(t)
+    (src / "features.json").write_bytes(b'{"featuresDict": {"features": ')
+    return Attempt(["oxe", str(src), "--dataset", "bridge", "--out", str(t / "out")], oracle=refused(t / "out", "features.json"))
+
+
+def _mix_file(t: Path, datasets: list[Path], **top) -> Path:
+    import yaml
+
+    p = t / "mix.yaml"
+    p.write_text(yaml.safe_dump({"datasets": [{"name": d.name, "path": str(d)} for d in datasets], **top}, sort_keys=False))
+    return p
+
+
+def _mix_text(t: Path, text: str) -> Path:
+    p = t / "mix.yaml"
+    p.write_text(text)
+    return p
+
+
+def _nan_weight(t: Path) -> Path:
+    ds = converted(t, "ds")
+    return _mix_text(t, f"datasets:\n  - {{name: ds, path: {ds}, weight: .nan}}\n")
+
+
+@attempt("mixture weight .nan (rhinovla-mix)", D_TRAIN)
+def _(t):
+    return Attempt([str(_nan_weight(t)), "--dry-run"], phrase="weight: expected a finite number > 0, got nan", command="mix")
+
+
+@attempt("mixture weight .nan (rhinovla-train)", D_TRAIN)
+def _(t):
+    return Attempt(["--mix", str(_nan_weight(t)), "--preset", "tiny", "--max-steps", "1", "--out", str(t / "run"), "--no-progress"],
+                   phrase="weight: expected a finite number > 0, got nan", command="train")
+
+
+def _damaged_mix(t: Path, rel: str, keep: float) -> Path:
+    ds = converted(t, "ds")
+    f = sorted(ds.glob(rel))[0]
+    f.write_bytes(f.read_bytes()[: int(f.stat().st_size * keep)])
+    return _mix_file(t, [ds])
+
+
+@attempt("mixture dataset mp4 truncated (training loader)", D_TRAIN)
+def _(t):
+    mix = _damaged_mix(t, "videos/observation.images.head_rgb/*/*.mp4", 0.0)
+    return Attempt([str(mix), "--batches", "1", "--batch-size", "4"], phrase="cannot be decoded", command="mix")
+
+
+@attempt("mixture dataset parquet truncated (training loader)", D_TRAIN)
+def _(t):
+    mix = _damaged_mix(t, "data/*/*.parquet", 0.5)
+    return Attempt([str(mix), "--batches", "1", "--batch-size", "4"], phrase="unreadable parquet", command="mix")
+
+
+# -- 29.3 silent wrong output -------------------------------------------------------------------------
+
+
+def _mix_number(top: str, phrase: str):
+    def make(t):
+        ds = converted(t, "ds")
+        return Attempt([str(_mix_text(t, f"{top}\ndatasets:\n  - {{name: ds, path: {ds}}}\n")), "--dry-run"], phrase=phrase, command="mix")
+
+    return make
+
+
+for _name, (_top, _phrase) in {
+    "mixture alpha .nan": ("alpha: .nan", "alpha: expected a finite number >= 0, got nan"),
+    "mixture alpha .inf": ("alpha: .inf", "alpha: expected a finite number >= 0, got inf"),
+    "loss weight .nan": ("loss_weights: {arm_0: .nan}", "loss_weights.arm_0: expected a finite number >= 0, got nan"),
+    "loss weight .inf": ("loss_weights: {grippers: .inf}", "loss_weights.grippers: expected a finite number >= 0, got inf"),
+    "loss weight -1": ("loss_weights: {base: -1}", "loss_weights.base: expected a finite number >= 0, got -1"),
+    "every loss weight 0": ("loss_weights: {arm_0: 0, arm_1: 0, grippers: 0, hand_0: 0, hand_1: 0, head: 0, torso: 0, folded_leg: 0, waist: 0, base: 0}",
+                            "has weight 0, so the loss would be exactly 0"),
+}.items():
+    attempt(_name, D_NUMBERS)(_mix_number(_top, _phrase))
+
+
+for _opt, _val, _cmd, _phrase in [
+    ("--batch-size", "0", "train", "argument --batch-size: expected a whole number >= 1"),
+    ("--lr", "nan", "train", "argument --lr: expected a finite number > 0"),
+    ("--workers", "-1", "train", "argument --workers: expected a whole number >= 0"),
+    ("--batch-size", "0", "mix", "argument --batch-size: expected a whole number >= 1"),
+    ("--batches", "-2", "mix", "argument --batches: expected a whole number >= 1"),
+]:
+    def _make(t, _opt=_opt, _val=_val, _cmd=_cmd, _phrase=_phrase):
+        argv = ["--mix", "configs/mix.yaml", "--out", str(t / "run")] if _cmd == "train" else ["configs/mix.yaml"]
+        return Attempt([*argv, f"{_opt}={_val}"], phrase=_phrase, command=_cmd)
+
+    attempt(f"rhinovla-{_cmd} {_opt} {_val}", D_NUMBERS)(_make)
+
+
+@attempt("agibot with an OXE robot YAML", D_FAMILY)
+def _(t):
+    from rhinovla_data.contract.mapping import robot_mappings
+
+    p = t / "bridge.yaml"
+    p.write_text(Path(robot_mappings()["oxe_bridge"].path).read_text())
+    return Attempt(_agibot_run(t, agibot(t), "--robot", str(p)), phrase="converter: 'oxe', but this is `rhinovla-convert agibot`")
+
+
+@attempt("lerobot with an AgiBot robot YAML", D_FAMILY)
+def _(t):
+    return Attempt(["lerobot", str(_v21(t)), "--robot", "agibot_g1", "--out", str(t / "out")], phrase="converter: 'agibot', but this is `rhinovla-convert lerobot`")
+
+
+def _h5_field(key: str, reshape):
+    def make(t):
+        import h5py
+
+        raw = agibot(t)
+        with h5py.File(raw / "proprio_stats/327/9002/proprio_stats.h5", "a") as f:
+            old = f[key][()]
+            del f[key]
+            f.create_dataset(key, data=reshape(old))
+        return Attempt(_agibot_run(t, raw), oracle=quarantined(t / "out", f"field {key}: shape"))
+
+    return make
+
+
+attempt("HDF5 (T, 14, 2) joints flattened", D_LAYOUT)(_h5_field("state/joint/position", lambda a: __import__("numpy").stack([a, a], axis=-1)))
+attempt("HDF5 (T, 2, 1) effector", D_LAYOUT)(_h5_field("state/effector/position", lambda a: a[:, :, None]))
+attempt("HDF5 (T, 7, 2) action joints", D_LAYOUT)(_h5_field("action/joint/position", lambda a: a.reshape(a.shape[0], 7, 2)))
+
+
+def _task_value(value, expect_named: bool):
+    def make(t):
+        raw = agibot(t)
+        p = raw / "task_info" / "task_327.json"
+        doc = json.loads(p.read_text())
+        doc[1]["task_name"] = value
+        p.write_text(json.dumps(doc))
+        if expect_named:
+            return Attempt(_agibot_run(t, raw), oracle=quarantined(t / "out", "task_name: expected text"))
+
+        def ok():
+            from rhinovla_data.contract.sidecar import read_sidecar
+
+            tasks = [e["task"] for e in read_sidecar(t / "out", episodes=True)["episodes"]]
+            return None if not any("[" in x or "{" in x for x in tasks) and any("; " in x for x in tasks) else f"tasks {tasks}"
+
+        return Attempt(_agibot_run(t, raw), oracle=ok)
+
+    return make
+
+
+attempt("list-valued task_name", D_TEXT)(_task_value(["Pick the snack", "place it in the basket"], False))
+attempt("dict-valued task_name", D_TEXT)(_task_value({"en": "Pick the snack"}, True))
+attempt("number as task_name", D_TEXT)(_task_value(42, True))
+
+
+def _size_change(codec: str, segments):
+    def make(t):
+        from converters.fixtures.agibot import COLOR_CAMERAS, expected_rgb
+        from converters.fixtures.lerobot import write_mp4, write_size_change_mp4
+
+        eps = [small(9001), small(9002)]
+        raw = agibot(t, *eps)
+        for ep in eps:
+            for cam in COLOR_CAMERAS:  # every episode in one codec: the views are stream-copied
+                frames = [expected_rgb(ep, cam, i) for i in range(ep.n_frames)]
+                path = raw / f"observations/327/{ep.episode_id}/videos/{cam}.mp4"
+                h, w = segments[0][:2]
+                if ep.episode_id == 9002 and cam == "head_color":
+                    write_size_change_mp4(path, frames, segments, 30, codec)
+                elif codec == "h264":
+                    write_mp4(path, frames, h, w, 30)
+                else:
+                    write_size_change_mp4(path, frames, [(h, w, ep.n_frames)], 30, codec)
+        return Attempt(_agibot_run(t, raw), oracle=quarantined(t / "out", f"frame {segments[0][2]} is"))
+
+    return make
+
+
+attempt("H.264 64x48 -> 32x24 after 6 frames, every episode H.264", D_SIZE)(_size_change("h264", [(48, 64, 6), (24, 32, 6)]))
+attempt("VP9 camera grows mid-file", D_SIZE)(_size_change("vp9", [(24, 32, 6), (48, 64, 6)]))
+attempt("AV1 camera shrinks after 10 frames", D_SIZE)(_size_change("av1", [(48, 64, 10), (32, 48, 2)]))
+
+
+def _depth(change):
+    def make(t):
+        import cv2
+        import numpy as np
+
+        raw = agibot(t)
+        d = raw / "observations/327/9002/depth"
+        change(d, cv2, np)
+        return Attempt(_agibot_run(t, raw), oracle=refused(t / "out", "head_depth_000003", "depth"))
+
+    return make
+
+
+attempt("8-bit depth PNG", B_DEPTH)(_depth(lambda d, cv2, np: [cv2.imwrite(str(p), np.full((48, 64), 7, np.uint8)) for p in sorted(d.glob("*.png"))]))
+attempt("a depth frame of another size", B_DEPTH)(_depth(lambda d, cv2, np: cv2.imwrite(str(d / "head_depth_000003.png"), np.full((24, 32), 900, np.uint16))))
+
+
+def _shard(t: Path) -> tuple[Path, Path]:
+    src = _rlds(t, shards=2)
+    return src, sorted(src.glob("*.tfrecord*"))[1]
+
+
+@attempt("TFRecord: an empty (0-byte) shard", B_TFREC)
+def _(t):
+    src, shard = _shard(t)
+    shard.write_bytes(b"")
+    return Attempt(["oxe", str(src), "--dataset", "bridge", "--out", str(t / "out")], oracle=refused(t / "out", shard.name))
+
+
+@attempt("TFRecord: a FIFO as a shard", B_TFREC)
+def _(t):
+    src, shard = _shard(t)
+    shard.unlink()
+    os.mkfifo(shard)
+    return Attempt(["oxe", str(src), "--dataset", "bridge", "--out", str(t / "out")], oracle=refused(t / "out", shard.name), time_limit=120)
+
+
+def _bag(t: Path, **kw) -> tuple[Path, Path]:
+    from converters.fixtures import rosbag as fx
+
+    bag = fx.write_bag(t / "bags", fx.FixtureBag("b0", **kw))
+    fx.write_bag(t / "bags", fx.FixtureBag("b1", seed=5))
+    return bag, fx.write_mapping(t / "map.yaml")
+
+
+@attempt("bag metadata.yaml removed", B_BAGS)
+def _(t):
+    bag, mapping = _bag(t)
+    (bag / "metadata.yaml").unlink()
+    return Attempt(["rosbag", str(t / "bags"), "--mapping", str(mapping), "--out", str(t / "out")], oracle=refused(t / "out", "metadata.yaml"))
+
+
+def _jumped(jump_s: float):
+    """Header stamps after the bag's first second jump by `jump_s` (a clock reset or an NTP step)."""
+    from converters.fixtures import rosbag as fx
+
+    real = fx.topic_stamps
+
+    def stamps(bag):
+        out = real(bag)
+        if bag.name != "b0":
+            return out
+        cut = fx.T0_NS + 1_000_000_000
+        return {k: (s + (s >= cut) * int(jump_s * 1e9)) for k, s in out.items()}
+
+    return real, stamps
+
+
+def _clock_bag(t: Path, jump_s: float) -> Path:
+    from converters.fixtures import rosbag as fx
+
+    real, jumped = _jumped(jump_s)
+    fx.topic_stamps = jumped
+    try:
+        _bag(t)
+    finally:
+        fx.topic_stamps = real
+    return fx.write_mapping(t / "map.yaml")
+
+
+@attempt("bag clock jumps 0.9 s backwards", B_BAGS)
+def _(t):
+    mapping = _clock_bag(t, -0.9)
+    return Attempt(["rosbag", str(t / "bags"), "--mapping", str(mapping), "--out", str(t / "out")],
+                   oracle=refused(t / "out", "backward", "jump", "not increasing", "non-monotonic"))
+
+
+def _checksum_reference(t: Path, raw: Path) -> dict[str, str]:
+    import hashlib
+
+    from converters.agibot import convert
+    from rhinovla_data.write.shards import RunOptions
+
+    convert(raw, t / "ref", options=RunOptions(shard_size=1, progress=False))
+    return {str(p.relative_to(t / "ref")): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted((t / "ref" / "videos").rglob("*.mp4"))}
+
+
+@attempt("--resume over a finished shard whose mp4 is another episode's", C_CHECKSUM)
+def _(t):
+    import hashlib
+
+    raw = agibot(t)
+    want = _checksum_reference(t, raw)
+    work = _interrupted(t, raw)
+    a, b = (sorted((work / "shards" / s / "videos" / "observation.images.head_rgb").rglob("*.mp4")) for s in ("shard-00000", "shard-00001"))
+    shutil.copy(b[0], a[0])  # a finished shard's video is now the next episode's: same size, same frame count
+
+    def same() -> str | None:
+        got = {str(p.relative_to(t / "out")): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted((t / "out" / "videos").rglob("*.mp4"))}
+        return None if got == want else "the resumed dataset's videos differ from a clean conversion's"
+
+    return Attempt(_agibot_run(t, raw, "--shard-size", "1", "--resume"), oracle=same)
+
+
+# -- 29.4 unbounded -------------------------------------------------------------------------------------
+
+
+def _fifo(path: Path) -> Path:
+    if path.exists() or path.is_symlink():
+        path.unlink()
+    os.mkfifo(path)
+    return path
+
+
+@attempt("FIFO as the robot YAML", D_FILES)
+def _(t):
+    return Attempt(_agibot_run(t, agibot(t), "--robot", str(_fifo(t / "robot.yaml"))), phrase="is a FIFO (named pipe), not a YAML file", time_limit=120)
+
+
+@attempt("FIFO as the mixture YAML", D_FILES)
+def _(t):
+    return Attempt([str(_fifo(t / "mix.yaml")), "--dry-run"], phrase="is a FIFO (named pipe), not a YAML file", command="mix", time_limit=120)
+
+
+@attempt("/dev/zero as the robot YAML", D_FILES)
+def _(t):
+    return Attempt(_agibot_run(t, agibot(t), "--robot", "/dev/zero"), phrase="is a character device, not a YAML file", time_limit=120)
+
+
+def _fifo_in_tree(rel: str, phrase: str):
+    def make(t):
+        raw = agibot(t)
+        _fifo(raw / rel)
+        return Attempt(_agibot_run(t, raw), oracle=quarantined(t / "out", phrase), time_limit=120)
+
+    return make
+
+
+attempt("FIFO as an HDF5 file", D_FILES)(_fifo_in_tree("proprio_stats/327/9002/proprio_stats.h5", "is a FIFO (named pipe), not an HDF5 file"))
+attempt("FIFO as task_info", D_FILES)(_fifo_in_tree("task_info/task_327.json", "is a FIFO (named pipe), not a task_info"))
+attempt("FIFO as a camera mp4", D_FILES)(_fifo_in_tree("observations/327/9002/videos/head_color.mp4", "is a FIFO (named pipe), not a video file"))
+attempt("FIFO as a depth PNG", D_FILES)(_fifo_in_tree("observations/327/9002/depth/head_depth_000004.png", "is a FIFO (named pipe), not an image file"))
+
+
+@attempt("directory as an HDF5 file", D_FILES)
+def _(t):
+    raw = agibot(t)
+    h5 = raw / "proprio_stats/327/9002/proprio_stats.h5"
+    h5.unlink()
+    h5.mkdir()
+    return Attempt(_agibot_run(t, raw), oracle=quarantined(t / "out", "is a directory, not an HDF5 file"))
+
+
+STUCK_LOADER = """
+import os, pathlib
+import converters.agibot as _agibot
+_real = _agibot.load_episode
+def _stuck(raw_root, ref, mapping):
+    if ref.episode_id == "9004":
+        pathlib.Path(os.environ["STUCK_MARK"]).touch()
+        open(os.environ["STUCK_FIFO"]).read()  # blocks in the kernel, no writer ever comes
+    return _real(raw_root, ref, mapping)
+_agibot.load_episode = _stuck
+"""
+
+
+def _sigterm_when_stuck(t: Path):
+    def during(proc: subprocess.Popen) -> str | None:
+        deadline = time.time() + 240
+        while time.time() < deadline and proc.poll() is None and not (t / "stuck").exists():
+            time.sleep(0.1)
+        if proc.poll() is not None:
+            return f"ended (exit {proc.returncode}) before its loader got stuck"
+        family = [proc.pid, *(c.pid for c in psutil.Process(proc.pid).children(recursive=True))]
+        proc.send_signal(signal.SIGTERM)
         try:
-            root = psutil.Process(proc.pid)
-            rss = sum(p.memory_info().rss for p in [root, *root.children(recursive=True)])
-        except psutil.Error:
-            break
-        peak[0] = max(peak[0], rss)
-        if rss > MAX_RSS:
-            for p in [*root.children(recursive=True), root]:
-                p.kill()
-            break
-        stop.wait(0.1)
+            proc.wait(60)
+        except subprocess.TimeoutExpired:
+            return "still running 60 s after SIGTERM"
+        time.sleep(1)
+        alive = [p for p in family if psutil.pid_exists(p) and psutil.Process(p).status() != psutil.STATUS_ZOMBIE]
+        if alive:
+            return f"{len(alive)} process(es) left running after SIGTERM"
+        return None if proc.returncode == 128 + signal.SIGTERM else f"exit {proc.returncode}"
+
+    return during
 
 
-def run_attempt(name: str, item: str, make: Callable[[Path], Attempt], tmp: Path) -> Result:
-    t0 = time.perf_counter()
+def _stuck_run(workers: int):
+    def make(t):
+        raw = agibot(t, 9001, 9002, 9003, 9004)
+        os.mkfifo(t / "pipe")
+        os.environ["STUCK_FIFO"], os.environ["STUCK_MARK"] = str(t / "pipe"), str(t / "stuck")  # read by the child (its env is a copy)
+        return Attempt(_agibot_run(t, raw, "--shard-size", "2", "--workers", str(workers)), prelude=STUCK_LOADER, during=_sigterm_when_stuck(t),
+                       ok="ended with 143 and no process left (the unfinished work is for --resume)", time_limit=300)
+
+    return make
+
+
+attempt("SIGTERM to a conversion stuck in its loader", D_FILES)(_stuck_run(1))
+attempt("SIGTERM to a conversion stuck in a worker (--workers 2)", D_FILES)(_stuck_run(2))
+
+
+@attempt("image_size: 30000 in a mixture", D_SIZES)
+def _(t):
+    ds = converted(t, "ds")
+    return Attempt([str(_mix_text(t, f"image_size: 30000\ndatasets:\n  - {{name: ds, path: {ds}}}\n")), "--batches", "1", "--batch-size", "8"],
+                   phrase="image_size: expected an integer > 0 and <= 2048", command="mix")
+
+
+def _tar_of_repeated_headers(path: Path, dataset: Path, n: int) -> Path:
+    """`dataset` packed, then `n` copies of one empty-directory member (512 bytes each), gzip'ed as
+    they are written: a 1.3 GB tar stream in a few MB, built in seconds."""
+    import io
+    import tarfile
+    import zlib
+
+    head = tarfile.TarInfo("ds/empty/")
+    head.type = tarfile.DIRTYPE
+    block = head.tobuf(tarfile.GNU_FORMAT)
+    buf = io.BytesIO()
+    tar = tarfile.open(fileobj=buf, mode="w", format=tarfile.GNU_FORMAT)
+    tar.add(dataset, arcname="ds")
+    body = buf.getvalue()[: tar.offset]  # the dataset's members, before the end-of-archive blocks
+    tar.close()
+    comp = zlib.compressobj(1, zlib.DEFLATED, 31)  # wbits 31: a gzip stream
+    with open(path, "wb") as f:
+        f.write(comp.compress(body))
+        chunk = block * 2048
+        for _ in range(n // 2048):
+            f.write(comp.compress(chunk))
+        f.write(comp.compress(b"\0" * 1024))
+        f.write(comp.flush())
+    return path
+
+
+@attempt("tar with 2.5 M empty directory members", D_SIZES)
+def _(t):
+    archive = _tar_of_repeated_headers(t / "bomb.tar.gz", _v21(t), 2_500_000)
+    return Attempt(["lerobot", str(archive), "--robot", "unitree_g1_dex1", "--out", str(t / "out")], oracle=refused(t / "out", "members (rule: no archive bombs"))
+
+
+@attempt("tar member name of 1 MB", D_SIZES)
+def _(t):
+    import io
+    import tarfile
+
+    archive = t / "long.tar.gz"
+    with tarfile.open(archive, "w:gz", format=tarfile.GNU_FORMAT) as tar:
+        tar.add(_v21(t), arcname="ds")
+        info = tarfile.TarInfo("ds/" + "n" * (1 << 20) + ".json")
+        tar.addfile(info, io.BytesIO(b""))
+    return Attempt(["lerobot", str(archive), "--robot", "unitree_g1_dex1", "--out", str(t / "out")], oracle=refused(t / "out", "a member name of"))
+
+
+@attempt("tar path 400 directories deep", D_SIZES)
+def _(t):
+    import tarfile
+
+    archive = t / "deep.tar.gz"
+    with tarfile.open(archive, "w:gz", format=tarfile.GNU_FORMAT) as tar:
+        tar.add(_v21(t), arcname="ds")
+        info = tarfile.TarInfo("ds/" + "/".join(["d"] * 400))
+        info.type = tarfile.DIRTYPE
+        tar.addfile(info)
+    return Attempt(["lerobot", str(archive), "--robot", "unitree_g1_dex1", "--out", str(t / "out")], oracle=refused(t / "out", "directories deep"))
+
+
+def _long_h5(key: str, phrase: str | None, rows: int = 8_000_000):
+    """`key` declaring `rows` rows; `phrase`: the quarantine reason expected (None: an index array of a
+    dense action, left unread with a warning, so the episode converts)."""
+    def make(t):
+        import h5py
+
+        raw = agibot(t)
+        with h5py.File(raw / "proprio_stats/327/9002/proprio_stats.h5", "a") as f:
+            old = f[key]
+            shape, dtype = (rows, *old.shape[1:]), old.dtype
+            del f[key]
+            f.create_dataset(key, shape=shape, dtype=dtype, chunks=True)  # declared, not written: the file stays small
+        return Attempt(_agibot_run(t, raw), oracle=quarantined(t / "out", phrase) if phrase else validates(t / "out"))
+
+    return make
+
+
+attempt("HDF5 timestamp of 8e6 rows beside a 12-row state", D_SIZES)(_long_h5("timestamp", "rows, the episode has 12 frames; not read"))
+attempt("HDF5 effector state of 8e6 x 2 rows", D_SIZES)(_long_h5("state/effector/position", "declares shape (8000000, 2)"))
+attempt("HDF5 action index of 8e6 rows", D_SIZES)(_long_h5("action/waist/index", None))
+
+
+def _jpeg_bomb() -> bytes:
+    """A real 8x8 JPEG whose frame header claims 30000 x 30000 (libjpeg allocates the claimed size)."""
+    import cv2
+    import numpy as np
+
+    ok, buf = cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8))
+    data = bytearray(buf.tobytes())
+    i = data.index(b"\xff\xc0")
+    data[i + 5 : i + 9] = (30000).to_bytes(2, "big") * 2
+    return bytes(data)
+
+
+def _png_bomb(w: int = 30000, h: int = 30000, bits: int = 16) -> bytes:
+    """A PNG header of w x h (grey, `bits` deep) and the first rows of its pixels (decoders allocate it all first)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    rows = zlib.compress(b"\0" * ((1 + w * bits // 8) * 8))
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, bits, 0, 0, 0, 0)) + chunk(b"IDAT", rows) + chunk(b"IEND", b"")
+
+
+@attempt("depth PNG bomb (30000 x 30000 declared)", B_BOMBS)
+def _(t):
+    raw = agibot(t)
+    (raw / "observations/327/9002/depth/head_depth_000003.png").write_bytes(_png_bomb())
+    return Attempt(_agibot_run(t, raw), oracle=refused(t / "out", "head_depth_000003"), max_rss=BOMB_RSS)
+
+
+@attempt("TFRecord JPEG bomb (30000 x 30000 declared)", B_BOMBS)
+def _(t):
+    from converters.fixtures import oxe as fx
+
+    real = fx.encode_rgb
+    calls = []
+
+    def bomb(img, fmt="jpeg"):
+        calls.append(1)
+        return _jpeg_bomb() if len(calls) == 3 else real(img, fmt)
+
+    fx.encode_rgb = bomb
     try:
-        a = make(tmp)
-    except Exception as err:  # noqa: BLE001 - a broken attempt is reported, not fatal
-        return Result(name, item, "setup failed", repr(err)[:200], time.perf_counter() - t0)
-    before_ok = validates(a.precious)() is None if a.precious else None
-    code = f"import sys; from {ENTRY[a.command]} import main; sys.exit(main(sys.argv[1:]))"
-    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
-    proc = subprocess.Popen([sys.executable, "-c", code, *a.argv, *(["--quiet"] if a.command == "convert" else [])],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env, start_new_session=True)
-    peak, stop = [0.0], threading.Event()
-    watcher = threading.Thread(target=_watch, args=(proc, peak, stop), daemon=True)
-    watcher.start()
-    fault = None
-    if a.during is not None:
-        fault = a.during(proc)
+        src = _rlds(t)
+    finally:
+        fx.encode_rgb = real
+    return Attempt(["oxe", str(src), "--dataset", "bridge", "--out", str(t / "out")], oracle=refused(t / "out", "30000"), max_rss=BOMB_RSS)
+
+
+@attempt("ROS CompressedImage bomb (30000 x 30000 declared)", B_BOMBS)
+def _(t):
+    import numpy as np
+
+    from converters.fixtures import rosbag as fx
+
+    real = fx.cv2
+    calls = []
+
+    class Bomb:
+        def __getattr__(self, name):
+            return getattr(real, name)
+
+        def imencode(self, ext, img, params=()):
+            calls.append(1)
+            ok, buf = real.imencode(ext, img, list(params))
+            return (ok, np.frombuffer(_jpeg_bomb(), np.uint8)) if len(calls) == 3 else (ok, buf)
+
+    fx.cv2 = Bomb()
     try:
-        out, err = proc.communicate(timeout=TIME_LIMIT)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        out, err = proc.communicate()
-        return Result(name, item, "unbounded", f"over {TIME_LIMIT} s", time.perf_counter() - t0, peak[0] / 2**20)
-    stop.set()
-    seconds, mb = time.perf_counter() - t0, peak[0] / 2**20
-    text = out + err
-    if peak[0] > MAX_RSS:
-        return Result(name, item, "unbounded", f"RSS over {MAX_RSS >> 20} MB", seconds, mb)
-    if a.precious is not None and before_ok and validates(a.precious)() is not None:
-        return Result(name, item, "lost", f"{a.precious} no longer validates", seconds, mb)
-    if a.keep is not None and not a.keep.exists():
-        return Result(name, item, "lost", f"{a.keep} was deleted", seconds, mb)
-    if "Traceback (most recent call last)" in text or proc.returncode < 0 and a.during is None:
-        last = [ln for ln in text.strip().splitlines() if ln.strip()][-1:] or ["signal"]
-        return Result(name, item, "crash", last[0][:200], seconds, mb)
-    if a.during is not None:
-        return Result(name, item, "correct" if fault is None else "silent", fault or a.ok, seconds, mb)
-    if a.phrase is not None:
-        if proc.returncode in (1, 2) and a.phrase in text:
-            line = next((ln for ln in text.splitlines() if a.phrase in ln), "")
-            return Result(name, item, "named", line.strip()[:220], seconds, mb)
-        return Result(name, item, "silent", f"exit {proc.returncode}; no message with {a.phrase!r}: {text.strip()[-200:]}", seconds, mb)
-    problem = a.oracle() if a.oracle else None
-    if problem is None:
-        category = "named" if a.oracle and a.oracle.__qualname__.startswith("quarantined") else "correct"
-        return Result(name, item, category, f"exit {proc.returncode}", seconds, mb)
-    return Result(name, item, "silent", f"exit {proc.returncode}: {problem[:200]}", seconds, mb)
+        bag, mapping = _bag(t)
+    finally:
+        fx.cv2 = real
+    return Attempt(["rosbag", str(t / "bags"), "--mapping", str(mapping), "--out", str(t / "out")], oracle=refused(t / "out", "30000"),
+                   max_rss=BOMB_RSS)
 
 
-CATEGORIES = ("named", "correct", "crash", "silent", "unbounded", "lost", "setup failed")
+@attempt("bag clock jumps +1e6 s, tolerance 1e9 ms", B_CLOCK)
+def _(t):
+    mapping = _clock_bag(t, 1e6)
+
+    def bounded(code: int, text: str) -> str | None:  # within the caps, refused or converted: both bounded
+        return None
+
+    return Attempt(["rosbag", str(t / "bags"), "--mapping", str(mapping), "--tolerance-ms", "1e9", "--out", str(t / "out")], oracle=bounded)
+
+
+# == running =========================================================================================
+
+
+def _section(item: str) -> str:
+    return item.split(" ", 1)[0] if item.startswith("29.") else "17"
+
+
+def report(results, only: str, item: str) -> list[str]:
+    counts = {c: sum(r.category == c for r in results) for c in CATEGORIES}
+    cols = CATEGORIES[:-1]
+    lines = [
+        "# Attempts of issues 17 and 29 (hostile inputs and faults), classified",
+        "",
+        "Command: `uv run python bench/attacks.py`" + (f" --only {only!r}" if only else "") + (f" --item {item!r}" if item else ""),
+        f"Machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f} at the end; memory cap {MAX_RSS >> 20} MB per process tree "
+        f"(image bombs: 2048 MB); time limit {TIME_LIMIT} s (FIFO attempts 120 s).",
+        "",
+        "| " + " | ".join(cols) + " | total |",
+        "|" + "---|" * (len(cols) + 1),
+        "| " + " | ".join(str(counts[c]) for c in cols) + f" | {len(results)} |",
+        "",
+        "By class (`[D]` this branch's classes, `[B]` / `[C]` fixed by the helpers of the readers and of dataset integrity):",
+        "",
+        "| class | " + " | ".join(cols) + " | total |",
+        "|" + "---|" * (len(cols) + 2),
+    ]
+    classes = list(dict.fromkeys(r.item if r.item.startswith("29.") else "17 (all items)" for r in results))
+    for c in classes:
+        rs = [r for r in results if (r.item if r.item.startswith("29.") else "17 (all items)") == c]
+        lines.append(f"| {c} | " + " | ".join(str(sum(r.category == k for r in rs)) for k in cols) + f" | {len(rs)} |")
+    lines += ["", "| item | attempt | outcome | seconds | peak MB | what happened |", "|---|---|---|---|---|---|"]
+    lines += [f"| {r.item} | {r.name} | {r.category} | {r.seconds:.1f} | {r.peak_mb:.0f} | {r.detail.replace('|', '/')} |" for r in results]
+    if counts["setup failed"]:
+        lines.append(f"\n{counts['setup failed']} attempt(s) could not be set up (see the table).")
+    return lines
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", default="", help="run the attempts whose name contains this")
+    ap.add_argument("--item", default="", help="run the attempts whose item (issue section / class) starts with this, e.g. 29.4 or 17")
     ap.add_argument("--results", default=str(ROOT / "bench" / "results" / "attacks.md"))
     args = ap.parse_args()
-    chosen = {k: v for k, v in ATTEMPTS.items() if args.only in k}
+    chosen = {k: v for k, v in ATTEMPTS.items() if args.only in k and v[0].startswith(args.item)}
     results = []
-    for name, (item, make) in chosen.items():
-        with tempfile.TemporaryDirectory(prefix="attack-") as d:
-            r = run_attempt(name, item, make, Path(d))
-        print(f"[{r.category:>9}] item {r.item:>2} {name} ({r.seconds:.1f} s, {r.peak_mb:.0f} MB): {r.detail}", flush=True)
-        results.append(r)
-    counts = {c: sum(r.category == c for r in results) for c in CATEGORIES}
-    lines = [
-        "# Attempts of issue 17, after the fixes",
-        "",
-        "Command: `uv run python bench/attacks.py`" + (f" --only {args.only!r}" if args.only else ""),
-        f"Machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f} at the end; memory cap {MAX_RSS >> 20} MB per process tree.",
-        "",
-        "| " + " | ".join(CATEGORIES[:-1]) + " | total |",
-        "|" + "---|" * len(CATEGORIES),
-        "| " + " | ".join(str(counts[c]) for c in CATEGORIES[:-1]) + f" | {len(results)} |",
-        "",
-        "| item | attempt | outcome | seconds | peak MB | what happened |",
-        "|---|---|---|---|---|---|",
-    ]
-    lines += [f"| {r.item} | {r.name} | {r.category} | {r.seconds:.1f} | {r.peak_mb:.0f} | {r.detail.replace('|', '/')} |" for r in results]
-    if counts["setup failed"]:
-        lines.append(f"\n{counts['setup failed']} attempt(s) could not be set up (see the table).")
-    if not args.only:
+    try:
+        for name, (item, make) in chosen.items():
+            with tempfile.TemporaryDirectory(prefix="attack-") as d:
+                r = run_attempt(name, item, make, Path(d))
+            print(f"[{r.category:>9}] {r.item} {name} ({r.seconds:.1f} s, {r.peak_mb:.0f} MB): {r.detail}", flush=True)
+            results.append(r)
+    finally:
+        drop_cache()
+    lines = report(results, args.only, args.item)
+    if not args.only and not args.item:
         Path(args.results).write_text("\n".join(lines) + "\n")
-    print("\n".join(lines[5:8]))
+    print("\n".join(lines[5 : next(i for i, ln in enumerate(lines) if ln.startswith("| item |"))]))
     return 0
 
 

@@ -62,7 +62,8 @@ def require_regular(path: str | Path, what: str = "file") -> Path:
         raise InputError(path, f"{what} not found")
     if kind.startswith("unreadable"):
         raise InputError(path, f"{what} {kind}")
-    raise InputError(path, f"is {kind}, not a {what} ({RULE})")
+    article = "an" if what[:1].lower() in "aeiou" or what.startswith(("HDF", "MP4", "mp4")) else "a"
+    raise InputError(path, f"is {kind}, not {article} {what} ({RULE})")
 
 
 def read_text(path: str | Path, what: str = "file") -> str:
