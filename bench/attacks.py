@@ -571,7 +571,7 @@ def _(t):
 @attempt("--out under a file", D_OUT)
 def _(t):
     (t / "f").write_text("notes")
-    return Attempt(["agibot", str(agibot(t)), "--out", str(t / "f" / "out")], phrase="cannot write output here")
+    return Attempt(["agibot", str(agibot(t)), "--out", str(t / "f" / "out")], phrase="is a file, not a directory")
 
 
 @attempt("disk full writing shards (real EFBIG: RLIMIT_FSIZE 20 kB)", D_OUT)
@@ -1151,30 +1151,28 @@ def _(t):
     return Attempt(["lerobot", str(archive), "--robot", "unitree_g1_dex1", "--out", str(t / "out")], oracle=refused(t / "out", "members (rule: no archive bombs"))
 
 
-@attempt("tar member name of 1 MB", D_SIZES)
-def _(t):
+def _tar_with(t: Path, info, phrase: str) -> Attempt:
+    """The v2.1 fixture dataset packed with one more member `info` (a tarfile.TarInfo, empty)."""
     import io
     import tarfile
 
-    archive = t / "long.tar.gz"
+    archive = t / "extra.tar.gz"
     with tarfile.open(archive, "w:gz", format=tarfile.GNU_FORMAT) as tar:
         tar.add(_v21(t), arcname="ds")
-        info = tarfile.TarInfo("ds/" + "n" * (1 << 20) + ".json")
-        tar.addfile(info, io.BytesIO(b""))
-    return Attempt(["lerobot", str(archive), "--robot", "unitree_g1_dex1", "--out", str(t / "out")], oracle=refused(t / "out", "a member name of"))
+        tar.addfile(info, io.BytesIO(b"") if info.isfile() else None)
+    return Attempt(["lerobot", str(archive), "--robot", "unitree_g1_dex1", "--out", str(t / "out")], oracle=refused(t / "out", phrase))
+
+
+@attempt("tar member name of 1 MB", D_SIZES)
+def _(t):
+    return _tar_with(t, tarfile.TarInfo("ds/" + "n" * (1 << 20) + ".json"), "a member name of")
 
 
 @attempt("tar path 400 directories deep", D_SIZES)
 def _(t):
-    import tarfile
-
-    archive = t / "deep.tar.gz"
-    with tarfile.open(archive, "w:gz", format=tarfile.GNU_FORMAT) as tar:
-        tar.add(_v21(t), arcname="ds")
-        info = tarfile.TarInfo("ds/" + "/".join(["d"] * 400))
-        info.type = tarfile.DIRTYPE
-        tar.addfile(info)
-    return Attempt(["lerobot", str(archive), "--robot", "unitree_g1_dex1", "--out", str(t / "out")], oracle=refused(t / "out", "directories deep"))
+    info = tarfile.TarInfo("ds/" + "/".join(["d"] * 400))
+    info.type = tarfile.DIRTYPE
+    return _tar_with(t, info, "directories deep")
 
 
 def _long_h5(key: str, phrase: str | None, rows: int = 8_000_000):
@@ -1211,16 +1209,33 @@ def _jpeg_bomb() -> bytes:
     return bytes(data)
 
 
+def _zeros_zlib(n: int, block: int = 16 << 20) -> bytes:
+    """A zlib stream of n zero bytes built from one compressed block repeated: after a full flush a
+    deflate segment does not depend on what came before, so copies of it concatenate; the adler32 of
+    zeros is (n mod 65521) << 16 | 1. Seconds instead of a minute of deflating 1.8 GB."""
+    import struct
+    import zlib
+
+    comp = zlib.compressobj(9)
+    head = comp.compress(b"\0" * block) + comp.flush(zlib.Z_FULL_FLUSH)  # zlib header + segment
+    again = comp.compress(b"\0" * block) + comp.flush(zlib.Z_FULL_FLUSH)  # the segment alone
+    rest = n - block * (n // block)
+    tail_comp = zlib.compressobj(9)
+    tail = (tail_comp.compress(b"\0" * rest) + tail_comp.flush(zlib.Z_FULL_FLUSH))[2:] if rest else b""
+    final = b"\x03\x00"  # an empty last block with fixed codes
+    return head + again * (n // block - 1) + tail + final + struct.pack(">I", ((n % 65521) << 16) | 1)
+
+
 def _png_bomb(w: int = 30000, h: int = 30000, bits: int = 16) -> bytes:
-    """A PNG header of w x h (grey, `bits` deep) and the first rows of its pixels (decoders allocate it all first)."""
+    """A complete, valid PNG of w x h grey pixels, all 0: 1.8 GB decoded from about 2 MB."""
     import struct
     import zlib
 
     def chunk(kind: bytes, body: bytes) -> bytes:
         return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
 
-    rows = zlib.compress(b"\0" * ((1 + w * bits // 8) * 8))
-    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, bits, 0, 0, 0, 0)) + chunk(b"IDAT", rows) + chunk(b"IEND", b"")
+    data = _zeros_zlib(h * (1 + w * bits // 8))  # each row: a filter byte, then the pixels
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, bits, 0, 0, 0, 0)) + chunk(b"IDAT", data) + chunk(b"IEND", b"")
 
 
 @attempt("depth PNG bomb (30000 x 30000 declared)", B_BOMBS)

@@ -32,6 +32,10 @@ def output_lock(out_dir: str | Path) -> Iterator[Path]:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
+        blocker = next((p for p in (path.parent, *path.parent.parents) if p.exists() or p.is_symlink()), None)
+        if blocker is not None and not blocker.is_dir():
+            what = "a symbolic link to nothing (dangling or a loop)" if not blocker.exists() else "a file"
+            raise RhinoVLAError(f"{blocker}: is {what}, not a directory; --out {Path(out_dir)} cannot be made under it") from err
         raise RhinoVLAError(f"{path.parent}: cannot write output here ({err.strerror})") from err
     while True:
         try:
