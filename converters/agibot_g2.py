@@ -33,6 +33,7 @@ from typing import Any
 
 from converters.registry import Invocation
 from rhinovla_data.contract.mapping import get_robot_mapping
+from rhinovla_data.contract.text import TextError, as_text
 from rhinovla_data.sources.lerobot import LeRobotEpisode, LeRobotSource
 from rhinovla_data.write.episode import Subtask
 from rhinovla_data.write.lerobot_ingest import Cut, has_view, load_episode, open_archives
@@ -53,6 +54,18 @@ def _per_episode(info: dict[str, Any], key: str, ep: LeRobotEpisode) -> Any:
     return table.get(str(ep.index)) if isinstance(table, dict) else None
 
 
+def _text(value: Any, where: str, warnings: list[str]) -> str:
+    """A text field of info.json (contract.text: a list of texts joined, anything else not text left out; both warned)."""
+    try:
+        text, note = as_text(value, where)
+    except TextError as err:
+        warnings.append(f"{err}; left out")
+        return ""
+    if note:
+        warnings.append(note)
+    return text
+
+
 def task_frames(src: LeRobotSource, ep: LeRobotEpisode, warnings: list[str]) -> list[tuple[int, int, str]]:
     """The episode's dual Task Frames as (start, end, comment), in order, checked."""
     kf = _per_episode(src.info, "key_frame", ep)
@@ -71,7 +84,8 @@ def task_frames(src: LeRobotSource, ep: LeRobotEpisode, warnings: list[str]) -> 
         if not 0 <= s < t <= ep.length:
             warnings.append(f"{where}.dual[{k}]: frames [{s}, {t}) outside the recording's {ep.length} frames; dropped")
             continue
-        comment = " ".join(str((e.get("frame_detail") or {}).get("comment") or "").split())
+        detail = e.get("frame_detail")
+        comment = _text(detail.get("comment") if isinstance(detail, dict) else None, f"{where}.dual[{k}].frame_detail.comment", warnings)
         frames.append((s, t, comment))
     frames.sort()
     kept = []
@@ -83,12 +97,14 @@ def task_frames(src: LeRobotSource, ep: LeRobotEpisode, warnings: list[str]) -> 
     return kept
 
 
-def segments(src: LeRobotSource, ep: LeRobotEpisode, start: int, end: int) -> tuple[list[Subtask], int]:
+def segments(src: LeRobotSource, ep: LeRobotEpisode, start: int, end: int, warnings: list[str] | None = None) -> tuple[list[Subtask], int]:
     """Default-track instruction segments inside [start, end) as sub-tasks relative to start;
     also how many entries of other tracks there were."""
     rows = _per_episode(src.info, "instruction_segments", ep) or []
     out, others = [], 0
-    for r in rows if isinstance(rows, list) else []:
+    warnings = [] if warnings is None else warnings
+    where = f"{src.info_path}: instruction_segments[{ep.index}]"
+    for k, r in enumerate(rows if isinstance(rows, list) else []):
         if not isinstance(r, dict):
             continue
         if r.get("track", DEFAULT_TRACK) != DEFAULT_TRACK:
@@ -98,15 +114,16 @@ def segments(src: LeRobotSource, ep: LeRobotEpisode, start: int, end: int) -> tu
             s, t = max(int(r["start_frame_index"]), start), min(int(r["end_frame_index"]), end)
         except (KeyError, TypeError, ValueError):
             continue
-        text = " ".join(str(r.get("instruction") or "").split())
+        text = _text(r.get("instruction"), f"{where}[{k}].instruction", warnings)
         if s < t and text:
-            out.append(Subtask(s - start, t - start, text, r.get("skill")))
+            out.append(Subtask(s - start, t - start, text, _text(r.get("skill"), f"{where}[{k}].skill", warnings) or None))
     return out, others
 
 
-def _instruction(src: LeRobotSource, ep: LeRobotEpisode) -> str | None:
+def _instruction(src: LeRobotSource, ep: LeRobotEpisode, warnings: list[str]) -> str | None:
     hl = _per_episode(src.info, "high_level_instruction", ep)
-    text = " ".join(str((hl or {}).get("high_level_instruction") or "").split()) if isinstance(hl, dict) else ""
+    where = f"{src.info_path}: high_level_instruction[{ep.index}]"
+    text = _text(hl.get("high_level_instruction"), where, warnings) if isinstance(hl, dict) else ""
     return text or None
 
 
@@ -114,13 +131,13 @@ def cut_episode(src: LeRobotSource, ep: LeRobotEpisode, warnings: list[str], *, 
     """One Cut per Task Frame (or the whole recording), with its task text and sub-tasks."""
     frames = task_frames(src, ep, warnings) if key_frames else []
     if not frames:
-        subtasks, others = segments(src, ep, 0, ep.length)
-        return [Cut(0, ep.length, _instruction(src, ep), tuple(subtasks), "", {"other_track_segments": others} if others else {})]
+        subtasks, others = segments(src, ep, 0, ep.length, warnings)
+        return [Cut(0, ep.length, _instruction(src, ep, warnings), tuple(subtasks), "", {"other_track_segments": others} if others else {})]
     cuts = []
     for k, (s, t, comment) in enumerate(frames):
-        subtasks, others = segments(src, ep, s, t)
+        subtasks, others = segments(src, ep, s, t, warnings)
         meta = {"key_frame": {"task_frame": k, "start": s, "end": t}, **({"other_track_segments": others} if others else {})}
-        cuts.append(Cut(s, t, comment or _instruction(src, ep), tuple(subtasks), f"task_frame_{k:02d}", meta))
+        cuts.append(Cut(s, t, comment or _instruction(src, ep, warnings), tuple(subtasks), f"task_frame_{k:02d}", meta))
     return cuts
 
 

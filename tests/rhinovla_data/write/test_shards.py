@@ -138,7 +138,7 @@ def test_the_same_shards_run_on_a_local_ray_cluster(raw, single, tmp_path):
 def test_an_output_location_that_cannot_be_written_is_a_clear_error(raw, tmp_path):
     blocker = tmp_path / "not_a_dir"
     blocker.write_text("")
-    with pytest.raises(RhinoVLAError, match="not_a_dir: cannot write output here"):
+    with pytest.raises(RhinoVLAError, match="not_a_dir: is a file, not a directory"):
         convert(raw, blocker / "out", options=RunOptions(progress=False))
 
 
