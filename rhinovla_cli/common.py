@@ -18,6 +18,7 @@ import select
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterator
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
@@ -130,7 +131,7 @@ def _watch(read_fd: int, grace: float) -> None:
     first: int | None = None
     deadline = math.inf
     while True:
-        timeout = None if first is None else max(0.0, deadline - _now())
+        timeout = None if first is None else max(0.0, deadline - time.monotonic())
         ready, _, _ = select.select([read_fd], [], [], timeout)
         if not ready:  # the grace is over
             _hard_exit(first, f"still running {grace:g} s after {signal.Signals(first).name}")
@@ -142,20 +143,14 @@ def _watch(read_fd: int, grace: float) -> None:
             if first is None:
                 os.close(read_fd)
                 return
-            select.select([], [], [], max(0.0, deadline - _now()))
+            select.select([], [], [], max(0.0, deadline - time.monotonic()))
             _hard_exit(first, f"still running {grace:g} s after {signal.Signals(first).name}")
         for signum in data:
             if signum not in STOP_SIGNALS:
                 continue  # SIGCHLD and other signals with Python handlers are written here too
             if first is not None:
                 _hard_exit(signum, f"a second {signal.Signals(signum).name}")
-            first, deadline = signum, _now() + grace
-
-
-def _now() -> float:
-    import time
-
-    return time.monotonic()
+            first, deadline = signum, time.monotonic() + grace
 
 
 def _hard_exit(signum: int, why: str) -> None:

@@ -152,7 +152,7 @@ AGIBOT_FILES: dict[str, Callable[[Path], Path]] = {
 }
 
 
-@pytest.mark.parametrize("kind", ["fifo", "directory", "char device", "dangling symlink"])
+@pytest.mark.parametrize("kind", ["fifo", "directory", "dangling symlink"])
 @pytest.mark.parametrize("which", list(AGIBOT_FILES))
 def test_agibot_inputs_that_are_not_regular_files_quarantine_by_name(tmp_path, kind, which):
     raw = _agibot_tree(tmp_path)

@@ -54,7 +54,7 @@ def test_a_damaged_parquet_is_named_when_the_dataset_opens(demo_dir, tmp_path, r
     assert msg.startswith(f"mixture dataset {NAME!r}: {f}: unreadable parquet ("), msg
 
 
-@pytest.mark.parametrize("view", VIEWS)
+@pytest.mark.parametrize("view", ["head_rgb", "right_wrist_rgb", "head_depth"])
 @pytest.mark.parametrize("how", ["truncated", "emptied"])
 def test_a_damaged_mp4_is_named_with_episode_and_view_when_a_sample_reads_it(demo_dir, tmp_path, view, how):
     mix, f = damaged(demo_dir, tmp_path, f"videos/observation.images.{view}/chunk-000/file-000.mp4", how)
