@@ -164,10 +164,11 @@ def _(t):
     return Attempt(["agibot", str(agibot(t)), "--episodes", "9001", "123", "--out", str(t / "out")], phrase="--episodes 123: not in the source")
 
 
-def _edited(t: Path, edit: Callable[[Path], None], phrase: str) -> Attempt:
+def _edited(t: Path, edit: Callable[[Path], None], phrase: str, full: bool = False) -> Attempt:
+    """A valid dataset changed by `edit`, then validated (`--full`: every frame decoded)."""
     out = converted(t, "ds")
     edit(out)
-    return Attempt([str(out)], phrase=phrase, command="validate")
+    return Attempt([str(out), *(["--full"] if full else [])], phrase=phrase, command="validate")
 
 
 def _edit_json(rel: str, change: Callable[[dict], None]) -> Callable[[Path], None]:
@@ -393,12 +394,6 @@ def _agibot_run(t: Path, raw: Path, *extra: str) -> list[str]:
 # -- 29.1 a finished dataset tampered with, then validated ------------------------------------------
 
 
-def _tamper(t: Path, edit: Callable[[Path], None], full: bool = False) -> Attempt:
-    out = converted(t, "ds")
-    edit(out)
-    return Attempt([str(out), *(["--full"] if full else [])], phrase="INVALID", command="validate")
-
-
 def _table(path: Path, change: Callable) -> None:
     import pyarrow.parquet as pq
 
@@ -464,16 +459,6 @@ def _reencode(path: Path, frame_fn, size=None) -> None:
     tmp.replace(path)
 
 
-def _json_edit(rel: str, change: Callable[[dict], None]) -> Callable[[Path], None]:
-    def edit(out: Path) -> None:
-        p = out / rel
-        doc = json.loads(p.read_text())
-        change(doc)
-        p.write_text(json.dumps(doc))
-
-    return edit
-
-
 def _jsonl_edit(rel: str, change: Callable[[list], None]) -> Callable[[Path], None]:
     def edit(out: Path) -> None:
         p = out / rel
@@ -510,19 +495,19 @@ TAMPERINGS: dict[str, tuple[Callable[[Path], None], bool]] = {
     "a video replaced by another camera's": (lambda o: shutil.copy(_videos(o, "left_wrist_rgb")[0], _videos(o, "head_rgb")[0]), True),
     "a video at half resolution": (lambda o: _reencode(_videos(o, "head_rgb")[0], lambda fs: fs, size=(24, 32)), True),
     "two video frames swapped": (lambda o: _reencode(_videos(o, "head_rgb")[0], lambda fs: [fs[1], fs[0], *fs[2:]]), True),
-    "image statistics edited": (_json_edit("meta/stats.json", _image_stats_mean), False),
-    "info.json video shape edited": (_json_edit("meta/info.json", lambda d: _first_video_feature(d).update(shape=[96, 128, 3])), False),
-    "info.json depth_unit edited": (_json_edit("meta/info.json", lambda d: d["features"]["observation.images.head_depth"]["info"].update(depth_unit="m")), False),
-    "sidecar view map edited": (_json_edit("meta/rhinovla.json", lambda d: next(iter(d["view_map"].values())).update(role="front")), False),
-    "sidecar mapping document edited": (_json_edit("meta/rhinovla.json", lambda d: d["mapping"].update(fps=15) if isinstance(d.get("mapping"), dict) else d.update(mapping={"fps": 15})), False),
-    "sidecar slot_schema_sha256 edited": (_json_edit("meta/rhinovla.json", lambda d: d.update(slot_schema_sha256="0" * 64)), False),
+    "image statistics edited": (_edit_json("meta/stats.json", _image_stats_mean), False),
+    "info.json video shape edited": (_edit_json("meta/info.json", lambda d: _first_video_feature(d).update(shape=[96, 128, 3])), False),
+    "info.json depth_unit edited": (_edit_json("meta/info.json", lambda d: d["features"]["observation.images.head_depth"]["info"].update(depth_unit="m")), False),
+    "sidecar view map edited": (_edit_json("meta/rhinovla.json", lambda d: next(iter(d["view_map"].values())).update(role="front")), False),
+    "sidecar mapping document edited": (_edit_json("meta/rhinovla.json", lambda d: d["mapping"].update(fps=15) if isinstance(d.get("mapping"), dict) else d.update(mapping={"fps": 15})), False),
+    "sidecar slot_schema_sha256 edited": (_edit_json("meta/rhinovla.json", lambda d: d.update(slot_schema_sha256="0" * 64)), False),
     "sidecar task text differs from tasks.parquet": (_jsonl_edit("meta/rhinovla_episodes.jsonl", lambda rows: rows[0].update(task="Juggle three eggs")), False),
     "two sidecar entries claim one source episode": (_jsonl_edit("meta/rhinovla_episodes.jsonl", lambda rows: rows[1].update(source=rows[0]["source"])), False),
     "sub-task frames differ from the language columns": (_jsonl_edit("meta/rhinovla_episodes.jsonl", lambda rows: rows[0]["subtasks"][0].update(end_frame=3)), False),
     "meta/episodes file_index names a missing file": (_episodes_file_index, False),
 }
 for _name, (_edit, _full) in TAMPERINGS.items():
-    attempt(f"tampered: {_name}", C_TAMPER)(lambda t, _edit=_edit, _full=_full: _tamper(t, _edit, _full))
+    attempt(f"tampered: {_name}", C_TAMPER)(lambda t, _edit=_edit, _full=_full: _edited(t, _edit, "INVALID", _full))
 
 
 # -- 29.2 crashes where a named error belongs -------------------------------------------------------
