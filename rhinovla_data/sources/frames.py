@@ -18,6 +18,7 @@ from typing import Protocol, TypeVar
 
 import numpy as np
 
+from rhinovla_data.contract.inputs import InputError, require_regular
 from rhinovla_data.contract.lazy import lazy_import
 from rhinovla_data.sources import image_header
 from rhinovla_data.sources.frame_error import FrameSourceError
@@ -31,6 +32,14 @@ T = TypeVar("T")
 # Image files are decoded this many at a time, ahead of the consumer: OpenCV's imread releases the
 # GIL, so a 16-bit depth PNG sequence decodes on every core while the encoder threads work.
 DECODE_THREADS = max(1, min(4, os.cpu_count() or 1))
+
+
+def regular(path: str | Path, what: str) -> None:
+    """FrameSourceError unless `path` is a regular file (a FIFO would block PyAV or OpenCV forever)."""
+    try:
+        require_regular(path, what)
+    except InputError as err:
+        raise FrameSourceError(str(err)) from None
 
 
 @dataclass(frozen=True)
@@ -61,6 +70,7 @@ class VideoFile:
 
     def probe(self) -> Probe:
         try:
+            regular(self.path, "video file")
             with av.open(self.path) as container:
                 if not container.streams.video:
                     raise FrameSourceError(f"{self.path}: corrupt or unreadable video (no video stream)")
@@ -79,6 +89,7 @@ class VideoFile:
 
     def frames(self) -> Iterator[np.ndarray]:
         try:
+            regular(self.path, "video file")
             with av.open(self.path) as container:
                 stream = container.streams.video[0]
                 stream.thread_type = "AUTO"
@@ -153,7 +164,7 @@ class PngSequence:
 
     def probe(self) -> Probe:
         present = 0
-        while self._file(present).exists():
+        while os.path.lexists(self._file(present)):  # a FIFO or dangling link among the frames is named when read
             present += 1
         if present == 0:
             raise FrameSourceError(f"{self.path}: no images (expected frame 0 at {self._file(0)})")
