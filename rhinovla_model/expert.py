@@ -1,6 +1,7 @@
 """The Action Expert: a small Qwen-style transformer that turns a noisy action chunk into a velocity.
 
-Read top to bottom: RMSNorm, AdaRMS, rotary helpers, the routed instance LoRA linear, the
+Read top to bottom: RMSNorm, AdaRMS (both take their statistics in fp32 and cast back, so fp16 /
+bf16 activations of any magnitude normalize correctly), rotary helpers, the routed instance LoRA linear, the
 SwiGLU MLP, attention over [backbone prefix K/V ; own K/V], one layer, the expert.
 
 Tokens (B = batch, H = horizon, D = expert hidden, 72 = slots):
@@ -36,7 +37,15 @@ from rhinovla_model.errors import ModelError
 
 
 def rms_norm(x: torch.Tensor, eps: float) -> torch.Tensor:
-    return x * torch.rsqrt(x.pow(2).mean(-1, keepdim=True) + eps)
+    """x / rms(x) in fp32, whatever x's dtype: (..., D) -> (..., D) float32.
+
+    The statistics must not be taken in 16 bits: in fp16, x.pow(2) overflows to inf for |x| > 256
+    (and the sum over D sooner), so rsqrt gives 0 and the norm collapses the activation; bf16 keeps
+    the range but loses the mean's precision. Callers cast the result back (as transformers' and
+    openpi's RMSNorms do).
+    """
+    xf = x.float()
+    return xf * torch.rsqrt(xf.pow(2).mean(-1, keepdim=True) + eps)
 
 
 class RMSNorm(nn.Module):
@@ -46,7 +55,7 @@ class RMSNorm(nn.Module):
         self.eps = eps
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return rms_norm(x.float(), self.eps).to(x.dtype) * self.weight
+        return rms_norm(x, self.eps).to(x.dtype) * self.weight
 
 
 class AdaRMS(nn.Module):
@@ -68,8 +77,8 @@ class AdaRMS(nn.Module):
             scale, shift, gate = m.chunk(3, dim=-1)  # (B, 1, D) each
         else:
             (scale, shift), gate = m.chunk(2, dim=-1), None
-        y = rms_norm(x, self.eps) * (1 + scale) + shift  # (B, T, D)
-        return y, None if gate is None else torch.tanh(gate)
+        y = rms_norm(x, self.eps) * (1 + scale.float()) + shift.float()  # (B, T, D) fp32: modulated before the cast back
+        return y.to(x.dtype), None if gate is None else torch.tanh(gate)
 
 
 def rotate_half(x: torch.Tensor) -> torch.Tensor:
