@@ -87,7 +87,7 @@ class LossConfig:
 
     base_weight: float = 0.5
     residual_weight: float = 0.01
-    time_beta_alpha: float = 1.5  # t = 1 - 0.999 * Beta(1.5, 1): leans to the noisy end t = 0 (SPEC section 6)
+    time_beta_alpha: float = 1.5  # t = 0.999 * (1 - Beta(1.5, 1)) in [0, 0.999]: leans to the noisy end t = 0 (SPEC section 6)
     time_scale: float = 0.999
     eps: float = 1e-6
     num_steps: int = 10  # Euler steps of the sampler (training configs: 10; board default: 5)

@@ -9,14 +9,17 @@ dx/dt = v from t = 0 to 1.
 Total = FM(v) + base_weight * FM(v_base) + residual_weight * R, where v_base is the expert with
 the instance LoRA off (the shared base must predict well on its own) and
 R = sum m w (v - v_base)^2 / (sum m w + eps) keeps the adapter a small correction.
-Flow time (SPEC section 6): t = 1 - 0.999 * s, s ~ Beta(1.5, 1), drawn as s = u^(1 / 1.5), u ~ U(0, 1)
-(the Beta(a, 1) CDF is s^a), so it comes from a torch.Generator. The reference release draws
-s = 0.999 * Beta(1.5, 1) in its own convention, where s = 1 is pure noise; in ours t = 1 - s, so the
-density of t (proportional to sqrt(1 - t)) leans toward the NOISY end t = 0, mean 1 - 0.999 * 0.6 = 0.40.
-The 0.999 keeps t >= 0.001, so x_t is never pure noise.
-Slots with loss weight 0 in the whole chunk (masked, reserved, or a group weighted 0) carry neither a
-target nor noise: x_t and u are exactly 0 there, as for a masked slot. Padded steps of a supervised
-slot keep their noise (the expert sees a full noisy chunk, as at inference) and get no loss.
+Flow time (SPEC section 6): t = 0.999 * (1 - B), B ~ Beta(1.5, 1), drawn as B = u^(1 / 1.5), u ~ U(0, 1)
+(the Beta(a, 1) CDF is b^a), so it comes from a torch.Generator. The reference release (and openpi) draw
+s = 0.001 + 0.999 * B in their own convention, where s = 1 is pure noise (x_s = s * noise + (1 - s) * data);
+ours is its mirror t = 1 - s, so t spans [0, 0.999]: it may be pure noise (t = 0, where inference starts)
+and never quite the clean chunk. The density of t, proportional to sqrt(1 - t / 0.999), leans toward the
+NOISY end: mean 0.999 * 0.4 = 0.3996, P(t < 0.1) = 0.146, P(t > 0.9) = 0.031.
+An entry (h, d) with no supervision weight carries neither a target nor noise: x_t and u are exactly 0
+there. That covers a slot masked or weighted 0 in the whole chunk (reserved, an absent joint,
+`loss_weights: {group: 0}`) and the frames padded beyond an episode's end: the reference release keeps
+only chunks that fit inside their episode and multiplies its noise and target by the (H, D) action mask,
+so it never puts noise where there is no target.
 Data parallel: with `reduce` (a GlobalSum over the ranks) every masked mean is sum_ranks numerator /
 (sum_ranks denominator + eps), the mean over the global batch (see `global_normalize`).
 The `model` argument is a `rhinovla_model.model.RhinoVLA`, typed as nn.Module: the model imports
@@ -37,9 +40,9 @@ from rhinovla_model.masks import batch_masks
 
 
 def sample_time(n: int, cfg: LossConfig, generator: torch.Generator | None = None) -> torch.Tensor:
-    """(n,) float32 flow times t = 1 - time_scale * Beta(time_beta_alpha, 1): t = 0 noise, 1 data."""
+    """(n,) float32 flow times t = time_scale * (1 - Beta(time_beta_alpha, 1)) in [0, time_scale]: t = 0 noise, 1 data."""
     u = torch.rand(n, generator=generator)
-    return 1.0 - cfg.time_scale * u.pow(1.0 / cfg.time_beta_alpha)
+    return cfg.time_scale * (1.0 - u.pow(1.0 / cfg.time_beta_alpha))
 
 
 def masked_fm(v: torch.Tensor, target: torch.Tensor, weight: torch.Tensor, eps: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -106,8 +109,7 @@ def flow_matching_loss(
     weight = supervision_weight(batch)  # (B, H, 72)
     z = torch.where(weight > 0, z, torch.zeros(()))  # unsupervised entries carry no target at all
     a = torch.randn(z.shape, generator=generator) if noise is None else noise  # (B, H, 72)
-    slot_on = weight.amax(dim=1, keepdim=True) > 0  # (B, 1, 72): the slot has loss weight somewhere in the chunk
-    a = torch.where(slot_on, a, torch.zeros(()))  # no noise in a weight-0 slot, as in a masked one
+    a = torch.where(weight > 0, a, torch.zeros(()))  # no noise without a target: weight-0 slots, padded frames
     t = sample_time(b, cfg, generator) if t is None else t  # (B,)
     x_t = (1 - t[:, None, None]) * a + t[:, None, None] * z  # (B, H, 72)
     u = z - a  # (B, H, 72)

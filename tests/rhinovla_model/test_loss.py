@@ -25,22 +25,29 @@ def test_loss_is_the_spec_formula(tiny_cfg):
 
 
 def test_flow_time_leans_to_the_noisy_end():
-    """SPEC section 6: t = 1 - 0.999 * Beta(1.5, 1) in our convention (t = 0 noise), density ~ sqrt(1 - t)."""
+    """SPEC section 6: t = 0.999 * (1 - Beta(1.5, 1)) in our convention (t = 0 noise), on [0, 0.999],
+    the mirror of the release's 0.001 + 0.999 * Beta(1.5, 1) with t = 1 noise."""
     from rhinovla_model.config import LossConfig
 
     t = sample_time(200_000, LossConfig(), torch.Generator().manual_seed(0)).double()
-    assert float(t.min()) >= 1 - 0.999 and float(t.max()) <= 1.0
-    assert abs(float(t.mean()) - (1 - 0.999 * 0.6)) < 3e-3  # 0.4006: Beta(1.5, 1) has mean 0.6
+    assert float(t.min()) >= 0.0 and float(t.max()) <= 0.999
+    assert float(t.min()) < 1e-3 and float(t.max()) > 0.99  # it spans the interval: noise is reached, the clean end is not
+    assert abs(float(t.mean()) - 0.999 * 0.4) < 3e-3  # 0.3996: Beta(1.5, 1) has mean 0.6
 
-    def cdf(x):  # P(t < x) = 1 - ((1 - x) / 0.999)^1.5 on [0.001, 1]
-        return 1 - min(1.0, (1 - x) / 0.999) ** 1.5
+    def cdf(x):  # P(t < x) = 1 - (1 - x / 0.999)^1.5 on [0, 0.999]
+        return 1 - max(0.0, 1 - x / 0.999) ** 1.5
 
     edges = torch.linspace(0, 1, 11, dtype=torch.float64)
     counts = torch.histogram(t, bins=edges).hist / len(t)  # 10 bins
     want = torch.tensor([cdf(float(b)) - cdf(float(a)) for a, b in itertools.pairwise(edges)], dtype=torch.float64)
     assert float((counts - want).abs().max()) < 5e-3, (counts, want)
     noisy, clean = float((t < 0.1).double().mean()), float((t > 0.9).double().mean())
-    assert abs(noisy - 0.1445) < 5e-3 and abs(clean - 0.0317) < 3e-3 and noisy > 4 * clean
+    assert abs(noisy - 0.1463) < 5e-3 and abs(clean - 0.0312) < 3e-3 and noisy > 4 * clean
+
+    # the same draw, mirrored, is the release's: s = 1 - t = 0.001 + 0.999 * B, B = u^(1/1.5)
+    g = torch.Generator().manual_seed(5)
+    u = torch.rand(1000, generator=torch.Generator().manual_seed(5))
+    assert torch.allclose(1 - sample_time(1000, LossConfig(), g), 0.001 + 0.999 * u.pow(1 / 1.5), atol=1e-6)
 
 
 def test_euler_integrates_from_noise_at_t0_to_clean_at_t1(tiny_model, tiny_cfg, monkeypatch):
@@ -61,12 +68,15 @@ def test_euler_integrates_from_noise_at_t0_to_clean_at_t1(tiny_model, tiny_cfg, 
     assert torch.allclose(x, z, atol=1e-5)  # t = 1 is the clean chunk
 
 
-def test_weight_zero_slots_get_no_noise_in_x_t(tiny_model, tiny_cfg, monkeypatch):
-    b = fake_batch(tiny_cfg, 2, [0, 1])
+def test_entries_without_a_target_get_no_noise(tiny_model, tiny_cfg, monkeypatch):
+    """No noise where there is no target: a slot weighted 0 in the whole chunk, masked slots, and the
+    frames padded beyond the episode's end (SPEC section 6, as the reference release does)."""
+    b = fake_batch(tiny_cfg, 3, [0, 1, 0])
     b["loss_weight"][..., 3] = 0.0  # slot 3: active (loss_mask) but its group is weighted 0
-    b["loss_weight"][0, -4:] = 0.0  # sample 0: last 4 steps padded
-    b["loss_mask"][0, -4:] = False
-    b["action_pad"][0, -4:] = True
+    for i, n_pad in ((0, 4), (2, 29)):  # sample 0: last 4 steps padded; sample 2: only step 0 is real
+        b["loss_weight"][i, -n_pad:] = 0.0
+        b["loss_mask"][i, -n_pad:] = False
+        b["action_pad"][i, -n_pad:] = True
     seen = []
     orig = tiny_model.velocity
 
@@ -76,12 +86,18 @@ def test_weight_zero_slots_get_no_noise_in_x_t(tiny_model, tiny_cfg, monkeypatch
 
     monkeypatch.setattr(tiny_model, "velocity", record)
     noise, t = _fixed(tiny_cfg, b)
-    tiny_model(b, noise, t)
+    out = tiny_model(b, noise, t)
     x_t = seen[0]  # (B, H, 72)
     assert (x_t[..., 3] == 0).all()  # no noise where the slot has loss weight 0, like the masked slots
     assert (x_t[..., 16:] == 0).all()
-    assert (x_t[..., :3] != 0).all() and (x_t[..., 4:16] != 0).all()
-    assert (x_t[0, -4:, :3] != 0).all()  # padded steps of a supervised slot keep their noise (no loss there)
+    assert (x_t[1, :, :3] != 0).all() and (x_t[1, :, 4:16] != 0).all()  # an unpadded sample: noise on every supervised entry
+    assert (x_t[0, -4:] == 0).all() and (x_t[2, 1:] == 0).all()  # padded frames: no noise, no target
+    assert (x_t[0, :-4, :3] != 0).all() and (x_t[2, 0, :3] != 0).all()
+    # the loss ignores them too: changing the padded frames' actions changes nothing
+    b2 = {**b, "actions": b["actions"].clone()}
+    b2["actions"][0, -4:] += 5.0
+    b2["actions"][2, 1:] -= 3.0
+    assert torch.equal(tiny_model(b2, noise, t).loss, out.loss)
 
 
 def test_global_normalize_is_the_global_batch_mean_under_ddp_averaging():
