@@ -9,8 +9,12 @@
 Time: the ops run in trace order. A stack with host dispatch (eager) runs two clocks: the host issues
 each op (calls x op_us) and the device runs its kernel once both it is free and the op is issued
 (`device: cpu`: the same thread, so host and kernel add up; `accelerator`: kernels queue behind the
-host). Each op's advance of the clock is charged to its stage. Per inference: host_ms; per denoising
-step: step_us. The compiled stack adds one launch per transformer block.
+host, at most `queue_depth` of them: the launch of one more blocks the host until the oldest has
+finished, so the host never runs more than a queue ahead into a later stage). Each op is charged
+what it moved the timeline (max of the two clocks), to its stage, and the VLM op shares and the top
+operators are those same charges (a host call hidden under a running kernel costs nothing).
+Per inference: host_ms; per denoising step: step_us. The compiled stack adds one launch per
+transformer block.
 Optimizations (switches, independent; stacks.py says which a stack takes):
     compile            horizontal fusion (GEMMs reading the same tensor: q/k/v, gate/up) and vertical fusion
                        (norms, activations, casts, residuals absorbed; flash attention); intermediates stay
@@ -28,7 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
-from collections import defaultdict
+from collections import defaultdict, deque
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -229,26 +233,37 @@ def run(g: Graph, hw: Hardware, stack: str, opts: tuple[str, ...], steps: int, t
     stage_s = dict.fromkeys(STAGES, 0.0)
     step_s = 0.0
     async_ = cfg.host_dispatch and hw.device == "accelerator"
+    depth = int(st.queue_depth) if async_ else 0
     clock = {"h": 0.0, "d": 0.0}
+    queue: deque[float] = deque()  # device finish times of the kernels issued (the last `depth` of them)
 
     def advance(c: OpCost) -> float:
+        """Run one op on the clocks; returns how much it moved the timeline (what its stage is charged)."""
         before = max(clock["h"], clock["d"])
         for _ in range(c.op.repeat):
             if async_:
                 clock["h"] += c.host_s
-                clock["d"] = max(clock["d"], clock["h"]) + c.kernel_s
+                if c.kernels:
+                    if len(queue) >= depth:  # the launch blocks until the oldest queued kernel has finished
+                        clock["h"] = max(clock["h"], queue.popleft())
+                    clock["d"] = max(clock["d"], clock["h"]) + c.kernel_s
+                    queue.append(clock["d"])
             else:
                 clock["h"] = clock["d"] = max(clock["h"], clock["d"]) + c.host_s + c.kernel_s
         return max(clock["h"], clock["d"]) - before
 
+    charged: dict[int, float] = defaultdict(float)  # id(cost) -> seconds it moved the timeline, whole inference
     for c in c_once:
-        stage_s[c.op.stage] += advance(c)
+        dt = advance(c)
+        stage_s[c.op.stage] += dt
+        charged[id(c)] += dt
     sim_steps = steps if async_ else 1  # in series every step costs the same: simulate one, multiply
     for _ in range(sim_steps):
         for c in c_per:
             dt = advance(c) * (steps if not async_ else 1)
             stage_s[c.op.stage] += dt
             step_s += dt
+            charged[id(c)] += dt
     if stack == "compiled":  # one launch per fused block
         launch = st.launch_us * 1e-6
         for bl, mult in ((blocks[0], 1), (blocks[1], steps)):
@@ -260,11 +275,13 @@ def run(g: Graph, hw: Hardware, stack: str, opts: tuple[str, ...], steps: int, t
     total = sum(stage_s.values())
     costs = c_once + c_per
     flops = sum(c.op.repeat * c.op.flops for c in c_once) + steps * sum(c.op.repeat * c.op.flops for c in c_per)
+    # VLM op shares: of the time each op moved the timeline (in series: host + kernel; with the kernels
+    # queued behind the host, a host call hidden under a running kernel costs nothing, and vice versa)
     vlm = [c for c in c_once if c.op.stage == "vlm_backbone"]
-    vlm_total = sum(c.time_s for c in vlm) or 1.0
+    vlm_total = sum(charged[id(c)] for c in vlm) or 1.0
     shares = {"mlp": 0.0, "attn_proj": 0.0, "other": 0.0}
     for c in vlm:
-        shares[c.op.category if c.op.category in ("mlp", "attn_proj") else "other"] += c.time_s / vlm_total
+        shares[c.op.category if c.op.category in ("mlp", "attn_proj") else "other"] += charged[id(c)] / vlm_total
     groups: dict[str, dict] = defaultdict(lambda: dict(latency_ms=0.0, flops=0.0, count=0, bound=defaultdict(float)))
     for c in costs if top else ():
         if c.op.kind == "host" and c.host_s == 0:
@@ -272,7 +289,7 @@ def run(g: Graph, hw: Hardware, stack: str, opts: tuple[str, ...], steps: int, t
         mult = steps if c.op.per_step else 1
         gr = groups[_group(c.op.name)]
         gr.update(stage=c.op.stage, kind=c.op.kind)
-        gr["latency_ms"] += mult * c.time_s * 1e3
+        gr["latency_ms"] += charged[id(c)] * 1e3
         gr["flops"] += mult * c.op.repeat * c.op.flops
         gr["count"] += mult * c.op.repeat
         gr["bound"][c.bound] += c.time_s

@@ -62,6 +62,7 @@ STACK_FIELDS: dict[str, tuple[str, bool]] = {
     "copy_gelems": ("copies and casts (to, cat, contiguous), G elements/s", True),
     "norm_gelems": ("fused norm kernels (layer_norm), G elements/s", True),
     "op_us": ("host dispatch per torch call (eager): Python + dispatcher, us", False),
+    "queue_depth": ("kernels the host may issue ahead of the device before a launch blocks (eager on an accelerator)", True),
     "launch_us": ("per-kernel launch/scheduling overhead, us", False),
     "host_ms": ("per inference: input upload, sync, result download, ms", False),
     "step_us": ("per denoising step: loop sync, us", False),
@@ -72,7 +73,7 @@ _CURVES = ("gemm_efficiency_max", "gemm_rows_half", "gemm_weight_half", "gemm_ov
 _OVERHEADS = ("launch_us", "host_ms", "step_us")
 # stack -> the numbers a profile gives it (stacks.py holds what each stack does with them)
 STACK_KINDS: dict[str, tuple[str, ...]] = {
-    "eager": _CURVES + ("conv_efficiency", "simple_gelems", "transcendental_gelems", "copy_gelems", "norm_gelems", "op_us") + _OVERHEADS,
+    "eager": _CURVES + ("conv_efficiency", "simple_gelems", "transcendental_gelems", "copy_gelems", "norm_gelems", "op_us", "queue_depth") + _OVERHEADS,
     "compiled": _CURVES + _OVERHEADS,
     "vendor": _CURVES + _OVERHEADS,
 }

@@ -97,6 +97,8 @@ def build_profile(mb: dict, name: str = "local") -> dict:
         "copy_gelems": m(rate("copy"), f"dtype cast, {el_note}"),
         "norm_gelems": m(rate("norm"), f"F.layer_norm, {el_note}"),
         "op_us": m(mb["op_us"], f"transformers LlamaModel, 6 layers at width 16, 4 tokens: {mb['op_block_s'] * 1e6:.0f} us / {mb['op_calls']} calls"),
+        "queue_depth": a(1.0 if dev == "cpu" else 1024.0, "a CPU runs host and kernels on one thread (in series; unused)" if dev == "cpu"
+                         else "CUDA's launch queue: about 1024 pending kernels before a launch blocks the host"),
         "launch_us": a(0.0, "a CPU has no kernel launch besides the dispatch in op_us" if dev == "cpu" else
                        "kernel launch is inside the measured op_us"),
         "host_ms": a(0.0, "no upload / download: inputs are already in host memory" if dev == "cpu" else "inputs already on device"),

@@ -278,7 +278,8 @@ def trace_module(
             kdim = mod.in_channels // mod.groups * math.prod(mod.kernel_size)
             m = y.numel() // mod.out_channels
             st.ops.append(Op(name=nm, kind="conv", category="other", flops=2.0 * m * kdim * mod.out_channels,
-                             weight_elems=mod.weight.numel(), in_elems=_numel(x), out_elems=y.numel(), m=m, k=kdim,
+                             weight_elems=mod.weight.numel() + (mod.bias.numel() if mod.bias is not None else 0),
+                             in_elems=_numel(x), out_elems=y.numel(), m=m, k=kdim,
                              n=mod.out_channels, calls=frame.calls, in_bytes=_nbytes([x]), out_bytes=_nbytes([y]),
                              elem_bytes=y.element_size(), **common))
         elif isinstance(mod, nn.Embedding) and isinstance(y, torch.Tensor):

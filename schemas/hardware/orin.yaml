@@ -52,6 +52,7 @@ stacks:
     copy_gelems: {value: 40, source: assumed, note: "bandwidth-bound"}
     norm_gelems: {value: 20, source: assumed, note: "two passes"}
     op_us: {value: 30, source: assumed, note: "eager dispatch per torch call on the A78AE host (~2.5x the local x86 core's measured ~13 us)"}
+    queue_depth: {value: 1024, source: assumed, note: "CUDA's launch queue: about 1024 pending kernels before a launch blocks the host"}
     launch_us: {value: 5, source: assumed, note: "CUDA kernel launch"}
     host_ms: {value: 1.0, source: assumed, note: "camera upload, sync, result download"}
     step_us: {value: 50, source: assumed, note: "loop sync"}

@@ -58,6 +58,6 @@ def test_fits_recover_the_curves_and_label_every_number():
         if n.source == "fitted":
             assert n.fitted_to and all(f.startswith(("F.linear", "SDPA", "Conv3d", "_weight_int8pack_mm")) for f in n.fitted_to), k
         if n.source == "assumed":
-            assert n.value == 0.0 or k == "dequant_rows", k  # only the structural zeros of a CPU
+            assert n.value == 0.0 or k in ("dequant_rows", "queue_depth"), k  # only the structural zeros of a CPU (and its serial queue)
     assert not hw.info["fitted_figures"]
     assert math.isfinite(st.attention_efficiency) and 0 < st.attention_efficiency <= 1

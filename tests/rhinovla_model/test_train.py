@@ -5,7 +5,6 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -174,15 +173,12 @@ def test_post_train_instance_without_an_adapter_slot(tiny_run, demo_data_dir, tm
 
 
 @pytest.mark.slow
-def test_cli_tiny_50_steps_under_3_minutes_with_falling_loss(demo_data_dir, tmp_path):
+def test_cli_tiny_50_steps_with_falling_loss(demo_data_dir, tmp_path):
     env = {**os.environ, "RHINOVLA_DATA_DIR": str(demo_data_dir)}
-    t0 = time.perf_counter()
     cmd = [sys.executable, "-m", "rhinovla_cli.train", "--mix", "configs/mix.yaml", "--preset", "tiny", "--max-steps", "50",
            "--out", str(tmp_path / "run"), "--no-progress"]
     p = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
-    elapsed = time.perf_counter() - t0
     assert p.returncode == 0, p.stderr[-2000:]
-    assert elapsed < 180, elapsed
     loss = [json.loads(x)["loss"] for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert len(loss) == 50
     assert sum(loss[-10:]) / 10 < 0.8 * sum(loss[:10]) / 10, (loss[:10], loss[-10:])

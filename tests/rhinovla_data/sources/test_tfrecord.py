@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import struct
-import time
 from pathlib import Path
 
 import cv2
@@ -425,13 +424,19 @@ def test_rlds_episode_inconsistent_step_counts():
 # ---------------------------------------------------------------------------------- real shard
 
 
-def test_real_shard_reads_fast_and_verifies(shard):
-    t0 = time.perf_counter()
+def test_real_shard_reads_on_the_vectorised_crc_and_verifies(shard, monkeypatch):
+    """Fast by construction, not by a clock (issue 30: tests time nothing): every record of 8 KiB or more is
+    checksummed by the numpy lanes; the pure-Python byte loop sees only the short records and length fields."""
+    from rhinovla_data.sources.tfrecord import crc as crc_mod
+
+    seen = []
+    loop = crc_mod.crc32c_py
+    monkeypatch.setattr(crc_mod, "crc32c_py", lambda data, crc=0: seen.append(len(data)) or loop(data, crc))
     records = list(iter_records(shard, verify=True))
-    elapsed = time.perf_counter() - t0
     assert len(records) == 25
     assert sum(16 + len(r) for r in records) == shard.stat().st_size
-    assert elapsed < 5.0, f"read + CRC verify of {shard.stat().st_size} bytes took {elapsed:.2f} s"
+    big = [len(r) for r in records if len(r) >= crc_mod._NUMPY_MIN]
+    assert big and sum(seen) == sum(len(r) for r in records if len(r) < crc_mod._NUMPY_MIN) + 8 * len(records)
     for r in records[:3]:  # the fast CRC agrees with the table loop on real data
         assert crc32c(r) == crc32c_py(r)
 

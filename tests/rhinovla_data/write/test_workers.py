@@ -130,10 +130,9 @@ def test_workers_are_forks_of_this_process_when_no_other_thread_runs(tmp_path):
             return os.getppid(), marked_module.IMPORTED_IN
         out = {{}}
         with w.LocalPool(2, preload=["marked_module"]) as pool:
-            t0 = time.perf_counter()
             got = []
             pool.run(list(range(4)), parent_of, lambda t, r: got.append(r))
-            out["fork"] = [pool.start_method, got, time.perf_counter() - t0]
+            out["fork"] = [pool.start_method, got]
         stop = threading.Event()
         threading.Thread(target=stop.wait, daemon=True).start()
         with w.LocalPool(2, preload=["marked_module"]) as pool:
@@ -145,15 +144,14 @@ def test_workers_are_forks_of_this_process_when_no_other_thread_runs(tmp_path):
     """)
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
-    method, results, seconds = doc["fork"]
+    method, results = doc["fork"]
     assert method == "fork" and results == [[doc["me"], doc["me"]]] * 4  # forked from here, module imported here
-    assert seconds < 5
     method, results = doc["busy"]
     assert method == "forkserver" and all(parent != doc["me"] for parent, _ in results)
 
 
 def test_a_failing_task_stops_the_run_at_once(tmp_path):
-    (tmp_path / "failing_task.py").write_text(textwrap.dedent("""
+    (tmp_path / "failing_task.py").write_text(textwrap.dedent(f"""
         import time
 
         def fail(task):
@@ -161,25 +159,26 @@ def test_a_failing_task_stops_the_run_at_once(tmp_path):
                 time.sleep(0.5)
                 raise ValueError("disk on fire")
             time.sleep(30)
+            open(f"{tmp_path}/finished-{{task}}", "w").close()  # never reached if the run stops at once
     """))
     r = run_script(f"""
         import sys
         sys.path.insert(0, {str(tmp_path)!r})
         from failing_task import fail
-        t0 = time.perf_counter()
         pids = []
         try:
             with w.LocalPool(2, preload=["failing_task"]) as pool:
                 pids = pool.pids()
                 pool.run([0, 1, 2, 3], fail, lambda t, r: None)
         except ValueError as err:
-            print(json.dumps({{"error": str(err), "seconds": time.perf_counter() - t0, "pids": pids}}))
+            print(json.dumps({{"error": str(err), "pids": pids}}))
     """)
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert doc["error"] == "disk on fire" and len(doc["pids"]) == 2
-    assert doc["seconds"] < 10  # not after the other tasks' 30 s each
     assert wait_gone(doc["pids"], 5) == []
+    # the error came first: no other task ran its 30 s to the end (an event order, not a clock)
+    assert not list(tmp_path.glob("finished-*"))
 
 
 def test_the_preloaded_module_is_the_loaders():
