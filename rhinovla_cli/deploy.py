@@ -139,7 +139,7 @@ def _quantize(a) -> int:
             raise SystemExit("rhinovla-deploy quantize: give RUN_DIR or --demo")
         rep = quantize_run(a.run_dir, a.instance, a.out, **kw)
     wb, ae, t = rep["weight_bytes"], rep["action_error"], rep["timing_ms"]
-    print(f"wrote {a.out}: {rep['quantization']['quantized_linears']} linears W8A16 ({rep['quantization']['fused_kernel']})")
+    print(f"wrote {a.out}: {rep['quantization']['quantized_linears']} linears W8A16; kernels: {rep['quantization']['kernels']}")
     print(f"weight bytes {wb['before']:,} -> {wb['after']:,} ({100 * wb['ratio']:.1f}%)")
     print(f"action error vs float merged model ({ae['steps']} steps): MAE {ae['mae']:.2e}, max {ae['max']:.2e}")
     print("| slot group | MAE | max |\n|---|---|---|")

@@ -124,8 +124,7 @@ def quantize_model(model, instance_id: int, out_dir: str | Path | None = None, *
         "instance_id": instance_id,
         "preset": ref.cfg.preset,
         "quantization": {"scheme": "W8A16", "weights": "int8, symmetric, per output channel", "activations": str(config.act_dtype),
-                         "fused_kernel": "torch._weight_int8pack_mm" if any(getattr(m, "fused", False) for m in q.modules())
-                         else "none (reference dequantize path)", "quantized_linears": n_q,
+                         "kernels": kernel_plan(q, config), "quantized_linears": n_q,
                          "scope": list(QUANT_PREFIXES)},
         "weight_bytes": {"before": before["total"], "after": after["total"], "ratio": after["total"] / max(before["total"], 1),
                          "left_fp16": after["fp16_linear_bytes"]},
@@ -143,7 +142,16 @@ def quantize_model(model, instance_id: int, out_dir: str | Path | None = None, *
 def _deploy_config(q: nn.Module, instance_id: int, config: W8A16Config) -> dict[str, Any]:
     """config.json of DEPLOY_DIR: what rhinovla_model.artifact needs to rebuild the graph."""
     return {"format": FORMAT, "model": q.cfg.to_dict(), "instance_id": instance_id, "vlm_path": q.backbone.vlm_path,
-            "w8a16": {"act_dtype": str(config.act_dtype).removeprefix("torch."), "reference": config.reference}}
+            "w8a16": config.to_dict()}
+
+
+def kernel_plan(q: nn.Module, config: W8A16Config) -> str:
+    """One line: which kernels the quantized layers run on this machine (rhinovla_model.w8a16.choose_kernel)."""
+    if config.reference:
+        return "reference (whole weight dequantized per call)"
+    gemv = sum(m.fused for m in q.modules() if isinstance(m, W8A16Linear))
+    return (f"gemv (torch._weight_int8pack_mm) for M <= {config.gemv_max_rows} rows on {gemv} layers with K*N >= "
+            f"{config.gemv_min_weight}; tiles ({config.tile_elems} weight elements dequantized at a time, dense GEMM) otherwise")
 
 
 def _write(q: nn.Module, report: dict, out: Path, overwrite: bool, config_doc: dict, norm_stats: dict | None) -> None:

@@ -7,12 +7,13 @@ DEPLOY_DIR holds model.safetensors (int8 `qweight` + `scales` per quantized Line
 as is), config.json ({"format", "model", "instance_id", "vlm_path", "w8a16"}), quant_report.json and,
 when quantized from a run, that run's norm_stats.json. The graph is rebuilt the way quantize_model
 built it: RhinoVLA(cfg, (instance,)) with the VLM LoRA and the instance adapter merged away, and every
-nn.Linear that has NAME.qweight in the file replaced by a W8A16Linear holding those int8 weights (the
-fused int8 GEMM on CPU, never a dequantized float copy); then every stored tensor is loaded strictly.
+nn.Linear that has NAME.qweight in the file replaced by a W8A16Linear holding those int8 weights (its kernel
+chosen by the shape of each call, never a whole dequantized float copy); then every stored tensor is loaded strictly.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -141,11 +142,16 @@ def load_strict(model: nn.Module, tensors: dict[str, torch.Tensor], where: Path)
 
 
 def w8a16_config(doc: dict[str, Any], where: Path) -> W8A16Config:
-    q = doc.get("w8a16", {"act_dtype": "bfloat16", "reference": False})  # artifacts before this key: the default config
-    dtype = getattr(torch, str(q.get("act_dtype")), None)
+    """The artifact's W8A16Config; keys it lacks (older artifacts) take W8A16Config's defaults."""
+    q = dict(doc.get("w8a16", {}))
+    dtype = getattr(torch, str(q.pop("act_dtype", "bfloat16")), None)
     if not isinstance(dtype, torch.dtype):
-        raise ArtifactError(f"{where}: w8a16.act_dtype {q.get('act_dtype')!r} is not a torch dtype (e.g. 'bfloat16')")
-    return W8A16Config(act_dtype=dtype, reference=bool(q.get("reference", False)))
+        raise ArtifactError(f"{where}: w8a16.act_dtype {doc['w8a16'].get('act_dtype')!r} is not a torch dtype (e.g. 'bfloat16')")
+    known = {f.name for f in dataclasses.fields(W8A16Config)} - {"act_dtype"}
+    unknown = sorted(set(q) - known)
+    if unknown:
+        raise ArtifactError(f"{where}: w8a16 has unknown keys {unknown} (known: act_dtype, {', '.join(sorted(known))})")
+    return W8A16Config(act_dtype=dtype, **q)
 
 
 def load_deploy_model(deploy_dir: str | Path, *, preset: str | None = None, vlm_path: str | None = None) -> tuple[nn.Module, dict]:

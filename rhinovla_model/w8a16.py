@@ -1,18 +1,33 @@
 """The W8A16 layer the deployed model runs with: INT8 weights, one scale per output channel, 16-bit activations.
 
-W8A16Linear keeps `qweight` (N, K) int8 and `scales` (N,) and never materialises a 16-bit weight
-on the fused path: on CPU it calls `torch._weight_int8pack_mm(x_bf16 (M, K), qweight, scales_bf16)`,
-which dequantizes inside the GEMM. `reference=True` (or a torch without that kernel) takes the
-reference path: dequantize `qweight * scales` to the activation dtype and run a plain matmul.
+W8A16Linear keeps `qweight` (N, K) int8 and `scales` (N,) in memory (never a whole float weight) and picks
+its kernel by the shape of the call, from a registry (`KERNELS`, `choose_kernel`):
+    gemv       `torch._weight_int8pack_mm`: the int8 weight is streamed and dequantized inside the GEMM.
+               A weight-streaming kernel whose time grows ~linearly with M: it wins while the call reads
+               more weight bytes than it computes (M <= gemv_max_rows, decode-sized: the expert's 31
+               tokens) and the weight is large enough that its bytes matter (K * N >= gemv_min_weight;
+               below that the call is dispatch-bound and the extra casts would cost more than they save).
+               CPU (`gemv`): bf16 activations, its fast path; CUDA (`gemv_fp32`): the in-tree CUDA kernel,
+               which takes fp32 activations.
+    tiles      prefill-sized calls (M > gemv_max_rows) and small weights: the weight is dequantized
+               `tile_elems` elements at a time (whole output channels: q[n0:n1] * scales[n0:n1], in the
+               activation dtype) and each tile's GEMM runs at once, so at most one tile of float weight
+               exists, it stays in cache, and the GEMM runs at the dense rate of the activation dtype
+               (fp32 on a CPU without VNNI: int8-activation GEMMs there are slower than fp32, see
+               bench/results/w8a16_e2e.md). The same code on CUDA (cuBLAS per tile).
+    reference  `reference=True` (tests, or a torch without `_weight_int8pack_mm`): the whole weight
+               dequantized, one matmul.
 Quantization: symmetric per output channel, scale = max|W[n, :]| / 127, q = round(W / scale) in [-127, 127];
 the weight error is at most scale / 2 per element. Turning a model's layers into these is
 `rhinovla_deploy.quant.quantize_` (the deploy step); running them is the model's business, so a
-policy can load a quantized artifact without the deploy package.
+policy can load a quantized artifact without the deploy package. The CUDA path has not run on a GPU
+here; its kernels' outputs are tested equal to the reference on CPU (tests/rhinovla_deploy/test_w8a16_quant.py).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
 
 import torch
 import torch.nn.functional as F
@@ -24,11 +39,19 @@ K_ALIGN = 16  # _weight_int8pack_mm crashes (SIGSEGV, torch 2.11 CPU) unless K %
 
 @dataclass(frozen=True)
 class W8A16Config:
-    """act_dtype: activation dtype of the fused GEMM (bf16 on CPU: what _weight_int8pack_mm takes);
-    reference: use the dequantize-then-matmul path (testing, or no fused kernel)."""
+    """act_dtype: activation dtype of the CPU gemv kernel (bf16: what _weight_int8pack_mm runs fast);
+    reference: the dequantize-then-matmul path (testing); gemv_max_rows / gemv_min_weight: where the
+    gemv kernel is chosen (see the module docstring; from bench/results/w8a16.md: the fused kernel wins
+    up to M = 32 and loses from M = 64 on); tile_elems: float weight elements per tile of the tiles kernel."""
 
     act_dtype: torch.dtype = torch.bfloat16
     reference: bool = False
+    gemv_max_rows: int = 32
+    gemv_min_weight: int = 1 << 16
+    tile_elems: int = 1 << 20
+
+    def to_dict(self) -> dict:
+        return {**asdict(self), "act_dtype": str(self.act_dtype).removeprefix("torch.")}
 
 
 def quantize_per_channel(w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -40,6 +63,27 @@ def quantize_per_channel(w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return q, scales
 
 
+KERNELS: dict[str, Callable[[W8A16Linear, torch.Tensor], torch.Tensor]] = {}
+GEMV = {"cpu": "gemv", "cuda": "gemv_fp32"}  # the fused int8 GEMM of each device (the CUDA one takes fp32 activations)
+
+
+def register_kernel(name: str):
+    def deco(fn):
+        KERNELS[name] = fn
+        return fn
+
+    return deco
+
+
+def choose_kernel(device_type: str, m: int, k: int, n: int, config: W8A16Config) -> str:
+    """The kernel for an (M, K) x (K, N) call on `device_type` (cpu | cuda | ...)."""
+    if config.reference:
+        return "reference"
+    if HAS_INT8PACK_MM and device_type in GEMV and m <= config.gemv_max_rows and k * n >= config.gemv_min_weight:
+        return GEMV[device_type]
+    return "tiles"
+
+
 class W8A16Linear(nn.Module):
     def __init__(self, qweight: torch.Tensor, scales: torch.Tensor, bias: torch.Tensor | None, config: W8A16Config):
         super().__init__()
@@ -48,7 +92,8 @@ class W8A16Linear(nn.Module):
         pad = -self.in_features % K_ALIGN
         # (N, K + pad) int8; the zero columns meet zero-padded activations, so they add exactly 0
         self.register_buffer("qweight", F.pad(qweight, (0, pad)).contiguous())
-        self.register_buffer("scales", scales.to(config.act_dtype).contiguous())  # (N,)
+        self.register_buffer("scales", scales.float().contiguous())  # (N,) fp32
+        self.register_buffer("_scales_act", scales.to(config.act_dtype).contiguous(), persistent=False)  # (N,) the CPU gemv's
         self.bias = None if bias is None else nn.Parameter(bias.detach().clone(), requires_grad=False)
 
     @classmethod
@@ -56,26 +101,71 @@ class W8A16Linear(nn.Module):
         q, s = quantize_per_channel(lin.weight)
         return cls(q, s, lin.bias, config)
 
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        self._scales_act = self.scales.to(self.config.act_dtype)  # derived from the loaded scales
+
     def dequantize(self) -> torch.Tensor:
-        """(N, K) float32: the weight this layer computes with."""
-        return self.qweight[:, : self.in_features].float() * self.scales.float()[:, None]
+        """(N, K) float32: the weight this layer computes with (the reference path; tests)."""
+        return self.qweight[:, : self.in_features].float() * self.scales[:, None]
+
+    def kernel_for(self, m: int) -> str:
+        """The kernel a call with M rows (tokens) runs (choose_kernel)."""
+        return choose_kernel(self.qweight.device.type, m, self.in_features, self.out_features, self.config)
 
     @property
     def fused(self) -> bool:
-        return HAS_INT8PACK_MM and not self.config.reference and self.qweight.device.type == "cpu"
+        """Whether a decode-sized call (M = 1) runs the fused int8 GEMM."""
+        return self.kernel_for(1) in GEMV.values()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        shape = x.shape
-        a = x.reshape(-1, self.in_features).to(self.config.act_dtype)  # (M, K) 16-bit activations
-        if self.fused:
-            if self.qweight.shape[1] != self.in_features:
-                a = F.pad(a, (0, self.qweight.shape[1] - self.in_features))
-            y = torch._weight_int8pack_mm(a.contiguous(), self.qweight, self.scales)  # (M, N), dequant inside the GEMM
-        else:
-            w = self.qweight[:, : self.in_features].to(a.dtype) * self.scales[:, None]  # reference: materialised weight
-            y = a @ w.t()
-        y = y.to(x.dtype).reshape(*shape[:-1], self.out_features)
-        return y if self.bias is None else y + self.bias.to(y.dtype)
+        m = x.numel() // self.in_features
+        return KERNELS[self.kernel_for(m)](self, x)
 
     def extra_repr(self) -> str:
-        return f"in_features={self.in_features}, out_features={self.out_features}, fused={self.fused}"
+        c = self.config
+        return (f"in_features={self.in_features}, out_features={self.out_features}, kernels: gemv for M <= {c.gemv_max_rows}"
+                f"{'' if self.fused else ' (not for this weight / device)'}, tiles otherwise")
+
+
+def _int8pack(layer: W8A16Linear, x: torch.Tensor, act: torch.dtype, scales: torch.Tensor) -> torch.Tensor:
+    shape, k_pad = x.shape, layer.qweight.shape[1]
+    a = x.reshape(-1, layer.in_features).to(act)  # (M, K)
+    if k_pad != layer.in_features:
+        a = F.pad(a, (0, k_pad - layer.in_features))
+    y = torch._weight_int8pack_mm(a.contiguous(), layer.qweight, scales)  # (M, N), dequantized inside the GEMM
+    y = y.to(x.dtype).reshape(*shape[:-1], layer.out_features)
+    return y if layer.bias is None else y + layer.bias.to(y.dtype)
+
+
+@register_kernel("gemv")
+def _gemv(layer: W8A16Linear, x: torch.Tensor) -> torch.Tensor:
+    """CPU: 16-bit activations (config.act_dtype) and scales, its vectorised path."""
+    return _int8pack(layer, x, layer.config.act_dtype, layer._scales_act)
+
+
+@register_kernel("gemv_fp32")
+def _gemv_fp32(layer: W8A16Linear, x: torch.Tensor) -> torch.Tensor:
+    """CUDA: the in-tree kernel takes fp32 activations and fp32 scales (runs on CPU too, slowly: the tests)."""
+    return _int8pack(layer, x, torch.float32, layer.scales)
+
+
+@register_kernel("tiles")
+def _tiles(layer: W8A16Linear, x: torch.Tensor) -> torch.Tensor:
+    k, n = layer.in_features, layer.out_features
+    q = layer.qweight if layer.qweight.shape[1] == k else layer.qweight[:, :k]  # (N, K) int8 (a view when padded)
+    s = layer.scales.to(x.dtype)[:, None]  # (N, 1)
+    b = None if layer.bias is None else layer.bias.to(x.dtype)
+    rows = max(1, layer.config.tile_elems // k)  # output channels per tile
+    if rows >= n:  # one tile: the whole (small) weight
+        return F.linear(x, q * s, b)  # int8 * scale promotes to x's dtype
+    outs = [F.linear(x, q[i : i + rows] * s[i : i + rows], None if b is None else b[i : i + rows]) for i in range(0, n, rows)]
+    return torch.cat(outs, dim=-1)  # (..., N)
+
+
+@register_kernel("reference")
+def _reference(layer: W8A16Linear, x: torch.Tensor) -> torch.Tensor:
+    a = x.to(layer.config.act_dtype)
+    w = layer.qweight[:, : layer.in_features].to(a.dtype) * layer.scales.to(a.dtype)[:, None]  # materialised weight
+    y = (a @ w.t()).to(x.dtype)
+    return y if layer.bias is None else y + layer.bias.to(y.dtype)

@@ -11,7 +11,7 @@ device: accelerator
 dtype: float16
 default_stack: vendor
 info:
-  leave_one_out_ms: {vision_encoder: 20.57, vlm_backbone: 23.17, action_expert: 30.68, others: 2.48, baseline_ms: 181.71, sequential_vision_ms: 37.19}
+  leave_one_out_ms: {vision_encoder: 20.71, vlm_backbone: 23.28, action_expert: 29.89, others: 2.48, baseline_ms: 184.31, sequential_vision_ms: 37.32}
   fitted_to_figures: &r1_table ["paper R1 RhinoVLA, all optimizations: vision_encoder 24.31 ms", "vlm_backbone 20.78 ms", "action_expert 36.71 ms", "others 3.74 ms"]
   fitted_figures:
     rhinovla/full/vendor/compile,w8a16,parallel_encoding/views=3/steps=5: [vision_encoder, vlm_backbone, action_expert, others]

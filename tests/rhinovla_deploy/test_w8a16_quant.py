@@ -10,6 +10,7 @@ from torch import nn
 
 from rhinovla_deploy.errors import DeployError
 from rhinovla_deploy.quant import HAS_INT8PACK_MM, W8A16Config, W8A16Linear, quantize_, quantize_per_channel, weight_bytes
+from rhinovla_model.w8a16 import KERNELS, choose_kernel
 
 
 def test_per_channel_error_is_at_most_half_a_step():
@@ -30,21 +31,62 @@ def test_zero_rows_are_exact():
 
 
 @pytest.mark.skipif(not HAS_INT8PACK_MM, reason="this torch has no _weight_int8pack_mm")
-@pytest.mark.parametrize("k,n,m", [(64, 48, 1), (72, 64, 31), (1024, 3072, 31), (40, 24, 5)])
-def test_fused_matches_reference(k, n, m):
+@pytest.mark.parametrize("k,n,m", [(64, 48, 1), (72, 64, 31), (1024, 3072, 31), (40, 24, 5), (256, 512, 300), (200, 4100, 33)])
+@pytest.mark.parametrize("kernel", ["gemv", "gemv_fp32", "tiles"])
+def test_every_kernel_matches_the_reference(k, n, m, kernel):
+    """The CPU gemv (bf16), the CUDA gemv's form (fp32 activations; run here on CPU) and the tiles kernel
+    (several tiles when K*N > tile_elems) give the reference's output, within bf16 rounding."""
     torch.manual_seed(1)
     lin = nn.Linear(k, n)
-    fused = W8A16Linear.from_linear(lin, W8A16Config())
+    cfg = W8A16Config(tile_elems=64 * 1024)  # small tiles: (256, 512) and (200, 4100) split into several
+    layer = W8A16Linear.from_linear(lin, cfg)
     ref = W8A16Linear.from_linear(lin, W8A16Config(reference=True))
-    assert fused.fused and not ref.fused
     x = torch.randn(2, m, k)
-    yf, yr = fused(x), ref(x)
-    assert yf.shape == (2, m, n) and yf.dtype == x.dtype
+    y, yr = KERNELS[kernel](layer, x), ref(x)
+    assert y.shape == (2, m, n) and y.dtype == x.dtype
     tol = 2e-2 * yr.abs().max().item() + 1e-3  # bf16 accumulation/rounding differences only
-    assert (yf - yr).abs().max().item() <= tol
-    # and both are close to the float layer (quantization error)
-    y = lin(x)
-    assert ((yf - y).abs().mean() / y.abs().mean()).item() < 0.02
+    assert (y - yr).abs().max().item() <= tol, kernel
+    y32 = lin(x)  # and close to the float layer (quantization error)
+    assert ((y - y32).abs().mean() / y32.abs().mean()).item() < 0.02
+
+
+def test_the_kernel_is_chosen_by_shape_and_device():
+    cfg = W8A16Config()
+    big, small = (2048, 6144), (64, 128)
+    pick = lambda dev, m, kn: choose_kernel(dev, m, *kn, cfg)
+    gemv = "gemv" if HAS_INT8PACK_MM else "tiles"
+    assert [pick("cpu", m, big) for m in (1, 8, 31, 32, 33, 230, 768)] == [gemv] * 4 + ["tiles"] * 3
+    assert [pick("cuda", m, big) for m in (1, 32, 33)] == ["gemv_fp32" if HAS_INT8PACK_MM else "tiles"] * 2 + ["tiles"]
+    assert [pick("cpu", m, small) for m in (1, 31, 768)] == ["tiles"] * 3  # dispatch-bound: fewest calls
+    assert pick("mps", 1, big) == "tiles" and choose_kernel("cpu", 1, *big, W8A16Config(reference=True)) == "reference"
+    layer = W8A16Linear.from_linear(nn.Linear(*big), cfg)
+    assert layer.kernel_for(31) == gemv and layer.kernel_for(230) == "tiles" and layer.fused == HAS_INT8PACK_MM
+
+
+def test_no_call_materialises_a_whole_float_weight(monkeypatch):
+    """Each forward dequantizes at most one tile (tile_elems elements) of float weight, whatever M."""
+    lin = nn.Linear(512, 1024, bias=False)
+    layer = W8A16Linear.from_linear(lin, W8A16Config(tile_elems=1 << 16))
+    seen = []
+    real = torch.nn.functional.linear
+    monkeypatch.setattr(torch.nn.functional, "linear", lambda x, w, b=None: seen.append(w.numel()) or real(x, w, b))
+    monkeypatch.setattr(W8A16Linear, "dequantize", lambda self: pytest.fail("the whole weight was dequantized"))
+    for m in (1, 64, 500):
+        layer(torch.randn(m, 512))
+    assert seen and max(seen) <= 1 << 16 and sum(seen) == 2 * 512 * 1024  # two calls took the tiles (M = 64, 500)
+
+
+def test_artifact_config_round_trips_and_old_artifacts_take_the_defaults():
+    from pathlib import Path
+
+    from rhinovla_model.artifact import w8a16_config
+    from rhinovla_model.errors import ArtifactError
+
+    cfg = W8A16Config(gemv_max_rows=8, tile_elems=4096)
+    assert w8a16_config({"w8a16": cfg.to_dict()}, Path("c.json")) == cfg
+    assert w8a16_config({"w8a16": {"act_dtype": "bfloat16", "reference": False}}, Path("c.json")) == W8A16Config()
+    with pytest.raises(ArtifactError, match=r"c\.json: w8a16 has unknown keys \['rows'\]"):
+        w8a16_config({"w8a16": {"rows": 3}}, Path("c.json"))
 
 
 def test_quantize_replaces_only_filtered_linears_and_halves_bytes():

@@ -14,7 +14,8 @@ from torch import nn
 
 from rhinovla_cli.deploy import main as deploy_main
 from rhinovla_deploy.deploy import QUANT_PREFIXES
-from rhinovla_deploy.quant import HAS_INT8PACK_MM, W8A16Linear
+from rhinovla_deploy.quant import W8A16Config, W8A16Linear
+from rhinovla_model.w8a16 import KERNELS
 from rhinovla_model.errors import ArtifactError, ModelError
 from rhinovla_model.policy import RhinoVLAPolicy
 from rhinovla_model.train import TrainOptions, open_mixture, run
@@ -86,7 +87,7 @@ def test_quantize_run_carries_what_the_policy_needs(run_dir, deploy_dir):
     ckpt = resolve_checkpoint(run_dir)
     assert json.loads((deploy_dir / "norm_stats.json").read_text()) == json.loads((ckpt / "norm_stats.json").read_text())
     doc = json.loads((deploy_dir / "config.json").read_text())
-    assert doc["instance_id"] == INSTANCE and doc["vlm_path"] is None and doc["w8a16"] == {"act_dtype": "bfloat16", "reference": False}
+    assert doc["instance_id"] == INSTANCE and doc["vlm_path"] is None and doc["w8a16"] == W8A16Config().to_dict()
 
 
 def test_policy_predicts_with_the_fused_w8a16_layers(deploy_dir, val_observations, monkeypatch):
@@ -97,22 +98,16 @@ def test_policy_predicts_with_the_fused_w8a16_layers(deploy_dir, val_observation
     assert not [n for n, m in p.model.named_modules() if isinstance(m, nn.Linear) and n.startswith(QUANT_PREFIXES)]
     assert not any("lora_" in n and t.numel() for n, t in p.model.named_parameters())  # adapters merged away
     assert all(m.qweight.dtype == torch.int8 for m in qlin)
-    calls = {"gemm": 0}
-    if HAS_INT8PACK_MM:
-        assert all(m.fused for m in qlin)
-        gemm = torch._weight_int8pack_mm
-
-        def counted(*a):
-            calls["gemm"] += 1
-            return gemm(*a)
-
-        monkeypatch.setattr(torch, "_weight_int8pack_mm", counted)
-    monkeypatch.setattr(W8A16Linear, "dequantize", lambda self: pytest.fail("predict dequantized a W8A16 weight"))
+    ran: dict[str, set] = {k: set() for k in KERNELS}
+    for name, fn in list(KERNELS.items()):  # record which layer ran which kernel
+        monkeypatch.setitem(KERNELS, name, lambda layer, x, name=name, fn=fn: ran[name].add(id(layer)) or fn(layer, x))
+    monkeypatch.setattr(W8A16Linear, "dequantize", lambda self: pytest.fail("predict dequantized a whole W8A16 weight"))
     actions, mask = p.predict(val_observations[0])
     assert actions.shape == (30, 72) and np.isfinite(actions).all() and (actions[:, ~mask] == 0).all()
     assert mask.tolist() == p.norm["instances"][str(INSTANCE)]["action_mask"]
-    if HAS_INT8PACK_MM:
-        assert calls["gemm"] >= len(qlin)  # every quantized layer ran the int8 GEMM at least once
+    assert set().union(*ran.values()) == {id(m) for m in qlin} and not ran["reference"]  # every layer ran an int8 kernel
+    # the tiny preset's weights are all below gemv_min_weight: dispatch-bound, so every call takes the tiles
+    assert {m.kernel_for(1) for m in qlin} == {"tiles"} and len(ran["tiles"]) == len(qlin)
 
 
 def test_w8a16_policy_matches_fp32_and_bf16_on_validation_samples(run_dir, deploy_dir, val_observations):
