@@ -4,8 +4,11 @@
     uv run python bench/w8a16.py --repeats 3 --out /tmp/w8a16.md
 
 Shapes are the model's projections (K -> N): Qwen3-VL text up_proj 2048 -> 6144 and down_proj 6144 -> 2048,
-Action Expert 1024 -> 3072 and 3072 -> 1024, at M = 1, 8, 32 and 256 rows. Columns:
-    w8a16   rhinovla_deploy.quant.W8A16Linear, fused (torch._weight_int8pack_mm, bf16 activations)
+Action Expert 1024 -> 3072 and 3072 -> 1024, at M = 1, 8, 32, 64 and 256 rows. Columns:
+    w8a16   the fused kernel forced (W8A16Linear's `gemv`: torch._weight_int8pack_mm, bf16 activations)
+    auto    rhinovla_deploy.quant.W8A16Linear as the model runs it: its kernel chosen by shape (gemv up to
+            M = 32, tiles above: int8 dequantized a tile at a time, fp32 GEMM); the whole-model result is
+            bench/w8a16_e2e.py
     bf16, fp32  nn.Linear with the weight in that dtype
 The floor is what a weight-streaming GEMM cannot beat: weight bytes / the DRAM READ bandwidth, measured
 read-only (torch.sum) on a buffer 4x the last-level cache (rhinovla_deploy.microbench, the calibration's
@@ -31,21 +34,23 @@ from torch import nn
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from rhinovla_deploy.microbench import last_level_cache_bytes, read_bandwidth
 from rhinovla_deploy.quant import HAS_INT8PACK_MM, W8A16Config, W8A16Linear
+from rhinovla_model.w8a16 import KERNELS
 
 SHAPES = [("text up_proj", 2048, 6144), ("text down_proj", 6144, 2048), ("expert up", 1024, 3072), ("expert down", 3072, 1024)]
-ROWS = [1, 8, 32, 256]
+ROWS = [1, 8, 32, 64, 256]
 BYTES = {"w8a16": 1, "bf16": 2, "fp32": 4}
 
 
 class Cycle:
-    """Calls layer i, i+1, ... of `layers` in turn (the working set is all of them)."""
+    """Calls layer i, i+1, ... of `layers` in turn (the working set is all of them), through `kernel` when given."""
 
-    def __init__(self, layers: list, x: torch.Tensor):
-        self.layers, self.x, self.i = layers, x, 0
+    def __init__(self, layers: list, x: torch.Tensor, kernel=None):
+        self.layers, self.x, self.i, self.kernel = layers, x, 0, kernel
 
     def __call__(self):
         self.i = (self.i + 1) % len(self.layers)
-        return self.layers[self.i](self.x)
+        layer = self.layers[self.i]
+        return layer(self.x) if self.kernel is None else self.kernel(layer, self.x)
 
 
 def _copies(weight_bytes: int, llc: int) -> int:
@@ -92,7 +97,8 @@ def run(repeats: int) -> tuple[list[dict], dict]:
             for m in ROWS:
                 x32 = torch.randn(m, k)
                 x16 = x32.to(torch.bfloat16)
-                fns = {"w8a16": Cycle(layers["w8a16"], x16), "bf16": Cycle(layers["bf16"], x16), "fp32": Cycle(layers["fp32"], x32)}
+                fns = {"w8a16": Cycle(layers["w8a16"], x16, KERNELS["gemv"]), "auto": Cycle(layers["w8a16"], x32),
+                       "bf16": Cycle(layers["bf16"], x16), "fp32": Cycle(layers["fp32"], x32)}
                 rows.append(dict(shape=label, k=k, n=n, m=m, t=timeit_round_robin(fns, repeats),
                                  copies={key: len(v) for key, v in layers.items()}))
     floor["dram_gbs_end"] = read_bandwidth(max(4 * llc, 256 << 20), "cpu", repeats)
@@ -112,8 +118,8 @@ def markdown(rows: list[dict], floor: dict, repeats: int, threads: int, load: tu
         f"floor = weight bytes / {bw / 1e9:.1f} GB/s. Each kernel cycles through distinct weights totalling > 2x the cache "
         "(copies per variant in the last column), so every call reads its weight from DRAM.", "",
         "| shape (K -> N) | M | w8a16 us | bf16 us | fp32 us | floor us int8 / bf16 / fp32 | share of floor w8a16 / bf16 / fp32 "
-        "| w8a16 vs bf16 | w8a16 vs fp32 | copies |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| w8a16 vs bf16 | w8a16 vs fp32 | auto us | auto vs fp32 | copies |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         t = r["t"]
@@ -121,7 +127,8 @@ def markdown(rows: list[dict], floor: dict, repeats: int, threads: int, load: tu
         lines.append(
             f"| {r['shape']} {r['k']} -> {r['n']} | {r['m']} | {us(t['w8a16'])} | {us(t['bf16'])} | {us(t['fp32'])} | "
             f"{' / '.join(us(fl[key]) for key in BYTES)} | {' / '.join(f'{100 * fl[key] / t[key]:.0f}%' for key in BYTES)} | "
-            f"{t['bf16'] / t['w8a16']:.2f}x | {t['fp32'] / t['w8a16']:.2f}x | {r['copies']['w8a16']}/{r['copies']['bf16']}/{r['copies']['fp32']} |")
+            f"{t['bf16'] / t['w8a16']:.2f}x | {t['fp32'] / t['w8a16']:.2f}x | {us(t['auto'])} | {t['fp32'] / t['auto']:.2f}x | "
+            f"{r['copies']['w8a16']}/{r['copies']['bf16']}/{r['copies']['fp32']} |")
     at1 = [r for r in rows if r["m"] == 1]
     share = lambda r, key: r["k"] * r["n"] * BYTES[key] / bw / r["t"][key]
     s1 = [share(r, "w8a16") for r in at1]
@@ -137,7 +144,9 @@ def markdown(rows: list[dict], floor: dict, repeats: int, threads: int, load: tu
               "than fp32 on this CPU. The highest share of its floor is "
               f"{100 * top[0]:.0f}% ({top[1]}, {top[2]['shape']}, M = {top[2]['m']}), with every weight cold: a single-thread torch.sum "
               "is not the fastest reader of DRAM (oneDNN's fp32 GEMV prefetches further ahead), so the floor is this machine's "
-              "streaming-read rate as torch.sum measures it, within about 10%, not a hard bound.", ""]
+              "streaming-read rate as torch.sum measures it, within about 10%, not a hard bound. `auto` (the kernel W8A16Linear "
+              f"chooses by shape) is at least as fast as fp32 in {sum(r['t']['auto'] <= r['t']['fp32'] for r in rows)} of {len(rows)} cells "
+              f"(worst {min(r['t']['fp32'] / r['t']['auto'] for r in rows):.2f}x).", ""]
     return "\n".join(lines)
 
 

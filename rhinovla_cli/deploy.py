@@ -7,6 +7,7 @@ Examples:
     rhinovla-deploy calibrate --hardware local                  # microbenchmarks -> ~/.cache/rhinovla/hardware/local.yaml
     rhinovla-deploy emulate --hardware local --model rhinovla --preset small --json small.json
     rhinovla-deploy measure --preset small --hardware local --json measured.json   # real forward passes vs the prediction
+    rhinovla-deploy measure --checkpoint out/runs/tiny-0001 --json run.json        # a run, or its deploy artifact (same inputs)
     rhinovla-deploy calibrate --hardware local --device cuda && rhinovla-deploy measure --preset small --hardware local --device cuda
     rhinovla-deploy quantize out/runs/tiny-0001 --instance 0 --out out/deploy/g1
     rhinovla-deploy quantize --demo --instance 0 --out out/deploy/demo     # tiny random model, no run needed
@@ -102,15 +103,33 @@ def _calibrate(a) -> int:
 
 
 def _measure(a) -> int:
-    from rhinovla_deploy.measure import measure_size
+    from rhinovla_deploy.errors import DeployError
+    from rhinovla_deploy.measure import measure_checkpoint, measure_size
     from rhinovla_deploy.report import comparison_markdown
     from rhinovla_deploy.validate import predict_size, rows_of
 
-    meas = measure_size(a.preset, device=a.device, steps=a.steps, repeats=a.repeats, threads=a.threads)
+    if a.checkpoint and a.preset:
+        raise DeployError("measure: give --preset SIZE or --checkpoint DIR, not both")
+    if a.checkpoint:
+        meas = measure_checkpoint(a.checkpoint, device=a.device, steps=a.steps, repeats=a.repeats, threads=a.threads)
+        print(f"{meas['kind']}: {meas['source']}" + (f"; W8A16 kernels: {meas['w8a16_kernels']}" if "w8a16_kernels" in meas else ""))
+    else:
+        meas = measure_size(a.preset or "tiny", device=a.device, steps=a.steps, repeats=a.repeats, threads=a.threads)
     doc = {"measured": meas}
-    if a.hardware:
-        pred = predict_size(a.preset, a.hardware, steps=a.steps, prompt_tokens=meas["prompt_tokens"])
-        doc["rows"] = rows_of(a.preset, pred, meas)
+    if a.hardware and "w8a16_kernels" in meas:
+        print("note: no prediction for a W8A16 artifact (the local profile has no curve of its shape-chosen kernels)")
+    elif a.hardware:
+        from rhinovla_deploy.emulator import emulate
+
+        size = a.preset or meas["preset"]
+        if a.checkpoint:
+            from rhinovla_model import checkpoint as ck
+
+            cfg, _ = ck.read_config(ck.resolve_checkpoint(a.checkpoint))
+            pred = emulate(cfg, a.hardware, stack="eager", steps=a.steps, prompt_tokens=meas["prompt_tokens"])
+        else:
+            pred = predict_size(size, a.hardware, steps=a.steps, prompt_tokens=meas["prompt_tokens"])
+        doc["rows"] = rows_of(size, pred, meas)
         doc["predicted"] = pred["measurable"]
         print(comparison_markdown(doc["rows"]))
     else:
@@ -202,8 +221,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(fn=_calibrate)
     m = sub.add_parser("measure", help="time the real model's forward passes (vision, prefill, one step, whole)",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
-                       description="  rhinovla-deploy measure --preset small --hardware local --json measured.json")
-    m.add_argument("--preset", default="tiny", choices=list(SIZES), help="model size (sizes.py)")
+                       description="  rhinovla-deploy measure --preset small --hardware local --json measured.json\n"
+                                   "  rhinovla-deploy measure --checkpoint out/runs/t --json run.json          # a training run\n"
+                                   "  rhinovla-deploy measure --checkpoint out/deploy/g1 --json deploy.json   # its W8A16 artifact, same inputs")
+    m.add_argument("--preset", default=None, choices=list(SIZES), help="model size (sizes.py; default tiny)")
+    m.add_argument("--checkpoint", help="time a training run / checkpoint dir or a deploy artifact instead (same inputs, same JSON)")
     m.add_argument("--hardware", help="also predict with this profile and print predicted / measured / error")
     m.add_argument("--device", default="cpu", help="cpu | cuda")
     m.add_argument("--steps", type=int, default=5, help="denoising steps (default 5)")

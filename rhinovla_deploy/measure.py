@@ -1,9 +1,12 @@
 """Time the real model's forward passes on this machine, stage by stage (what the local emulator must predict).
 
     rep = measure_size("small", device="cpu", steps=5)     # {"stages": {vision_encoder, prefill, denoising_step, total} ms}
+    rep = measure_checkpoint("out/runs/t")                 # a training run (its LATEST checkpoint) or a deploy artifact
 
-The model is rhinovla_model.RhinoVLA at a sizes.py size (random init), adapters merged (the deploy
-graph), on the fixed observation of deploy.fixed_batch (3 views, all slots active). Stages, each timed
+The model is rhinovla_model.RhinoVLA at a sizes.py size (random init), or a trained checkpoint, adapters
+merged (the deploy graph), or a quantized deploy artifact as it loads (W8A16 layers), always on the fixed
+observation of deploy.fixed_batch (3 views, all slots active, seed 0): a run and its artifact are timed on
+the same inputs, and the JSON is the same for all three. Stages, each timed
 on its own with the real inputs of the previous one:
     vision_encoder  model.backbone.vlm.visual(pixel_values, grid_thw)      (the vision tower)
     prefill         the text decoder as Qwen3VLModel calls it (inputs_embeds, attention mask, M-RoPE
@@ -105,3 +108,42 @@ def measure_size(size: str, *, device: str = "cpu", steps: int = 5, repeats: int
         torch.set_num_threads(threads)
     torch.manual_seed(seed)
     return measure_model(RhinoVLA(get_size(size), (0,)), device=device, steps=steps, repeats=repeats)
+
+
+def load_for_measure(path) -> tuple[object, dict]:
+    """(model, {"source", "kind"}) of a training run / checkpoint dir or a deploy artifact (rhinovla-deploy quantize)."""
+    from pathlib import Path
+
+    from rhinovla_deploy.errors import DeployError
+    from rhinovla_model import checkpoint as ck
+    from rhinovla_model.errors import ModelError
+
+    try:
+        ckpt = ck.resolve_checkpoint(path)
+        doc = ck.read_json(ckpt, "config.json")
+        from rhinovla_model.artifact import FORMAT, load_deploy_model
+
+        if isinstance(doc, dict) and doc.get("format") == FORMAT:
+            model, _ = load_deploy_model(ckpt)
+            from rhinovla_deploy.deploy import kernel_plan
+            from rhinovla_deploy.quant import W8A16Linear
+
+            cfg = next(m.config for m in model.modules() if isinstance(m, W8A16Linear))
+            return model, {"source": str(Path(ckpt)), "kind": "deploy artifact (W8A16)", "w8a16_kernels": kernel_plan(model, cfg)}
+        from rhinovla_model.model import RhinoVLA
+
+        cfg, doc = ck.read_config(ckpt)
+        vlm = doc.get("vlm_path")
+        model = RhinoVLA(cfg, tuple(doc["instance_ids"]), vlm)
+        ck.load_model_weights(model, ckpt, vlm_from_path=vlm is not None)
+        return model, {"source": str(Path(ckpt)), "kind": "training checkpoint (float, adapters merged)"}
+    except ModelError as err:
+        raise DeployError(f"--checkpoint {path}: cannot load it: {err}") from err
+
+
+def measure_checkpoint(path, *, device: str = "cpu", steps: int = 5, repeats: int = 7, threads: int | None = 1) -> dict:
+    """measure_model on a run / checkpoint / deploy artifact: the same JSON as measure_size, plus source and kind."""
+    if threads:
+        torch.set_num_threads(threads)
+    model, where = load_for_measure(path)
+    return {**measure_model(model, device=device, steps=steps, repeats=repeats), **where}

@@ -94,7 +94,9 @@ class W8A16Linear(nn.Module):
         self.register_buffer("qweight", F.pad(qweight, (0, pad)).contiguous())
         self.register_buffer("scales", scales.float().contiguous())  # (N,) fp32
         self.register_buffer("_scales_act", scales.to(config.act_dtype).contiguous(), persistent=False)  # (N,) the CPU gemv's
+        self.register_buffer("_scales_col", scales.float()[:, None].contiguous(), persistent=False)  # (N, 1) the tiles'
         self.bias = None if bias is None else nn.Parameter(bias.detach().clone(), requires_grad=False)
+        self._plan: dict[tuple[str, bool], str] = {}  # (device, M <= gemv_max_rows) -> kernel: decided once per layer
 
     @classmethod
     def from_linear(cls, lin: nn.Linear, config: W8A16Config) -> W8A16Linear:
@@ -104,6 +106,7 @@ class W8A16Linear(nn.Module):
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
         self._scales_act = self.scales.to(self.config.act_dtype)  # derived from the loaded scales
+        self._scales_col = self.scales.float()[:, None].contiguous()
 
     def dequantize(self) -> torch.Tensor:
         """(N, K) float32: the weight this layer computes with (the reference path; tests)."""
@@ -119,8 +122,11 @@ class W8A16Linear(nn.Module):
         return self.kernel_for(1) in GEMV.values()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        m = x.numel() // self.in_features
-        return KERNELS[self.kernel_for(m)](self, x)
+        small = x.numel() <= self.config.gemv_max_rows * self.in_features  # M <= gemv_max_rows
+        key = (self.qweight.device.type, small)
+        if key not in self._plan:  # choose_kernel depends on M only through `small`
+            self._plan[key] = self.kernel_for(x.numel() // self.in_features)
+        return KERNELS[self._plan[key]](self, x)
 
     def extra_repr(self) -> str:
         c = self.config
@@ -154,10 +160,11 @@ def _gemv_fp32(layer: W8A16Linear, x: torch.Tensor) -> torch.Tensor:
 def _tiles(layer: W8A16Linear, x: torch.Tensor) -> torch.Tensor:
     k, n = layer.in_features, layer.out_features
     q = layer.qweight if layer.qweight.shape[1] == k else layer.qweight[:, :k]  # (N, K) int8 (a view when padded)
-    s = layer.scales.to(x.dtype)[:, None]  # (N, 1)
-    b = None if layer.bias is None else layer.bias.to(x.dtype)
+    s, b = layer._scales_col, layer.bias  # (N, 1) fp32, (N,)
+    if x.dtype != torch.float32:
+        s, b = s.to(x.dtype), None if b is None else b.to(x.dtype)
     rows = max(1, layer.config.tile_elems // k)  # output channels per tile
-    if rows >= n:  # one tile: the whole (small) weight
+    if rows >= n:  # one tile, the whole (small) weight: two calls (the dequantizing multiply, the GEMM with its bias)
         return F.linear(x, q * s, b)  # int8 * scale promotes to x's dtype
     outs = [F.linear(x, q[i : i + rows] * s[i : i + rows], None if b is None else b[i : i + rows]) for i in range(0, n, rows)]
     return torch.cat(outs, dim=-1)  # (..., N)

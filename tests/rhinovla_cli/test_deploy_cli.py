@@ -47,3 +47,36 @@ def test_quantize_demo(tmp_path, capsys):
 def test_quantize_bad_run_dir(tmp_path, capsys):
     assert main(["quantize", str(tmp_path), "--instance", "0", "--out", str(tmp_path / "d")]) == 2
     assert "no checkpoint" in capsys.readouterr().err
+
+
+def test_measure_a_run_and_its_artifact_on_the_same_inputs(tmp_path, capsys):
+    """`measure --checkpoint` times a training run and its deploy artifact; the JSON is `measure --preset`'s."""
+    import torch
+
+    from rhinovla_model import checkpoint as ck
+    from rhinovla_model.config import get_preset
+    from rhinovla_model.model import RhinoVLA
+
+    torch.manual_seed(0)
+    cfg = get_preset("tiny")
+    model = RhinoVLA(cfg, (0, 3))
+    params = model.trainable_parameters()
+    opt = torch.optim.AdamW(list(params.values()), lr=1e-3)
+    ck.save_checkpoint(tmp_path / "run", 1, model=model, optimizer=opt, opt_names=list(params), trainer_state={"step": 1},
+                       config={"format": ck.FORMAT, "model": cfg.to_dict(), "instance_ids": [0, 3], "vlm_path": None},
+                       norm_stats={}, vlm_from_path=False)
+    assert main(["quantize", str(tmp_path / "run"), "--instance", "0", "--out", str(tmp_path / "deploy")]) == 0
+    common = ["--repeats", "1", "--steps", "2"]
+    docs = {}
+    for name in ("run", "deploy"):
+        assert main(["measure", "--checkpoint", str(tmp_path / name), *common, "--json", str(tmp_path / f"{name}.json")]) == 0, name
+        docs[name] = json.loads((tmp_path / f"{name}.json").read_text())["measured"]
+    keys = {"preset", "device", "steps", "views", "repeats", "threads", "prefix_tokens", "prompt_tokens", "stages", "median", "spread"}
+    assert keys <= set(docs["run"]) and keys <= set(docs["deploy"])  # measure_model's JSON, as `measure --preset` writes it
+    assert set(docs["run"]["stages"]) == set(docs["deploy"]["stages"]) == {"vision_encoder", "prefill", "denoising_step", "total"}
+    assert docs["run"]["prefix_tokens"] == docs["deploy"]["prefix_tokens"] == 281  # the same fixed inputs (3 views, 83 prompt bytes)
+    assert docs["run"]["kind"].startswith("training checkpoint") and docs["deploy"]["kind"] == "deploy artifact (W8A16)"
+    assert "tiles" in docs["deploy"]["w8a16_kernels"]
+    assert main(["measure", "--preset", "tiny", "--checkpoint", str(tmp_path / "run")]) == 2
+    assert main(["measure", "--checkpoint", str(tmp_path / "nothing")]) == 2
+    assert "cannot load it" in capsys.readouterr().err
