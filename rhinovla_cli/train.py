@@ -25,6 +25,19 @@ Outputs: RUN_DIR/metrics.jsonl (one line per step: step, loss, fm, fm_base, resi
 per_instance), RUN_DIR/val.jsonl (validation: masked FM loss with fixed noise, and MAE per slot
 group of the sampled chunk over the active slots, in normalized units), RUN_DIR/checkpoints/.
 An existing RUN_DIR is never overwritten without --resume. Exit status 0 on success, 2 on bad input.
+
+Judging a run: --holdout F (default 0.2) holds a deterministic share of each dataset's episodes out of
+training (rhinovla_model.split; recorded in trainer_state.json) and validation runs on them; --log-with
+tensorboard,wandb logs every --log-every steps through accelerate's trackers (RUN_DIR/logs for TensorBoard,
+RUN_DIR/wandb for W&B; WANDB_MODE=offline works without network); checkpoints keep an EMA of the trainable
+weights (--ema-decay, default 0.99; inference uses it unless told otherwise) and --keep-last N keeps only
+the N newest; RUN_DIR/run.json records every invocation's options, command line and code revision, with the
+mixture YAML copied beside it (RUN_DIR/mix.yaml).
+
+    uv run rhinovla-train eval out/runs/t --mix configs/mix.yaml     # open-loop MAE / MSE vs two baselines + a plot
+
+`eval` scores the model on the run's held-out episodes against holding the last state and the dataset mean
+action (rhinovla_model.evaluate); it writes RUN/eval/{metrics.json, metrics.md, chunks.png}.
 """
 
 from __future__ import annotations
@@ -50,7 +63,43 @@ def build_demo(name: str, out_dir: Path) -> object:
     return build(name, out_dir)
 
 
+def eval_main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="rhinovla-train eval", formatter_class=argparse.RawDescriptionHelpFormatter,
+                                description="Open-loop evaluation of a run on its held-out episodes against two baselines "
+                                            "(hold the last state; the dataset mean action).\n\n"
+                                            "  uv run rhinovla-train eval out/runs/t --mix configs/mix.yaml\n"
+                                            "  uv run rhinovla-train eval out/runs/t            # the mixture copied into the run (RUN/mix.yaml)")
+    p.add_argument("run", help="run dir or checkpoint dir")
+    p.add_argument("--mix", default=None, help="the mixture the run trained on (default RUN/mix.yaml)")
+    p.add_argument("--data-dir", default=None, help="root of relative dataset paths (as rhinovla-train)")
+    p.add_argument("--out", default=None, help="output dir (default RUN/eval)")
+    p.add_argument("--stride", type=int, default=5, help="a chunk every N frames of each held-out episode (default 5)")
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--plot-episodes", type=int, default=3, help="held-out episodes drawn in chunks.png")
+    p.add_argument("--raw-weights", action="store_true", help="the raw weights instead of the EMA")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sampling noise")
+    p.add_argument("--no-progress", action="store_true")
+    add_log_level(p, default="info")
+    a = p.parse_args(argv)
+    setup_logging(a.log_level, fmt="%(message)s")
+    from rhinovla_model.evaluate import evaluate, markdown
+
+    mix = a.mix or str(Path(a.run) / "mix.yaml")
+    try:
+        rep = evaluate(a.run, mix, data_dir=a.data_dir, builder=build_demo, out=a.out, stride=a.stride, batch_size=a.batch_size,
+                       plot_episodes=a.plot_episodes, ema=not a.raw_weights, seed=a.seed, progress=not a.no_progress)
+    except (RhinoVLAError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(markdown(rep))
+    print("wrote " + ", ".join(rep["files"]))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["eval"]:
+        return eval_main(argv[1:])
     p = argparse.ArgumentParser(prog="rhinovla-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--mix", required=True, help="mixture YAML (configs/mix.yaml)")
     p.add_argument("--preset", default="tiny", choices=list(PRESETS))
@@ -73,13 +122,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--replan-schedule", action="store_true", help="--resume: accept a changed --max-steps / --warmup-steps / --lr")
     p.add_argument("--precision", default="fp32", choices=["fp32", "bf16"], help="bf16: autocast, frozen VLM weights in bf16")
     p.add_argument("--grad-checkpointing", action="store_true", help="recompute VLM and expert layers in backward (less memory)")
+    p.add_argument("--log-with", default="", help="comma list of trackers: tensorboard, wandb (WANDB_MODE=offline: no network)")
+    p.add_argument("--log-every", type=int, default=None, help="one metrics record (window means) every N steps (default: the preset's)")
+    p.add_argument("--ema-decay", type=float, default=None, help="EMA of the trainable weights (default: the preset's 0.99; 0: none)")
+    p.add_argument("--keep-last", type=int, default=None, help="keep only the N newest checkpoints (default: all)")
+    p.add_argument("--holdout", type=float, default=0.2, help="fraction of each dataset's episodes held out for validation / eval")
     p.add_argument("--no-progress", action="store_true")
     add_log_level(p, default="info")
     a = p.parse_args(argv)
     setup_logging(a.log_level, fmt="%(message)s")
     from rhinovla_model.train import TrainOptions, run  # torch: imported only after parsing, so --help stays fast
 
-    opts = TrainOptions(**{k: v for k, v in vars(a).items() if k not in ("no_progress", "log_level")}, progress=not a.no_progress)
+    kw = {k: v for k, v in vars(a).items() if k not in ("no_progress", "log_level", "log_with")}
+    opts = TrainOptions(**kw, log_with=tuple(t.strip() for t in a.log_with.split(",") if t.strip()), progress=not a.no_progress)
     try:
         s = run(opts, builder=build_demo)  # the CLI layer injects the demo builder
     except RhinoVLAError as err:
@@ -95,7 +150,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{s['s_per_step']:.3f} s/step, checkpoint {s['checkpoint']}")
     if val:
         mae = ", ".join(f"{g} {v:.3f}" for g, v in val["val_mae"].items())
-        print(f"validation: masked FM loss {val['val_loss']:.4f}; MAE (normalized) per group: {mae}")
+        print(f"validation ({val.get('on', 'mixture draws')}): masked FM loss {val['val_loss']:.4f}; MAE (normalized) per group: {mae}")
+    print(f"held out of training: {s['holdout']['held_out_episodes']} (episodes per dataset); "
+          f"judge the run with: rhinovla-train eval {s['run_dir']}")
     return 0
 
 

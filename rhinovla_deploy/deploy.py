@@ -180,9 +180,9 @@ def _write(q: nn.Module, report: dict, out: Path, overwrite: bool, config_doc: d
     tmp.replace(out)
 
 
-def quantize_run(run_dir: str | Path, instance_id: int, out_dir: str | Path, **kw) -> dict[str, Any]:
-    """Load a rhinovla_model run dir / checkpoint (its LATEST checkpoint) and quantize it for `instance_id`;
-    the checkpoint's norm_stats.json is carried into DEPLOY_DIR."""
+def quantize_run(run_dir: str | Path, instance_id: int, out_dir: str | Path, *, ema: bool = True, **kw) -> dict[str, Any]:
+    """Load a rhinovla_model run dir / checkpoint (its LATEST checkpoint; its EMA weights when it has them,
+    unless ema=False) and quantize it for `instance_id`; the checkpoint's norm_stats.json is carried into DEPLOY_DIR."""
     from rhinovla_model import checkpoint as ck
     from rhinovla_model.errors import ModelError
     from rhinovla_model.model import RhinoVLA
@@ -192,9 +192,9 @@ def quantize_run(run_dir: str | Path, instance_id: int, out_dir: str | Path, **k
         cfg, doc = ck.read_config(ckpt)
         vlm = doc.get("vlm_path")
         model = RhinoVLA(cfg, tuple(doc["instance_ids"]), vlm)
-        ck.load_model_weights(model, ckpt, vlm_from_path=vlm is not None)
+        which = ck.load_model_weights(model, ckpt, vlm_from_path=vlm is not None, ema=ema)
         norm_stats = ck.read_json(ckpt, "norm_stats.json")
     except ModelError as err:
         raise DeployError(f"{run_dir}: cannot load the run: {err}") from err
-    _, report = quantize_model(model, instance_id, out_dir, source=str(ckpt), norm_stats=norm_stats, **kw)
+    _, report = quantize_model(model, instance_id, out_dir, source=f"{ckpt} ({which} weights)", norm_stats=norm_stats, **kw)
     return report

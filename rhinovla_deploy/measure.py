@@ -135,8 +135,8 @@ def load_for_measure(path) -> tuple[object, dict]:
         cfg, doc = ck.read_config(ckpt)
         vlm = doc.get("vlm_path")
         model = RhinoVLA(cfg, tuple(doc["instance_ids"]), vlm)
-        ck.load_model_weights(model, ckpt, vlm_from_path=vlm is not None)
-        return model, {"source": str(Path(ckpt)), "kind": "training checkpoint (float, adapters merged)"}
+        which = ck.load_model_weights(model, ckpt, vlm_from_path=vlm is not None, ema=True)
+        return model, {"source": str(Path(ckpt)), "kind": f"training checkpoint (float, {which} weights, adapters merged)"}
     except ModelError as err:
         raise DeployError(f"--checkpoint {path}: cannot load it: {err}") from err
 

@@ -2,6 +2,7 @@
 
     RUN_DIR/checkpoints/step_000050/
         model.safetensors      weights (the frozen Qwen3-VL base is left out when it came from --vlm-path)
+        ema.safetensors        EMA of the trainable weights (rhinovla_model.ema; absent when the run keeps none)
         optimizer.safetensors  AdamW exp_avg / exp_avg_sq / step per parameter name
         trainer_state.json     step, sampler state, mode (pre / post-train instance), mixture summary
         config.json            ModelConfig.to_dict() + instance_ids + vlm_path
@@ -92,7 +93,10 @@ def load_optimizer(opt: torch.optim.Optimizer, names: list[str], tensors: dict[s
             opt.state[p] = {k: v.to(p.device) if k != "step" else v for k, v in st.items()}
 
 
-def save_checkpoint(run_dir: Path, step: int, *, model, optimizer, opt_names, trainer_state, config, norm_stats, vlm_from_path) -> Path:
+def save_checkpoint(run_dir: Path, step: int, *, model, optimizer, opt_names, trainer_state, config, norm_stats, vlm_from_path,
+                    ema: dict[str, torch.Tensor] | None = None, keep_last: int | None = None) -> Path:
+    """Write checkpoints/step_N whole (staged, then renamed), point LATEST at it, then keep only the `keep_last`
+    newest step_* dirs (None: all)."""
     ckdir = Path(run_dir) / "checkpoints"
     ckdir.mkdir(parents=True, exist_ok=True)
     name = f"step_{step:06d}"
@@ -102,10 +106,18 @@ def save_checkpoint(run_dir: Path, step: int, *, model, optimizer, opt_names, tr
     meta = {"format": FORMAT, "preset": config["model"]["preset"], "step": str(step)}
     _save_tensors(model_tensors(model, vlm_from_path), tmp / "model.safetensors", meta)
     _save_tensors(optimizer_tensors(optimizer, opt_names), tmp / "optimizer.safetensors", meta)
+    if ema is not None:
+        _save_tensors(ema, tmp / "ema.safetensors", meta)
     for fname, obj in (("trainer_state.json", trainer_state), ("config.json", config), ("norm_stats.json", norm_stats)):
         (tmp / fname).write_text(json.dumps(obj, indent=1), encoding="utf-8")
     swap_into_place(tmp, final)
     write_text_atomic(ckdir / "LATEST", name)
+    if keep_last is not None:  # zero-padded names: sorted by name = by step; the one just written is the newest
+        import shutil
+
+        for old in sorted(p for p in ckdir.glob("step_*") if p.is_dir())[:-keep_last]:
+            if old.name != name:
+                shutil.rmtree(old)
     return final
 
 
@@ -147,7 +159,9 @@ def read_json(ckpt: Path, name: str) -> Any:
     return read_file_json(Path(ckpt) / name)
 
 
-def load_model_weights(model, ckpt: Path, vlm_from_path: bool) -> None:
+def load_model_weights(model, ckpt: Path, vlm_from_path: bool, *, ema: bool = False) -> str:
+    """Load the checkpoint's weights; with `ema`, its EMA weights (ema.safetensors) over the trainable ones when
+    it has them. Returns which were loaded: "ema" or "raw"."""
     tensors = load_tensors(ckpt / "model.safetensors")
     want = model_tensors(model, vlm_from_path)
     missing, unexpected = sorted(set(want) - set(tensors)), sorted(set(tensors) - set(want))
@@ -158,3 +172,14 @@ def load_model_weights(model, ckpt: Path, vlm_from_path: bool) -> None:
             f"shape mismatch {[(k, tuple(tensors[k].shape), tuple(want[k].shape)) for k in bad_shape[:3]]}"
         )
     model.load_state_dict(tensors, strict=False)
+    if not ema or not (Path(ckpt) / "ema.safetensors").is_file():
+        return "raw"
+    avg = load_tensors(Path(ckpt) / "ema.safetensors")
+    params = dict(model.named_parameters())
+    bad = sorted(k for k in avg if k not in params or tuple(params[k].shape) != tuple(avg[k].shape))
+    if bad:
+        raise CheckpointError(f"{ckpt / 'ema.safetensors'}: does not fit this model: {bad[:4]} (rule: EMA of the run's trainable weights)")
+    with torch.no_grad():
+        for k, v in avg.items():
+            params[k].copy_(v.to(params[k].dtype))
+    return "ema"

@@ -105,6 +105,7 @@ class TrainConfig:
     val_batches: int = 4
     log_every: int = 10
     num_workers: int = 4
+    ema_decay: float = 0.99  # EMA of the trainable weights (openpi's default); 0: none
 
 
 @dataclass(frozen=True)

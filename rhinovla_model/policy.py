@@ -1,6 +1,6 @@
 """Inference: a trained checkpoint as a policy that maps one observation to an action chunk.
 
-    policy = RhinoVLAPolicy.from_checkpoint("out/runs/tiny-...")      # run dir or checkpoint dir
+    policy = RhinoVLAPolicy.from_checkpoint("out/runs/tiny-...")      # run dir or checkpoint dir (EMA weights; ema=False: raw)
     actions, action_mask = policy.predict({
         "instance_id": 0,
         "task": "pick up the cup",
@@ -77,23 +77,30 @@ class RhinoVLAPolicy:
         self.num_steps = num_steps or model.cfg.loss.num_steps
         self.generator = torch.Generator().manual_seed(seed)
         self._normalizers: dict[int, Normalizer] = {}
+        self.weights = "given"  # from_checkpoint: "ema" | "raw" | "deploy artifact"
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, *, preset: str | None = None, vlm_path: str | None = None,
-                        num_steps: int | None = None, seed: int = 0) -> RhinoVLAPolicy:
+                        num_steps: int | None = None, seed: int = 0, ema: bool = True) -> RhinoVLAPolicy:
         """A training checkpoint (run dir or checkpoint dir) or a quantized deploy artifact (DEPLOY_DIR).
-        `preset`, when given, must match the checkpoint's (CheckpointError otherwise)."""
+        `preset`, when given, must match the checkpoint's (CheckpointError otherwise). `ema`: a training
+        checkpoint's EMA weights (ema.safetensors) when it has them, else its raw weights; ema=False: raw.
+        `policy.weights` says which were loaded ("ema", "raw", or "deploy artifact")."""
         ckpt = ck.resolve_checkpoint(path)
         if _is_deploy_artifact(ckpt):
             from rhinovla_model.artifact import load_deploy_model, read_norm_stats
 
             model, _ = load_deploy_model(ckpt, preset=preset, vlm_path=vlm_path)
-            return cls(model, read_norm_stats(ckpt, model.expert.merged_instance), num_steps, seed)
+            policy = cls(model, read_norm_stats(ckpt, model.expert.merged_instance), num_steps, seed)
+            policy.weights = "deploy artifact"
+            return policy
         cfg, doc = ck.read_config(ckpt, expect_preset=preset)
         vlm = vlm_path or doc.get("vlm_path")
         model = RhinoVLA(cfg, tuple(doc["instance_ids"]), vlm)
-        ck.load_model_weights(model, ckpt, vlm_from_path=vlm is not None)
-        return cls(model, ck.read_json(ckpt, "norm_stats.json"), num_steps, seed)
+        which = ck.load_model_weights(model, ckpt, vlm_from_path=vlm is not None, ema=ema)
+        policy = cls(model, ck.read_json(ckpt, "norm_stats.json"), num_steps, seed)
+        policy.weights = which
+        return policy
 
     def _instance(self, iid: int) -> tuple[dict[str, Any], Normalizer]:
         serves = self.model.expert.merged_instance

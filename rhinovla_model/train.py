@@ -33,7 +33,9 @@ injected by the caller (`run(..., builder=...)`).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import importlib.util
 import json
 import logging
 import math
@@ -54,9 +56,12 @@ from rhinovla_data.train.mixture import Mixture, load_mixture
 from rhinovla_data.train.sampler import MixtureSampler
 from rhinovla_model import checkpoint as ck
 from rhinovla_model.config import PRESETS, ModelConfig, get_preset
+from rhinovla_model.ema import EMA
 from rhinovla_model.errors import ModelError
 from rhinovla_model.loss import GlobalSum, sample_actions, sample_time
 from rhinovla_model.model import RhinoVLA
+from rhinovla_model.runinfo import code_revision, record_invocation
+from rhinovla_model.split import RowSubset, episode_split
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +75,7 @@ class RankMismatchError(ModelError):
 
 
 PRECISIONS = ("fp32", "bf16")
+TRACKERS = ("tensorboard", "wandb")
 
 
 @dataclass
@@ -96,6 +102,11 @@ class TrainOptions:
     replan_schedule: bool = False  # resume: accept a changed schedule (re-planned from the resumed step)
     precision: str = "fp32"  # fp32 | bf16
     grad_checkpointing: bool = False
+    log_with: tuple[str, ...] = ()  # accelerate trackers: tensorboard, wandb (WANDB_MODE=offline works without network)
+    log_every: int | None = None  # None: the preset's train.log_every
+    ema_decay: float | None = None  # None: the preset's train.ema_decay; 0: keep no EMA
+    keep_last: int | None = None  # keep only the N newest checkpoints (None: all)
+    holdout: float = 0.2  # fraction of each dataset's episodes held out of training (rhinovla_model.split)
 
 
 # -- data --------------------------------------------------------------------------------------
@@ -203,22 +214,32 @@ def weights_fingerprint(tensors: dict[str, torch.Tensor]) -> str:
 
 
 @torch.no_grad()
-def validate(model: RhinoVLA, ds: MixtureDataset, mix: Mixture, cfg: ModelConfig, batches: int, bs: int, seed: int) -> dict[str, Any]:
+def validate(model: RhinoVLA, ds, mix: Mixture, cfg: ModelConfig, batches: int, bs: int, seed: int) -> dict[str, Any]:
     """Masked FM loss (fixed noise / t) and MAE per slot group over active slots of the sampled chunk.
 
-    The validation draws are a fixed sample of the same mixture (sampler seed + 7919): the data
-    contract has no held-out split yet, so this measures fit, not generalisation.
+    `ds`: the held-out episodes (a RowSubset of the mixture: the trainer passes its split's), or the whole
+    MixtureDataset. The draws are a fixed mixture sample of it (sampler seed + 7919), so every validation
+    of a run sees the same chunks.
     """
     was = model.training
     model.eval()
-    vs = MixtureSampler(mix.sizes, mix.alpha, [d.weight for d in mix.datasets], seed=mix.seed + 7919)
+    sizes = list(getattr(ds, "sizes", mix.sizes))
+    keep = [i for i, n in enumerate(sizes) if n > 0]  # a dataset with no held-out episode takes no draws
+    starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    kept = np.concatenate([[0], np.cumsum([sizes[i] for i in keep])]).astype(np.int64)
+    vs = MixtureSampler([sizes[i] for i in keep], mix.alpha, [mix.datasets[i].weight for i in keep], seed=mix.seed + 7919)
+
+    def flat(j: int) -> int:  # sampler index (over the kept datasets) -> index of ds
+        d = int(np.searchsorted(kept, j, side="right") - 1)
+        return int(starts[keep[d]] + j - kept[d])
+
     space = slot_space()
     num, den = 0.0, 0.0
     err = {g: [0.0, 0] for g in space.groups if g != space.reserved_group}
     group_of = np.array([s.group for s in space.slots])
     for i in range(batches):
         idx = vs.global_draws(i * bs, (i + 1) * bs).tolist()
-        batch = collate([ds[j] for j in idx])
+        batch = collate([ds[flat(j)] for j in idx])
         g = torch.Generator().manual_seed(seed * 31 + i)
         out = model(batch, torch.randn(batch["actions"].shape, generator=g), sample_time(len(idx), cfg.loss, g))
         num += float((out.per_sample * out.weight_sum).sum())
@@ -236,6 +257,36 @@ def validate(model: RhinoVLA, ds: MixtureDataset, mix: Mixture, cfg: ModelConfig
 
 
 # -- the run -----------------------------------------------------------------------------------
+
+
+def window_record(window: list[dict[str, Any]]) -> dict[str, Any]:
+    """One metrics.jsonl line for the steps of `window`: their mean losses, the last step and lr, mean per-instance FM."""
+    last = window[-1]
+    mean = lambda k: float(np.mean([r[k] for r in window]))  # noqa: E731
+    inst: dict[str, list[float]] = {}
+    for r in window:
+        for k, v in r["per_instance"].items():
+            inst.setdefault(k, []).append(v)
+    return {"step": last["step"], "loss": mean("loss"), "fm": mean("fm"), "fm_base": mean("fm_base"), "residual": mean("residual"),
+            "lr": last["lr"], "per_instance": {k: float(np.mean(v)) for k, v in sorted(inst.items())}, "steps": len(window)}
+
+
+def tracker_values(rec: dict[str, Any]) -> dict[str, float]:
+    """The scalars a tracker gets for one metrics record (train/loss, train/fm, ..., train/fm/instance_<id>)."""
+    out = {f"train/{k}": rec[k] for k in ("loss", "fm", "fm_base", "residual", "lr")}
+    out.update({f"train/fm/instance_{k}": v for k, v in rec["per_instance"].items()})
+    return out
+
+
+def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested options -> flat {a.b: scalar} (what trackers take as a run's config)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v if isinstance(v, (int, float, str, bool)) or v is None else str(v)
+    return out
 
 
 def _append(path: Path, rec: dict[str, Any]) -> None:
@@ -266,6 +317,20 @@ def _plan(o: TrainOptions) -> tuple[Path, Path | None]:
         raise TrainError(f"--warmup-steps must be >= 0, got {o.warmup_steps}")
     if o.precision not in PRECISIONS:
         raise TrainError(f"--precision {o.precision!r}: unknown (known: {', '.join(PRECISIONS)})")
+    bad = [t for t in o.log_with if t not in TRACKERS]
+    if bad:
+        raise TrainError(f"--log-with {','.join(bad)}: unknown (known: {', '.join(TRACKERS)})")
+    for t, mod in (("tensorboard", "tensorboardX"), ("wandb", "wandb")):
+        if t in o.log_with and importlib.util.find_spec(mod) is None and not (t == "tensorboard" and importlib.util.find_spec("tensorboard")):
+            raise TrainError(f"--log-with {t}: the {mod} package is not installed (pip install 'rhinovla[wandb]' for W&B)")
+    if o.log_every is not None and o.log_every < 1:
+        raise TrainError(f"--log-every must be >= 1, got {o.log_every}")
+    if o.keep_last is not None and o.keep_last < 1:
+        raise TrainError(f"--keep-last must be >= 1, got {o.keep_last} (rule: the newest checkpoint is always kept)")
+    if o.ema_decay is not None and not 0.0 <= o.ema_decay < 1.0:
+        raise TrainError(f"--ema-decay must be in [0, 1) (0: no EMA), got {o.ema_decay}")
+    if not 0.0 <= o.holdout < 1.0:
+        raise TrainError(f"--holdout must be in [0, 1), got {o.holdout}")
     out = Path(o.out) if o.out else Path("out/runs") / f"{o.preset}-{datetime.now(UTC):%Y%m%d-%H%M%S}"
     if o.resume:
         if not out.exists():
@@ -321,15 +386,26 @@ def run(o: TrainOptions, builder: DemoBuilder | None = None) -> dict[str, Any]:
     bs = o.batch_size or tc.batch_size
     lr = o.lr or tc.lr
     schedule = plan_schedule(o.max_steps, tc.warmup_steps if o.warmup_steps is None else o.warmup_steps, lr)
+    if schedule["warmup_steps"] >= schedule["total_steps"]:
+        log.warning("warmup %d steps >= total %d steps (--max-steps): the LR never leaves its warmup ramp and never decays "
+                    "(pass --warmup-steps below --max-steps)", schedule["warmup_steps"], schedule["total_steps"])
+    history = list(state.get("schedule_history", []))
     if resume_ckpt is not None:
         check_schedule(state.get("schedule"), schedule, resume_ckpt, o.replan_schedule)
+        if state.get("schedule") != schedule:  # --replan-schedule accepted a change: say so in the checkpoints to come
+            history.append({"step": int(state["step"]), "from": state.get("schedule"), "to": schedule})
     save_every = o.save_every or tc.save_every
     val_every = o.val_every or tc.val_every
+    log_every = o.log_every or tc.log_every
+    ema_decay = tc.ema_decay if o.ema_decay is None else o.ema_decay
     workers = tc.num_workers if o.num_workers is None else o.num_workers
 
     from accelerate import Accelerator
+    from accelerate.utils import ProjectConfiguration
 
-    accel = Accelerator(cpu=not torch.cuda.is_available(), mixed_precision="bf16" if o.precision == "bf16" else "no")
+    accel = Accelerator(cpu=not torch.cuda.is_available(), mixed_precision="bf16" if o.precision == "bf16" else "no",
+                        log_with=list(o.log_with) or None,
+                        project_config=ProjectConfiguration(project_dir=str(out), logging_dir=str(out / "logs")))
     torch.manual_seed(o.seed)
     model = RhinoVLA(cfg, instance_ids, vlm_path)
     if weights_from is not None:
@@ -352,21 +428,38 @@ def run(o: TrainOptions, builder: DemoBuilder | None = None) -> dict[str, Any]:
     opt = torch.optim.AdamW([{"params": [params[n] for n in decay], "weight_decay": tc.weight_decay},
                              {"params": [params[n] for n in no_decay], "weight_decay": 0.0}], lr=lr)
     start = 0
+    ema_state = None
     if resume_ckpt is not None:
         ck.load_optimizer(opt, names, ck.load_tensors(resume_ckpt / "optimizer.safetensors"), resume_ckpt)
         start = int(state["step"])
+        if ema_decay > 0 and (resume_ckpt / "ema.safetensors").is_file():
+            ema_state = ck.load_tensors(resume_ckpt / "ema.safetensors")
+    ema = EMA(params, ema_decay, ema_state) if ema_decay > 0 else None
     model, opt = accel.prepare(model, opt)
     raw_opt = getattr(opt, "optimizer", opt)
     core: RhinoVLA = accel.unwrap_model(model)
     world = accel.num_processes
     reduce = GlobalSum(lambda x: accel.reduce(x, reduction="sum"), world) if world > 1 else None
 
-    ds = MixtureDataset(mix)
-    sampler = MixtureSampler(mix.sizes, mix.alpha, [d.weight for d in mix.datasets], seed=mix.seed,
+    full = MixtureDataset(mix)
+    split = episode_split(full, state.get("holdout", {}).get("fraction", o.holdout) if resume_ckpt is not None else o.holdout)
+    if resume_ckpt is not None and "holdout" in state and state["holdout"]["held_out_episodes"] != split.held_out:
+        raise TrainError(f"{resume_ckpt}: the mixture's episodes changed since the run started: held out "
+                         f"{state['holdout']['held_out_episodes']} then, {split.held_out} now (rule: a run trains on one split)")
+    if any(len(r) == 0 for r in split.train_rows):
+        raise TrainError(f"{o.mix}: a dataset has no training frames left after holding out {split.held_out} (lower --holdout)")
+    ds = RowSubset(full, split.train_rows)  # the trainer never sees a held-out episode
+    held = RowSubset(full, split.held_rows)
+    sampler = MixtureSampler(ds.sizes, mix.alpha, [d.weight for d in mix.datasets], seed=mix.seed,
                              rank=accel.process_index, world_size=accel.num_processes)
     stop = max(start, o.stop_at or o.max_steps)
     loader = DataLoader(ds, batch_sampler=StepBatches(sampler, bs, start, stop), collate_fn=collate, num_workers=workers)
     out.mkdir(parents=True, exist_ok=True)
+    if accel.is_main_process:
+        record_invocation(out, o, o.mix, start)
+    if o.log_with:
+        accel.init_trackers(out.name, config=_flat({**dataclasses.asdict(o), "schedule": schedule, "ema_decay": ema_decay}),
+                            init_kwargs={"wandb": {"dir": str(out), "name": out.name}})
     metrics, val_file = out / "metrics.jsonl", out / "val.jsonl"
     _truncate_jsonl(metrics, start)
     _truncate_jsonl(val_file, start)
@@ -387,17 +480,20 @@ def run(o: TrainOptions, builder: DemoBuilder | None = None) -> dict[str, Any]:
         if not accel.is_main_process:
             return None
         tstate = {"format": ck.FORMAT, "step": step, "seed": o.seed, "batch_size": bs, "lr": lr, "schedule": schedule,
+                  "schedule_history": history, "replan_schedule": o.replan_schedule, "ema_decay": ema_decay,
+                  "holdout": split.to_dict(), "options": dataclasses.asdict(o), "code": code_revision(),
                   "world_size": world, "rank_fingerprints": prints, "precision": o.precision,
                   "sampler": sampler.state_dict(consumed=(step * bs) % len(sampler)) | {"epoch": (step * bs) // len(sampler)},
                   "post_train_instance": post, "param_names": names, "mix": str(o.mix),
                   "datasets": [{"name": d.name, "instance_id": d.instance_id, "samples": d.samples} for d in mix.datasets]}
         return ck.save_checkpoint(out, step, model=core, optimizer=raw_opt, opt_names=names, trainer_state=tstate,
-                                  config=config_doc, norm_stats=norms, vlm_from_path=vlm_path is not None)
+                                  config=config_doc, norm_stats=norms, vlm_from_path=vlm_path is not None,
+                                  ema=None if ema is None else ema.tensors(), keep_last=o.keep_last)
 
     from tqdm import tqdm
 
     bar = tqdm(total=stop, initial=start, desc=f"rhinovla-train {cfg.preset}", disable=not o.progress, dynamic_ncols=True)
-    losses, t0, last_ckpt, saved, val = [], time.perf_counter(), None, False, None
+    losses, t0, last_ckpt, saved, val, window = [], time.perf_counter(), None, False, None, []
     model.train()
     for step, batch in zip(range(start, stop), loader, strict=True):
         cur_lr = lr_at(step, lr, schedule["warmup_steps"], schedule["total_steps"])
@@ -412,6 +508,8 @@ def run(o: TrainOptions, builder: DemoBuilder | None = None) -> dict[str, Any]:
             accel.clip_grad_norm_(list(params.values()), tc.grad_clip)
         opt.step()
         opt.zero_grad(set_to_none=True)
+        if ema is not None:
+            ema.update(params)
         per_inst = {}
         for iid in sorted(set(batch["instance_id"].tolist())):
             sel = batch["instance_id"] == iid
@@ -420,22 +518,33 @@ def run(o: TrainOptions, builder: DemoBuilder | None = None) -> dict[str, Any]:
         rec = {"step": step + 1, "loss": float(res.loss.detach()), "fm": float(res.fm), "fm_base": float(res.fm_base),
                "residual": float(res.residual), "lr": cur_lr, "per_instance": per_inst}
         losses.append(rec["loss"])
-        if accel.is_main_process:
-            _append(metrics, rec)
-        bar.update(1)
-        bar.set_postfix(loss=f"{rec['loss']:.4f}")
+        window.append(rec)
         done = step + 1
+        if done % log_every == 0 or done == stop:  # one record per log_every steps: the window's means
+            rec = window_record(window)
+            window = []
+            if accel.is_main_process:
+                _append(metrics, rec)
+            if o.log_with:
+                accel.log(tracker_values(rec), step=done)
+        bar.update(1)
+        bar.set_postfix(loss=f"{losses[-1]:.4f}")
         if done % save_every == 0 or done == stop:  # every rank (save() compares them), the same steps on each
             last_ckpt, saved = save(done), True
         if accel.is_main_process and (done % val_every == 0 or done == stop):
             with accel.autocast():
-                val = {"step": done, **validate(core, ds, mix, cfg, tc.val_batches, bs, o.seed)}
+                val = {"step": done, **validate(core, held if len(held) else ds, mix, cfg, tc.val_batches, bs, o.seed)}
+            val["on"] = "held-out episodes" if len(held) else "training episodes (--holdout 0)"
             _append(val_file, val)
+            if o.log_with:
+                accel.log({"val/loss": val["val_loss"], **{f"val/mae/{g}": v for g, v in val["val_mae"].items()}}, step=done)
     bar.close()
+    if o.log_with:
+        accel.end_training()
     elapsed = time.perf_counter() - t0
     if not saved:
         last_ckpt = save(stop)
     accel.wait_for_everyone()
-    return {"run_dir": str(out), "steps": stop, "start": start, "first_loss": losses[0] if losses else None,
+    return {"run_dir": str(out), "steps": stop, "start": start, "first_loss": losses[0] if losses else None, "holdout": split.to_dict(),
             "last_loss": losses[-1] if losses else None, "seconds": elapsed, "s_per_step": elapsed / max(1, len(losses)),
             "checkpoint": str(last_ckpt), "val": val, "world_size": world, "rank": accel.process_index}

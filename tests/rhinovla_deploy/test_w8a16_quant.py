@@ -161,7 +161,7 @@ def test_quantize_run_dir(tmp_path):
     run = _tiny_run(tmp_path)
     rep = quantize_run(run, 3, tmp_path / "deploy", repeats=1)
     assert rep["instance_id"] == 3 and rep["preset"] == "tiny"
-    assert rep["source"].endswith("step_000001")
+    assert rep["source"].endswith("step_000001 (raw weights)")  # a run without ema.safetensors: its raw weights
     assert (tmp_path / "deploy" / "model.safetensors").is_file()
     assert rep["action_error"]["mae"] < 0.02
     assert json.loads((tmp_path / "deploy" / "norm_stats.json").read_text()) == {}  # the run's, carried as is
