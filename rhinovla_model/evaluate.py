@@ -84,7 +84,7 @@ def evaluate(run: str | Path, mix_path: str | Path, *, data_dir: str | None = No
     mix = open_mixture(str(mix_path), data_dir, builder)
     ds = MixtureDataset(mix)
     rec = state.get("holdout")
-    if rec is None:
+    if rec is None or not any(rec["held_out_episodes"].values()):
         raise EvalError(f"{ckpt / 'trainer_state.json'}: no `holdout` record: this run did not hold out episodes, so there is "
                         "nothing it has not trained on to evaluate (rule: train with --holdout > 0)")
     split = episode_split(ds, float(rec["fraction"]))
@@ -174,9 +174,9 @@ def plot_chunks(ds: MixtureDataset, split, chunks: dict[int, dict[str, np.ndarra
     for r, (i, e) in enumerate(eps):
         t = ds.tables[i]
         lo, hi = t.ep_from[e], t.ep_to[e]
-        true = t.action[lo:hi]  # (T, 72) slot units
-        active = np.flatnonzero(t.action_mask[lo:hi].all(0))
-        slots = active[np.argsort(-true[:, active].std(0))][:3] if len(active) else []
+        true = np.where(t.action_mask[lo:hi], t.action[lo:hi], np.nan)  # (T, 72) slot units, gaps where masked
+        active = np.flatnonzero(t.action_mask[lo:hi].any(0))
+        slots = active[np.argsort(-np.nanstd(true[:, active], axis=0))][:3] if len(active) else []
         for c in range(3):
             ax = axes[r][c]
             if c >= len(slots):
@@ -197,7 +197,7 @@ def plot_chunks(ds: MixtureDataset, split, chunks: dict[int, dict[str, np.ndarra
             if r == 0 and c == 0:
                 handles, labels = ax.get_legend_handles_labels()
                 seen = dict(zip(labels, handles, strict=False))
-                ax.legend(seen.values(), seen.keys(), fontsize=7)
+                ax.legend(seen.values(), seen.keys(), fontsize=7, loc="upper left")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
