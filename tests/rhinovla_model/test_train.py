@@ -102,7 +102,9 @@ def test_resume_with_replan_schedule_continues_on_the_new_plan(tiny_run, demo_da
 
 def test_run_dir_outputs(tiny_run):
     ck = resolve_checkpoint(tiny_run)
-    assert sorted(p.name for p in ck.iterdir()) == ["config.json", "model.safetensors", "norm_stats.json", "optimizer.safetensors", "trainer_state.json"]
+    assert sorted(p.name for p in ck.iterdir()) == ["config.json", "ema.safetensors", "model.safetensors", "norm_stats.json",
+                                                   "optimizer.safetensors", "trainer_state.json"]
+    assert {p.name for p in tiny_run.iterdir()} >= {"run.json", "mix.yaml", "metrics.jsonl", "val.jsonl", "checkpoints"}
     rec = [json.loads(x) for x in (tiny_run / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rec] == [1, 2, 3] and all(r["per_instance"] for r in rec)
     val = json.loads((tiny_run / "val.jsonl").read_text().splitlines()[-1])
