@@ -7,7 +7,8 @@ Trains `rhinovla-train --preset tiny` (rhinovla_model.train.run) on configs/mix.
 into --data-dir on first use) with the default 20% of each dataset's episodes held out, then runs
 `rhinovla-train eval` (rhinovla_model.evaluate) on those held-out episodes: the model's open-loop MAE / MSE
 per slot group against holding the last state and the dataset mean action. Too slow for the test suite on
-2 shared cores (a few hundred steps); tests/rhinovla_model/test_evaluate.py checks the mechanics on a short run.
+2 shared cores (a few hundred steps); the mechanics on a short run are
+tests/rhinovla_model/test_train_judge.py::test_eval_scores_the_model_against_both_baselines.
 """
 
 from __future__ import annotations
