@@ -124,8 +124,7 @@ def quantize_model(model, instance_id: int, out_dir: str | Path | None = None, *
         "instance_id": instance_id,
         "preset": ref.cfg.preset,
         "quantization": {"scheme": "W8A16", "weights": "int8, symmetric, per output channel", "activations": str(config.act_dtype),
-                         "fused_kernel": "torch._weight_int8pack_mm" if any(getattr(m, "fused", False) for m in q.modules())
-                         else "none (reference dequantize path)", "quantized_linears": n_q,
+                         "kernels": kernel_plan(q, config), "quantized_linears": n_q,
                          "scope": list(QUANT_PREFIXES)},
         "weight_bytes": {"before": before["total"], "after": after["total"], "ratio": after["total"] / max(before["total"], 1),
                          "left_fp16": after["fp16_linear_bytes"]},
@@ -143,7 +142,16 @@ def quantize_model(model, instance_id: int, out_dir: str | Path | None = None, *
 def _deploy_config(q: nn.Module, instance_id: int, config: W8A16Config) -> dict[str, Any]:
     """config.json of DEPLOY_DIR: what rhinovla_model.artifact needs to rebuild the graph."""
     return {"format": FORMAT, "model": q.cfg.to_dict(), "instance_id": instance_id, "vlm_path": q.backbone.vlm_path,
-            "w8a16": {"act_dtype": str(config.act_dtype).removeprefix("torch."), "reference": config.reference}}
+            "w8a16": config.to_dict()}
+
+
+def kernel_plan(q: nn.Module, config: W8A16Config) -> str:
+    """One line: which kernels the quantized layers run on this machine (rhinovla_model.w8a16.choose_kernel)."""
+    if config.reference:
+        return "reference (whole weight dequantized per call)"
+    gemv = sum(m.fused for m in q.modules() if isinstance(m, W8A16Linear))
+    return (f"gemv (torch._weight_int8pack_mm) for M <= {config.gemv_max_rows} rows on {gemv} layers with K*N >= "
+            f"{config.gemv_min_weight}; tiles ({config.tile_elems} weight elements dequantized at a time, dense GEMM) otherwise")
 
 
 def _write(q: nn.Module, report: dict, out: Path, overwrite: bool, config_doc: dict, norm_stats: dict | None) -> None:
@@ -172,9 +180,9 @@ def _write(q: nn.Module, report: dict, out: Path, overwrite: bool, config_doc: d
     tmp.replace(out)
 
 
-def quantize_run(run_dir: str | Path, instance_id: int, out_dir: str | Path, **kw) -> dict[str, Any]:
-    """Load a rhinovla_model run dir / checkpoint (its LATEST checkpoint) and quantize it for `instance_id`;
-    the checkpoint's norm_stats.json is carried into DEPLOY_DIR."""
+def quantize_run(run_dir: str | Path, instance_id: int, out_dir: str | Path, *, ema: bool = True, **kw) -> dict[str, Any]:
+    """Load a rhinovla_model run dir / checkpoint (its LATEST checkpoint; its EMA weights when it has them,
+    unless ema=False) and quantize it for `instance_id`; the checkpoint's norm_stats.json is carried into DEPLOY_DIR."""
     from rhinovla_model import checkpoint as ck
     from rhinovla_model.errors import ModelError
     from rhinovla_model.model import RhinoVLA
@@ -184,9 +192,9 @@ def quantize_run(run_dir: str | Path, instance_id: int, out_dir: str | Path, **k
         cfg, doc = ck.read_config(ckpt)
         vlm = doc.get("vlm_path")
         model = RhinoVLA(cfg, tuple(doc["instance_ids"]), vlm)
-        ck.load_model_weights(model, ckpt, vlm_from_path=vlm is not None)
+        which = ck.load_model_weights(model, ckpt, vlm_from_path=vlm is not None, ema=ema)
         norm_stats = ck.read_json(ckpt, "norm_stats.json")
     except ModelError as err:
         raise DeployError(f"{run_dir}: cannot load the run: {err}") from err
-    _, report = quantize_model(model, instance_id, out_dir, source=str(ckpt), norm_stats=norm_stats, **kw)
+    _, report = quantize_model(model, instance_id, out_dir, source=f"{ckpt} ({which} weights)", norm_stats=norm_stats, **kw)
     return report
