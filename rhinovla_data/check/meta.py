@@ -17,6 +17,7 @@ import pyarrow.parquet as pq
 
 from rhinovla_data.contract.columns import INSTANCE_ID
 from rhinovla_data.contract.sidecar import EPISODES, QUARANTINE, SIDECAR, SidecarError, iter_episodes
+from rhinovla_data.contract.tolerance import TOLERANCE_S  # lerobot's default `tolerance_s`
 from rhinovla_data.check.report import ValidationReport
 
 FPS_INT = "fps is a positive integer"
@@ -25,8 +26,6 @@ META_EPISODES = "meta/episodes match the data"
 SIDECAR_EPISODES = "sidecar episodes match the data"
 PROVENANCE = "sidecar mapping matches provenance"
 QUARANTINE_RULE = "quarantine list well-formed"
-
-TOLERANCE_S = 1e-4  # lerobot's default `tolerance_s`: a frame further than this from its timestamp does not load
 
 
 def _is_count(x: Any, positive: bool = False) -> bool:

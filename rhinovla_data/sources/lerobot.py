@@ -64,6 +64,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import shutil
 import string
 import tarfile
@@ -77,7 +78,9 @@ import numpy as np
 from rhinovla_data.contract.errors import RhinoVLAError
 from rhinovla_data.contract.lazy import lazy_import
 from rhinovla_data.contract.scratch import make_scratch, remove_scratch
+from rhinovla_data.contract.tolerance import TOLERANCE_S
 from rhinovla_data.sources.frames import FrameSource, FrameSourceError, Probe, VideoFile, settled
+from rhinovla_data.sources.lerobot_images import ImageColumn
 from rhinovla_data.sources.lfs import is_pointer, lfs_message, pointer_files
 
 av = lazy_import("av")  # imported on first use: `--help` stays fast
@@ -85,10 +88,9 @@ pa = lazy_import("pyarrow")
 pc = lazy_import("pyarrow.compute")
 pq = lazy_import("pyarrow.parquet")
 
-SUPPORTED_VERSIONS = ("v2.1", "v3.0")
+SUPPORTED_VERSIONS = ("v2.0", "v2.1", "v3.0")  # v2.0 is v2.1 without meta/episodes_stats.jsonl (stats.json instead)
 ARCHIVE_SUFFIXES = (".tar.gz", ".tgz", ".tar")
 INFO = "meta/info.json"
-TOLERANCE_S = 1e-4  # lerobot 0.6's default LeRobotDataset(tolerance_s=...): a frame further than this from its query time does not load
 # Placeholders lerobot's readers fill in `data_path` / `video_path`: {episode_chunk}, {episode_index},
 # {video_key} (v2.1, lerobot <= 0.3 `get_data_file_path`), {chunk_index}, {file_index}, {video_key}
 # (v3.0, lerobot 0.6 datasets/dataset_metadata.py). Every one is filled for both versions (a v2.1
@@ -207,6 +209,13 @@ def fill_template(template: str, values: dict[str, Any], where: str) -> str:
 
 
 # -- column conversion ------------------------------------------------------------------
+
+
+def _numeric(t: pa.DataType) -> bool:
+    """A number or boolean, or a (nested) list of them: a column episode_columns reads."""
+    while pa.types.is_list(t) or pa.types.is_large_list(t) or pa.types.is_fixed_size_list(t):
+        t = t.value_type
+    return pa.types.is_integer(t) or pa.types.is_floating(t) or pa.types.is_boolean(t)
 
 
 def arrow_to_numpy(col: pa.ChunkedArray | pa.Array, name: str = "column") -> np.ndarray:
@@ -467,24 +476,83 @@ class LeRobotSource:
             raise LeRobotSourceError(
                 f"{self.describe(info_file)}: codebase_version {self.version!r} not supported (reads {', '.join(SUPPORTED_VERSIONS)})"
             )
+        self._check_layout()
         missing = [k for k in ("fps", "features", "data_path") if k not in self.info]
         if missing:
-            raise LeRobotSourceError(f"{self.describe(info_file)}: missing {', '.join(missing)}")
-        self.fps: float = float(self.info["fps"])
-        self.features: dict[str, dict[str, Any]] = dict(self.info["features"])
+            raise LeRobotSourceError(f"{self.describe(info_file)}: missing {', '.join(missing)} (rule: lerobot's info.json names them)")
+        fps = self.info["fps"]
+        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) or fps <= 0:
+            raise LeRobotSourceError(f"{self.describe(info_file)}: fps {fps!r} is not a positive number")
+        self.fps: float = float(fps)
+        feats = self.info["features"]
+        if not isinstance(feats, dict) or not all(isinstance(v, dict) for v in feats.values()):
+            raise LeRobotSourceError(f"{self.describe(info_file)}: features must be an object of feature objects ({{name: {{dtype, shape, names}}}})")
+        self.features: dict[str, dict[str, Any]] = dict(feats)
         self.robot_type: str | None = self.info.get("robot_type")
-        self.chunks_size: int = int(self.info.get("chunks_size") or 1000)
+        chunks = self.info.get("chunks_size") or 1000
+        if isinstance(chunks, bool) or not isinstance(chunks, int) or chunks <= 0:
+            raise LeRobotSourceError(f"{self.describe(info_file)}: chunks_size {chunks!r} is not a positive integer")
+        self.chunks_size: int = chunks
         for key in ("data_path", "video_path"):  # an unknown placeholder is named before any episode is read
             if self.info.get(key):
                 if not isinstance(self.info[key], str):
                     raise LeRobotSourceError(f"{self.info_path}: {key} must be a string template, got {self.info[key]!r}")
                 fill_template(self.info[key], dict.fromkeys(TEMPLATE_FIELDS, 0) | {"video_key": "k"}, f"{self.info_path}: {key}")
-        if self.version == "v2.1":
-            self.tasks, self.episodes = self._load_v21()
-        else:
-            self.tasks, self.episodes = self._load_v30()
+        self.tasks = self._load_tasks()
+        self.episodes = self._load_v21() if self.per_episode_files else self._load_v30()
+        if not self.episodes:
+            declared = self.info.get("total_episodes")
+            raise LeRobotSourceError(
+                f"{self.describe(info_file)}: the dataset holds no episodes (total_episodes {declared!r}; "
+                f"{'meta/episodes.jsonl' if self.per_episode_files else 'meta/episodes/'} lists none): nothing to convert"
+            )
         self._by_index = {e.index: e for e in self.episodes}
+        self._schemas: dict[Path, list[str]] = {}  # data file -> its column names (image views present?)
         self._video_users: dict[tuple[str, Path], int] = {}  # (video key, file) -> episodes stored in it (v3.0)
+
+    @property
+    def per_episode_files(self) -> bool:
+        """v2.0 / v2.1: one data parquet and one mp4 per episode; v3.0: files shared by many episodes."""
+        return self.version in ("v2.0", "v2.1")
+
+    def _check_layout(self) -> None:
+        """The files must be the declared version's (a v3.0 info.json over a v2.1 tree reads nothing right)."""
+        meta = self.root / "meta"
+        v2_files = (meta / "episodes.jsonl").is_file()
+        v3_files = any((meta / "episodes").glob("chunk-*/file-*.parquet"))
+        found = "v2.x (meta/episodes.jsonl)" if v2_files and not v3_files else "v3.0 (meta/episodes/*.parquet)" if v3_files and not v2_files else None
+        if found and found.startswith("v2") == (not self.per_episode_files):
+            raise LeRobotSourceError(
+                f"{self.info_path}: codebase_version {self.version!r}, but the files are the {found} layout "
+                "(rule: info.json's codebase_version says how the files are laid out; fix the version, or convert the dataset "
+                "with lerobot's convert_dataset_v21_to_v30)"
+            )
+
+    def _load_tasks(self) -> dict[int, str]:
+        """task_index -> text, from meta/tasks.parquet (v3.0) or meta/tasks.jsonl (v2.x), whichever the
+        dataset has (some converters write the other one); {} when neither (episodes carry their tasks)."""
+        tpath, jpath = self.root / "meta/tasks.parquet", self.root / "meta/tasks.jsonl"
+        if tpath.is_file():
+            try:
+                df = pq.read_table(tpath).to_pandas()
+            except (pa.ArrowException, OSError) as err:
+                raise LeRobotSourceError(f"{self.describe(tpath)}: unreadable parquet ({err})") from err
+            if "task_index" not in df.columns:
+                raise LeRobotSourceError(f"{self.describe(tpath)}: no task_index column (has: {', '.join(map(str, df.columns))})")
+            texts = df["task"] if "task" in df.columns else df.index  # lerobot 0.6 writes the text as the index
+            try:
+                return {int(i): str(t) for t, i in zip(texts, df["task_index"], strict=True)}
+            except (TypeError, ValueError) as err:
+                raise LeRobotSourceError(f"{self.describe(tpath)}: task_index must be integers ({err})") from err
+        if jpath.is_file():
+            tasks = {}
+            for r in self._jsonl("meta/tasks.jsonl"):
+                try:
+                    tasks[int(r["task_index"])] = str(r["task"])
+                except (KeyError, TypeError, ValueError) as err:
+                    raise LeRobotSourceError(f"{self.describe(jpath)}: bad row {r!r} (rule: {{task_index, task}}; {err!r})") from err
+            return tasks
+        return {}
 
     def _jsonl(self, rel: str) -> list[dict[str, Any]]:
         path = self.root / rel
@@ -502,37 +570,38 @@ class LeRobotSource:
                 raise LeRobotSourceError(f"{self.describe(path)}: line {i + 1}: invalid JSON ({err})") from err
         return rows
 
-    def _load_v21(self) -> tuple[dict[int, str], list[LeRobotEpisode]]:
-        tasks = {int(r["task_index"]): str(r["task"]) for r in self._jsonl("meta/tasks.jsonl")}
-        episodes = []
-        for r in self._jsonl("meta/episodes.jsonl"):
-            try:
-                t = r.get("tasks") or []
-                episodes.append(LeRobotEpisode(int(r["episode_index"]), int(r["length"]), tuple(map(str, t if isinstance(t, list) else [t])), r))
-            except (KeyError, TypeError, ValueError) as err:
-                raise LeRobotSourceError(f"{self.describe(self.root / 'meta/episodes.jsonl')}: bad row {r!r} ({err})") from err
-        return tasks, sorted(episodes, key=lambda e: e.index)
+    def _episode(self, r: Any, where: Path) -> LeRobotEpisode:
+        """One episode metadata row ({episode_index, length, tasks: [text] | text | absent, ...})."""
+        try:
+            t = r.get("tasks") or []
+            return LeRobotEpisode(int(r["episode_index"]), int(r["length"]), tuple(map(str, [t] if isinstance(t, str) else t)), r)
+        except (AttributeError, KeyError, TypeError, ValueError) as err:
+            raise LeRobotSourceError(f"{self.describe(where)}: bad row {r!r} (rule: {{episode_index, length, tasks}}; {err!r})") from err
 
-    def _load_v30(self) -> tuple[dict[int, str], list[LeRobotEpisode]]:
-        tasks: dict[int, str] = {}
-        tpath = self.root / "meta/tasks.parquet"
-        if tpath.exists():
-            df = pq.read_table(tpath).to_pandas()
-            if "task" in df.columns:
-                tasks = {int(i): str(t) for i, t in zip(df["task_index"], df["task"], strict=True)}
-            else:
-                tasks = {int(i): str(t) for t, i in zip(df.index, df["task_index"], strict=True)}
+    def _unique(self, episodes: list[LeRobotEpisode], where: Path) -> list[LeRobotEpisode]:
+        seen: set[int] = set()
+        for e in episodes:
+            if e.index in seen:
+                raise LeRobotSourceError(f"{self.describe(where)}: episode {e.index} is listed twice (rule: one row per episode)")
+            seen.add(e.index)
+        return sorted(episodes, key=lambda e: e.index)
+
+    def _load_v21(self) -> list[LeRobotEpisode]:
+        where = self.root / "meta/episodes.jsonl"
+        return self._unique([self._episode(r, where) for r in self._jsonl("meta/episodes.jsonl")], where)
+
+    def _load_v30(self) -> list[LeRobotEpisode]:
         files = sorted((self.root / "meta/episodes").glob("chunk-*/file-*.parquet"))
-        if not files:
-            raise LeRobotSourceError(f"{self.describe(self.root / 'meta/episodes')}: no episode metadata files")
         episodes = []
         for f in files:
-            schema = pq.read_schema(f)
-            cols = [c for c in schema.names if not c.startswith("stats/")]
-            rows = pq.read_table(f, columns=cols).to_pylist()
-            for r in rows:
-                episodes.append(LeRobotEpisode(int(r["episode_index"]), int(r["length"]), tuple(map(str, r.get("tasks") or [])), r))
-        return tasks, sorted(episodes, key=lambda e: e.index)
+            try:
+                schema = pq.read_schema(f)
+                cols = [c for c in schema.names if not c.startswith("stats/")]
+                rows = pq.read_table(f, columns=cols).to_pylist()
+            except (pa.ArrowException, OSError) as err:
+                raise LeRobotSourceError(f"{self.describe(f)}: unreadable parquet ({err})") from err
+            episodes += [self._episode(r, f) for r in rows]
+        return self._unique(episodes, self.root / "meta/episodes")
 
     def episode(self, index: int) -> LeRobotEpisode:
         if index not in self._by_index:
@@ -546,6 +615,16 @@ class LeRobotSource:
     def video_keys(self) -> list[str]:
         return [k for k, v in self.features.items() if v.get("dtype") == "video"]
 
+    @property
+    def image_keys(self) -> list[str]:
+        """`dtype: image` features: encoded images stored in the data parquet (sources.lerobot_images)."""
+        return [k for k, v in self.features.items() if v.get("dtype") == "image"]
+
+    @property
+    def view_keys(self) -> list[str]:
+        """Every camera feature a view can read: videos and images, in info.json's order."""
+        return [k for k, v in self.features.items() if v.get("dtype") in ("video", "image")]
+
     # -- data ----------------------------------------------------------------------------
     def _placeholders(self, ep: LeRobotEpisode, prefix: str | None, key: str | None = None) -> dict[str, Any]:
         """Every TEMPLATE_FIELDS value for an episode's data file (prefix "data") or video (`videos/<key>`).
@@ -555,7 +634,7 @@ class LeRobotSource:
         metadata (`<prefix>/chunk_index`, `<prefix>/file_index`), and episode_chunk = chunk_index.
         """
         values: dict[str, Any] = {"episode_index": ep.index, "video_key": key}
-        if self.version == "v2.1":
+        if self.per_episode_files:
             chunk = ep.index // self.chunks_size
             return values | {"episode_chunk": chunk, "chunk_index": chunk, "file_index": ep.index}
         cols = (f"{prefix}/chunk_index", f"{prefix}/file_index")
@@ -587,7 +666,7 @@ class LeRobotSource:
     def _episode_table(self, ep: LeRobotEpisode) -> tuple[Path, pa.Table]:
         path = self.data_file(ep)
         table = self._table(path)
-        if self.version == "v3.0" and "episode_index" in table.column_names:
+        if not self.per_episode_files and "episode_index" in table.column_names:
             table = table.filter(pc.equal(table["episode_index"], ep.index))
         elif "episode_index" in table.column_names:  # v2.1: one file per episode, named by its index
             held = pc.unique(table["episode_index"]).to_pylist()
@@ -599,11 +678,15 @@ class LeRobotSource:
         return path, table
 
     def episode_columns(self, ep: LeRobotEpisode | int) -> dict[str, np.ndarray]:
-        """Every non-video column of the episode: vector features (T, k), scalars (T,)."""
+        """Every numeric column of the episode: vector features (T, k), scalars (T,) (lerobot stores a
+        shape [1] feature as a scalar column). Image columns (read as views) and other non-numeric
+        columns (strings, structs) are left out."""
         ep = self._ep(ep)
         path, table = self._episode_table(ep)
         out = {}
         for name in table.column_names:
+            if (self.features.get(name) or {}).get("dtype") in ("image", "video") or not _numeric(table.schema.field(name).type):
+                continue
             try:
                 out[name] = arrow_to_numpy(table[name], f"{self.describe(path)}:{name}")
             except (pa.ArrowException, ValueError) as err:
@@ -628,6 +711,10 @@ class LeRobotSource:
         ft = self.features.get(key) or {}
         info = ft.get("info") if isinstance(ft.get("info"), dict) else ft.get("video_info")
         return dict(info) if isinstance(info, dict) else {}
+
+    def view_shape(self, key: str) -> tuple[int, int, int] | None:
+        """(height, width, channels) of a video or image feature (see video_shape); None when not declared."""
+        return self.video_shape(key)
 
     def video_shape(self, key: str) -> tuple[int, int, int] | None:
         """(height, width, channels) of a video feature, whether its shape is written channel-last
@@ -654,11 +741,48 @@ class LeRobotSource:
         return self.root / fill_template(tmpl, self._placeholders(ep, f"videos/{key}", key), f"{self.info_path}: video_path")
 
     def has_video(self, ep: LeRobotEpisode | int, key: str) -> bool:
-        """Is the episode's mp4 of `key` on disk? (a cheap stat; a malformed template counts as absent)"""
+        """Does the episode have view `key`: its mp4 on disk (a cheap stat; a malformed template counts
+        as absent), or for an image feature, its column in the episode's data file (the schema only)?"""
+        if key in self.image_keys:
+            return key in self._columns_of(self.data_file(self._ep(ep)))
         try:
             return self.video_path(ep, key).is_file()
         except LeRobotSourceError:
             return False
+
+    def _columns_of(self, path: Path) -> list[str]:
+        if path not in self._schemas:
+            try:
+                self._schemas[path] = list(pq.read_schema(path).names)
+            except (pa.ArrowException, OSError):
+                self._schemas[path] = []  # unreadable or absent: the episode's own read names why
+        return self._schemas[path]
+
+    def view_location(self, ep: LeRobotEpisode | int, key: str) -> str:
+        """Where the episode's view `key` is read from, as a user names it (an mp4, or `<data file>:<column>`)."""
+        ep = self._ep(ep)
+        try:
+            if key in self.image_keys:
+                return f"{self.describe(self.data_file(ep))}:{key}"
+            return self.describe(self.video_path(ep, key))
+        except LeRobotSourceError as err:
+            return str(err)
+
+    def stray_videos(self, key: str, limit: int = 3) -> list[str]:
+        """mp4s of video `key` under the dataset that are NOT where `video_path` puts any episode's
+        (a release whose files were moved, e.g. `video/<key>/...` while the template says `videos/`);
+        up to `limit`, relative to the root. For error messages: a search of the tree."""
+        want = set()
+        for e in self.episodes:
+            with contextlib.suppress(LeRobotSourceError):
+                want.add(self.video_path(e, key).resolve())
+        found = []
+        for p in sorted(self.root.rglob("*.mp4")):
+            if key in p.relative_to(self.root).parts[:-1] and p.resolve() not in want:
+                found.append(p.relative_to(self.root).as_posix())
+                if len(found) == limit:
+                    break
+        return found
 
     def _episodes_in_file(self, key: str, path: Path) -> int:
         if not self._video_users:
@@ -682,8 +806,13 @@ class LeRobotSource:
         returned as a VideoFile, so it is stream-copied like a v2.1 view.
         """
         ep = self._ep(ep)
+        if key in self.image_keys:
+            data, table = self._episode_table(ep)
+            if key not in table.column_names:
+                raise LeRobotSourceError(f"{self.describe(data)}: no column {key!r} for image feature {key}")
+            return ImageColumn(f"{self.describe(data)}:{key}", table[key], self.view_shape(key), str(self.root))
         path = self.video_path(ep, key)
-        if self.version == "v2.1":
+        if self.per_episode_files:
             return VideoFile(str(path))
         start = ep.meta.get(f"videos/{key}/from_timestamp")
         if start is None:
@@ -713,7 +842,7 @@ class LeRobotSource:
         ft = self.features.get(field_name)
         if not ft or ft.get("dtype") in ("video", "image"):
             return None
-        names, width = ft.get("names"), self.width(field_name)
+        names, width = ft.get("names", ft.get("name")), self.width(field_name)  # RoboCOIN writes `name`
         if isinstance(names, dict):
             lists = list(names.values())
         elif isinstance(names, list) and names and all(isinstance(x, list) for x in names):
@@ -729,6 +858,12 @@ class LeRobotSource:
             return list(exact[0])
         joined = [x for v in lists for x in v]
         return joined if lists and len(joined) == width else None
+
+    def duplicate_names(self, field_name: str, subfield: str | None = None) -> list[str]:
+        """Column names given to more than one column of the field (or sub-field): selecting them by
+        name is ambiguous (e.g. any4lerobot's LIBERO state names two columns `gripper`)."""
+        names = self.subfield_column_names(field_name, subfield) or []
+        return sorted({n for n in names if names.count(n) > 1})
 
     def _raw_descriptions(self, field_name: str) -> Any:
         ft = self.features.get(field_name) or {}

@@ -17,9 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rhinovla_data.contract.tolerance import TOLERANCE_S
 from rhinovla_data.sources.ros import NS, match, time_grid
-
-GRID_TOLERANCE_S = 1e-4  # lerobot 0.6's default tolerance_s: rows closer than this to i / fps are on the grid
 
 
 @dataclass(frozen=True)
@@ -36,7 +35,7 @@ class RecordedTiming:
 
     @property
     def on_grid(self) -> bool:
-        return self.drift_s < GRID_TOLERANCE_S
+        return self.drift_s < TOLERANCE_S  # rows closer than this to i / fps are on the grid
 
     def describe(self) -> str:
         return (

@@ -46,11 +46,11 @@ from rhinovla_data.contract.files import read_vector_columns
 from rhinovla_data.contract.norm_stats import KINDS, StatsError
 from rhinovla_data.contract.schema import slot_space, view_registry
 from rhinovla_data.contract.sidecar import SIDECAR
+from rhinovla_data.contract.tolerance import TOLERANCE_S  # lerobot's default `tolerance_s`
 from rhinovla_data.train.images import resize
 from rhinovla_data.train.mixture import MixDataset, Mixture
 from rhinovla_data.train.normalize import Normalizer
 
-TOLERANCE_S = 1e-4  # lerobot's default timestamp tolerance
 VECTOR_COLUMNS = list(VECTORS)
 SCALAR_COLUMNS = ["episode_index", "frame_index", "timestamp", "task_index", "index", "instance_id"]
 

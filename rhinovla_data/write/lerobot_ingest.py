@@ -138,6 +138,10 @@ def _resolve_source(src: LeRobotSource, s: Source) -> str | None:
         missing = [n for n in s.names if n not in have]
         if missing:
             return f"{s.describe()} has no column named {', '.join(map(repr, missing))} (has: {', '.join(have)})"
+        twice = [n for n in src.duplicate_names(s.field, s.subfield) if n in s.names]
+        if twice:
+            where = ", ".join(f"{n!r} at columns {[i for i, x in enumerate(have) if x == n]}" for n in twice)
+            return f"{s.describe()} names several columns {where}, so selecting them by name is ambiguous: select them by `index:` instead"
     return None
 
 
@@ -184,7 +188,7 @@ def prepare_archive(path: Path, mapping: RobotMapping, robot_type: str | None = 
         arc.problems.append(str(err))
         return arc
     for view in mapping.views:
-        bound = view.pick(set(src.video_keys))
+        bound = view.pick(set(src.view_keys))
         if bound is not None:
             arc.views[view.key] = bound
             declared = src.video_info(bound.source).get("video.fps")
@@ -198,9 +202,18 @@ def prepare_archive(path: Path, mapping: RobotMapping, robot_type: str | None = 
 
 def _no_view(src: LeRobotSource, view: ViewSpec) -> str:
     return (
-        f"{src.info_path}: no video feature {' or '.join(map(repr, view.candidates))} for view {view.key} "
-        f"(camera {view.camera}); has: {', '.join(src.video_keys) or 'none'}"
+        f"{src.info_path}: no video or image feature {' or '.join(map(repr, view.candidates))} for view {view.key} "
+        f"(camera {view.camera}); has: {', '.join(src.view_keys) or 'none'}"
     )
+
+
+def stray_hint(src: LeRobotSource, key: str) -> str:
+    """'' or a note naming mp4s of `key` found elsewhere in the tree than video_path puts them."""
+    stray = [] if key in src.image_keys else src.stray_videos(key)
+    if not stray:
+        return ""
+    return (f"; but {', '.join(stray)}{' ...' if len(stray) == 3 else ''} hold(s) {key} elsewhere: info.json's video_path "
+            f"{src.info.get('video_path')!r} does not say where the files are (fix the template or move the files)")
 
 
 def has_view(archives: list[Archive], ref: EpisodeRef, view: ViewSpec) -> bool:
@@ -254,7 +267,7 @@ def load_episode(arc: Archive, ref: EpisodeRef, run: RobotMapping | None = None,
     n = int(ep.length)
     rows = next((int(c.shape[0]) for c in cols.values()), 0)
     if rows != n:
-        meta = "meta/episodes.jsonl" if src.version == "v2.1" else "meta/episodes/"
+        meta = "meta/episodes.jsonl" if src.per_episode_files else "meta/episodes/"
         problems.append(f"{data_file}: {rows} rows but {meta} gives the episode length {n}")
     fi = cols.get("frame_index")
     if fi is not None and fi.shape[0] == n and not np.array_equal(fi.reshape(-1), np.arange(n)):
@@ -282,11 +295,8 @@ def load_episode(arc: Archive, ref: EpisodeRef, run: RobotMapping | None = None,
             kind = "required view" if want.required else (
                 "optional view, but other episodes of this run have it (one set of views per dataset)"
             )
-            try:
-                where = src.describe(src.video_path(ep, bound.source))
-            except LeRobotSourceError as err:
-                where = str(err)
-            problems.append(f"{where}: file not found: {bound.source} of episode {ep.index} ({kind})")
+            what = "column not found" if bound.source in src.image_keys else "file not found"
+            problems.append(f"{src.view_location(ep, bound.source)}: {what}: {bound.source} of episode {ep.index} ({kind})")
     if problems and rows != n:
         raise EpisodeError(ref.source_id, problems, file=data_file)
     arrays, slot_problems = assemble(mapping, cols.get, n, subfields=src.subfield_columns, names=src.subfield_column_names)
@@ -406,13 +416,11 @@ def open_archives(
         if view.required and bound and not any(has_view(archives, r, view) for r in bound):
             arc = archives[bound[0].archive]
             assert arc.source is not None
-            try:
-                example = arc.source.describe(arc.source.video_path(bound[0].episode, arc.views[view.key].source))
-            except LeRobotSourceError as err:
-                example = str(err)
+            key = arc.views[view.key].source
+            example = arc.source.view_location(bound[0].episode, key)
             raise RhinoVLAError(
                 f"view {view.key} (camera {view.camera}) is required by {Path(mapping.path).name}, but none of the {len(bound)} episode(s) "
-                f"has its video file (e.g. {example} is missing), so nothing was written; mark the view `required: false` to convert "
-                "without it, or fetch the videos"
+                f"has its video file (e.g. {example} is missing{stray_hint(arc.source, key)}), so nothing was written; mark the view "
+                "`required: false` to convert without it, or fetch the videos"
             )
     return archives, refs, errors
