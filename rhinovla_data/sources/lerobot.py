@@ -831,9 +831,9 @@ class LeRobotSource:
     # -- names and sub-fields ----------------------------------------------------------
     def width(self, field_name: str) -> int | None:
         shape = (self.features.get(field_name) or {}).get("shape")
-        if not isinstance(shape, (list, tuple)) or not shape:
+        if not isinstance(shape, (list, tuple)) or not all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in shape):
             return None
-        return int(np.prod(shape))
+        return int(np.prod(shape)) if shape else 1  # shape []: one value per row
 
     def column_names(self, field_name: str) -> list[str] | None:
         """Column names of a vector feature from its `names`, in any of the forms releases write:

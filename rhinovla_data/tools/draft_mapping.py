@@ -47,8 +47,14 @@ UNITREE_ARM = ("ShoulderPitch", "ShoulderRoll", "ShoulderYaw", "Elbow", "WristRo
 ALOHA_ARM = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")
 GRIPPER_WORDS = ("gripper", "grip", "claw")
 UNIT_SUFFIXES = {"_rad": "rad", ".rad": "rad", "_deg": "deg", ".deg": "deg"}
-STATE_FIELDS = ("observation.state", "state", "observation.states", "observation.joint_positions", "observation.qpos")
+STATE_FIELDS = ("observation.state", "state", "states", "observation.states", "observation.joint_positions", "observation.qpos", "qpos")
 ACTION_FIELDS = ("action", "actions", "action.joint_positions")
+# Without one of those, every vector feature whose name says it is a position (DROID ports split the
+# state into `joint_position` + `gripper_position`, lerobot's into `observation.state.joint_position`, ...).
+POSITION_WORDS = ("state", "joint", "gripper", "qpos", "position", "pos")
+NOT_POSITION_WORDS = ("velocity", "vel", "effort", "torque", "force", "current", "action", "done", "reward", "success")
+JOINT_FIELD_WORDS = ("joint_position", "joint_positions", "joint_pos", "qpos", "joint_state", "joint_states")
+STANDARD = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 
 
 @dataclass
@@ -69,6 +75,8 @@ class Group:
     field: str
     group: str
     columns: list[Column] = field(default_factory=list)
+    by_index: bool = False  # the field names two columns alike: read by position, not name
+    name: str = ""  # the entry's name (the group, or group_<field> when several fields draft the same group)
 
 
 # -- naming schemes ---------------------------------------------------------------------------
@@ -231,11 +239,27 @@ def _ranges(src: LeRobotSource, fields: list[str]) -> tuple[dict[str, tuple[np.n
     return out, where
 
 
+def _words(key: str) -> set[str]:
+    return set(re.split(r"[^a-z0-9]+", key.lower()))
+
+
 def _fields(src: LeRobotSource, wanted: tuple[str, ...], word: str) -> list[str]:
-    vec = [k for k, v in src.features.items() if v.get("dtype") not in ("video", "image", "string") and (src.width(k) or 0) >= 1
-           and k not in ("timestamp", "frame_index", "episode_index", "index", "task_index")]
+    """The feature(s) to draft as `word` (state / action): the first of `wanted` the dataset has, else
+    a feature named after the word, else (state) every vector feature whose name says it holds
+    positions (DROID ports: joint_position + gripper_position)."""
+    vec = [k for k, v in src.features.items() if v.get("dtype") not in ("video", "image", "string", "bool", "audio")
+           and (src.width(k) or 0) >= 1 and k not in STANDARD]
     named = [k for k in wanted if k in vec]
-    return named[:1] or [k for k in vec if k.split(".")[0] == word or k.startswith(f"observation.{word}")][:1]
+    if named:
+        return named[:1]
+    if word == "action":
+        acts = [k for k in vec if _words(k) & {"action", "actions"}]
+        moving = {"velocity", "vel", "effort", "torque", "force", "current"}
+        return acts if len(acts) <= 1 else [k for k in acts if not _words(k) & moving] or acts[:1]
+    prefixed = [k for k in vec if k.split(".")[0] == word or k.startswith(f"observation.{word}")]
+    if len(prefixed) == 1:
+        return prefixed
+    return [k for k in vec if _words(k) & set(POSITION_WORDS) and not _words(k) & set(NOT_POSITION_WORDS)]
 
 
 # -- views ---------------------------------------------------------------------------------------
@@ -258,7 +282,7 @@ def guess_role(key: str) -> tuple[str, str]:
         return "overhead", f"{key!r}: a high / top camera (ALOHA's cam_high looks down on the table)"
     if "front" in words or "low" in words:
         return "front", f"{key!r}: a front / low camera"
-    if "side" in words or "third" in words or "external" in words:
+    if words & {"side", "third", "external", "exterior", "scene", "global", "agentview"}:
         return "third_person", f"{key!r}: an external camera"
     return TODO, f"{key!r}: no role word (wrist, head, front, top, ...)"
 
@@ -289,18 +313,20 @@ def _entry_lines(kind_name: str, g: Group, unit: UnitGuess, space, polarity: str
     else:
         slots = [TODO] * len(cols)
     names = [c.name for c in cols]
-    where = f"names: {_flow(names)}" if all(names) else f"index: {_flow([c.position for c in cols])}"
+    where = f"names: {_flow(names)}" if all(names) and not g.by_index else f"index: {_flow([c.position for c in cols])}"
     source = f"{{field: {_scalar(g.field)}, {where}}}"
     said = [f"{c.name or f'column {c.position}'} -> {slot}" for c, slot in zip(cols, slots, strict=True)]
     why = "; ".join(dict.fromkeys(c.evidence for c in cols if c.evidence))
-    lines = [f"  # {kind_name}[{g.group}]: " + ", ".join(said), f"  #   slots: {why}"]
+    lines = [f"  # {kind_name}[{g.name or g.group}]: " + ", ".join(said), f"  #   slots: {why}"]
+    if g.by_index:
+        lines.append(f"  #   read by index: {g.field}'s names give two columns the same name ({', '.join(dict.fromkeys(n for n in names if names.count(n) > 1))})")
     if kind == "hand":
         lines.append(f"  #   TODO: which hand slot each joint is (4-3-3-3-3, thumb to little: {', '.join(space.hand_offsets)}); "
                      "only motor-actuated joints, the rest delete")
     if kind == "unknown":
         lines.append("  #   TODO: give the slots these columns are, or delete this entry (an unmapped column is simply not converted)")
     lines.append(f"  #   unit: {unit.evidence}")
-    lines += [f"  - name: {g.group}", f"    sources: [{source}]", f"    slots: {_flow(slots)}", f"    unit: {_scalar(unit.unit)}"]
+    lines += [f"  - name: {_scalar(g.name or g.group)}", f"    sources: [{source}]", f"    slots: {_flow(slots)}", f"    unit: {_scalar(unit.unit)}"]
     if unit.conversion:
         body = ", ".join(f"{k}: {_scalar(v)}" for k, v in unit.conversion.items())
         lines.append(f"    conversion: {{{body}}}")
@@ -314,9 +340,16 @@ def _groups(src: LeRobotSource, fld: str, rng: tuple[np.ndarray, np.ndarray, np.
     names = src.column_names(fld)
     cols = [Column(fld, i, names[i] if names else None, float(lo[i]), float(hi[i]), bool(integer[i])) for i in range(len(lo))]
     scheme = classify(cols)
+    base = fld.lower().split(".")[-1]
+    if names is None and base in JOINT_FIELD_WORDS and len(cols) <= 7:  # unnamed columns of a joint-position feature
+        for c in cols:
+            c.group, c.joint = "arm0", c.position
+            c.evidence = f"unnamed columns of a feature named {fld!r}: the joints in column order (check the order and which arm)"
+        scheme = "joint positions by the feature's name"
+    by_index = bool(src.duplicate_names(fld))
     groups: dict[str, Group] = {}
     for c in cols:
-        groups.setdefault(c.group, Group(fld, c.group)).columns.append(c)
+        groups.setdefault(c.group, Group(fld, c.group, by_index=by_index)).columns.append(c)
     for g in groups.values():  # a slot written twice (two columns guessed the same joint): the later ones are unknowns
         seen: set[int | None] = set()
         for c in list(g.columns):
@@ -324,7 +357,7 @@ def _groups(src: LeRobotSource, fld: str, rng: tuple[np.ndarray, np.ndarray, np.
                 c.group, c.joint = "unknown", None
                 c.evidence += " (the same joint as an earlier column)"
                 g.columns.remove(c)
-                groups.setdefault("unknown", Group(fld, "unknown")).columns.append(c)
+                groups.setdefault("unknown", Group(fld, "unknown", by_index=by_index)).columns.append(c)
             seen.add(c.joint)
     order = ["arm0", "arm1", "gripper0", "gripper1", "hand0", "hand1", "unknown"]
     return [groups[k] for k in order if k in groups and groups[k].columns], scheme
@@ -352,27 +385,36 @@ def draft_mapping(src_path: str | Path, robot: str, *, instance_id: int | None =
             f"slot_schema_version: {space.version}",
             f"fps: {int(src.fps)}" if float(src.fps).is_integer() else f"fps: TODO  # info.json says {src.fps}; a mapping's fps is whole",
         ]
-        drafted = {}
-        for kind_name, flds in (("state", state_f), ("action", action_f)):
-            drafted[kind_name] = (flds[0], *_groups(src, flds[0], ranges[flds[0]])) if flds else None
-        action_groups = {g.group for g in drafted["action"][1]} if drafted["action"] else set()
+        drafted = {kind_name: [(f, *_groups(src, f, ranges[f])) for f in flds] for kind_name, flds in (("state", state_f), ("action", action_f))}
+        for per_field in drafted.values():  # entry names unique within a kind: group, else group_<feature>
+            count: dict[str, int] = {}
+            for _, groups, _ in per_field:
+                for g in groups:
+                    count[g.group] = count.get(g.group, 0) + 1
+            for fld, groups, _ in per_field:
+                for g in groups:
+                    g.name = g.group if count[g.group] == 1 else f"{g.group}_{re.sub(r'[^A-Za-z0-9]+', '_', fld.split('.')[-1])}"
+        action_groups = {g.name for _, groups, _ in drafted["action"] for g in groups}
         for kind_name in ("state", "action"):
-            if drafted[kind_name] is None:
+            if not drafted[kind_name]:
                 looked = STATE_FIELDS if kind_name == "state" else ACTION_FIELDS
-                out += ["", f"{kind_name}: []  # no {kind_name} feature found (looked for {', '.join(looked)})"]
+                out += ["", f"{kind_name}: []  # no {kind_name} feature found (looked for {', '.join(looked)}, and features named after positions)"]
                 continue
-            fld, groups, scheme = drafted[kind_name]
-            out += ["", f"# {kind_name}: feature {fld!r}, {src.width(fld)} columns; naming scheme: {scheme}", f"{kind_name}:"]
-            for g in groups:
-                unit = guess_unit(g.columns, g.group.startswith("gripper"))
-                # a gripper in state and action: their polarities are checked against each other per episode
-                polarity = g.group if kind_name == "state" and g.group.startswith("gripper") and g.group in action_groups else None
-                out += _entry_lines(kind_name, g, unit, space, polarity)
+            out += [""]
+            for fld, _, scheme in drafted[kind_name]:
+                out.append(f"# {kind_name}: feature {fld!r}, {src.width(fld)} columns; naming scheme: {scheme}")
+            out.append(f"{kind_name}:")
+            for _, groups, _ in drafted[kind_name]:
+                for g in groups:
+                    unit = guess_unit(g.columns, g.group.startswith("gripper"))
+                    # a gripper in state and action: their polarities are checked against each other per episode
+                    polarity = g.name if kind_name == "state" and g.group.startswith("gripper") and g.name in action_groups else None
+                    out += _entry_lines(kind_name, g, unit, space, polarity)
         out += ["", "views:"]
-        if not src.video_keys:
-            out[-1] = "views: []  # the dataset has no video feature"
+        if not src.view_keys:
+            out[-1] = "views: []  # the dataset has no video or image feature"
         used: set[str] = set()
-        for key in src.video_keys:
+        for key in src.view_keys:
             role, why = guess_role(key)
             info = src.video_info(key)
             modality = "depth" if info.get("video.is_depth_map") or info.get("is_depth_map") or "depth" in key.lower() else "rgb"
@@ -382,17 +424,23 @@ def draft_mapping(src_path: str | Path, robot: str, *, instance_id: int | None =
             if role != TODO:
                 used.add(registry.feature_key(role, modality))
             present = sum(src.has_video(ep, key) for ep in src.episodes)
-            shape = src.video_shape(key)
+            shape = src.view_shape(key)
             size = f"{shape[0]}x{shape[1]}" if shape else "size not declared"
-            codec = info.get("video.codec", "codec not declared")
-            req = "" if present else ", required: false"
-            note = f"{present} of {len(src.episodes)} episodes have its mp4" if present else "no episode has its mp4 on disk: optional"
+            image = key in src.image_keys
+            codec = "images in the data parquet" if image else info.get("video.codec", info.get("codec", "codec not declared"))
+            what = "its image column" if image else "its mp4"
+            stray = [] if present or image else src.stray_videos(key)
+            req = "" if present or stray else ", required: false"
+            note = f"{present} of {len(src.episodes)} episodes have {what}" if present else f"no episode has {what} on disk: optional"
+            if stray:  # the files exist, elsewhere: left required, so converting says where instead of dropping the camera
+                note = (f"no episode has its mp4 where video_path {src.info.get('video_path')!r} puts it, but {', '.join(stray)} "
+                        "hold(s) it: fix video_path (or move the files) before converting")
             camera = key.removeprefix("observation.images.")
             roles = f"; roles: {', '.join(registry.roles)}" if role == TODO else ""
             out.append(f"  # {key}: {size}, {codec}; role: {why}; {note}{roles}")
             out.append(f"  - {{camera: {_scalar(camera)}, source: {_scalar(key)}, role: {_scalar(role)}, modality: {modality}{req}}}")
-        others = [k for k, v in src.features.items() if v.get("dtype") not in ("video",) and k not in state_f + action_f
-                  and k not in ("timestamp", "frame_index", "episode_index", "index", "task_index")]
+        others = [k for k, v in src.features.items() if v.get("dtype") not in ("video", "image") and k not in state_f + action_f
+                  and k not in STANDARD]
         if others:
             out += ["", f"# Not drafted (not a state / action feature): {', '.join(others)}.",
                     "# Map one by adding an entry whose sources name it."]
