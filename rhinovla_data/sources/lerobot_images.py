@@ -66,14 +66,16 @@ class ImageColumn:
     shape: tuple[int, int, int] | None
     root: str | None = None
 
-    def __post_init__(self) -> None:
+    def _declared(self) -> tuple[int, int, int]:
+        """The declared (H, W, C), refused when absent or above MAX_IMAGE_PIXELS (checked before any image is opened)."""
         if self.shape is None:
             raise FrameSourceError(f"{self.path}: the image feature declares no [height, width, channels] shape in info.json")
-        h, w, _ = self.shape
+        h, w, c = self.shape
         if h <= 0 or w <= 0 or h * w > MAX_IMAGE_PIXELS:
             raise FrameSourceError(
                 f"{self.path}: declared image shape {h}x{w} is outside 1..{MAX_IMAGE_PIXELS:,} pixels (rule: no image bombs)"
             )
+        return h, w, c
 
     def _encoded(self, i: int, data: pa.Array, paths: pa.Array | None) -> bytes:
         b = data[i].as_py()
@@ -101,7 +103,7 @@ class ImageColumn:
                 img = PIL_Image.open(io.BytesIO(buf))
         except (OSError, ValueError, PIL_Image.DecompressionBombWarning, PIL_Image.DecompressionBombError) as err:
             raise FrameSourceError(f"{self.path}: row {i}: not a readable image ({len(buf)} bytes: {err})") from err
-        h, w, _ = self.shape
+        h, w, _ = self._declared()
         if (img.height, img.width) != (h, w):
             raise FrameSourceError(
                 f"{self.path}: row {i}: the image header says {img.height}x{img.width}, info.json declares {h}x{w} "
@@ -115,15 +117,17 @@ class ImageColumn:
 
     def probe(self) -> Probe:
         """Row count and the first image's size and kind (its header only)."""
+        h, w, c = self._declared()
         data, paths = image_cells(self.column)
         n = len(data)
         if n == 0:
-            return Probe(0, self.shape[0], self.shape[1], self.shape[2], "uint8")
+            return Probe(0, h, w, c, "uint8")
         img = self._open(0, data, paths)
         channels, dtype = self._kind(img)
         return Probe(n, img.height, img.width, channels, dtype)
 
     def frames(self) -> Iterator[np.ndarray]:
+        self._declared()
         data, paths = image_cells(self.column)
         first = None
         for i in range(len(data)):

@@ -27,7 +27,7 @@ import numpy as np
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.contract.mapping import Entry, RobotMapping, Source, ViewSpec
 from rhinovla_data.contract.problems import check_selection
-from rhinovla_data.sources.frames import FramePick, FrameRange, FrameSource
+from rhinovla_data.sources.frames import FramePick, FrameRange, FrameSource, FrameSourceError
 from rhinovla_data.sources.lerobot import INFO, LeRobotEpisode, LeRobotSource, LeRobotSourceError, archive_stem, is_archive
 from rhinovla_data.sources.timing import grid_rows, recorded_timing
 from rhinovla_data.write.assemble import assemble
@@ -303,7 +303,10 @@ def load_episode(arc: Archive, ref: EpisodeRef, run: RobotMapping | None = None,
     problems += slot_problems
     if problems:
         raise EpisodeError(ref.source_id, problems, file=data_file)
-    views = [View(spec, _frames(src.video(ep, spec.source), cut, picked)) for spec in views]
+    try:
+        views = [View(spec, _frames(src.video(ep, spec.source), cut, picked)) for spec in views]
+    except (LeRobotSourceError, FrameSourceError) as err:
+        raise EpisodeError(ref.source_id, [str(err)], file=data_file) from err
     metadata = {"archive": str(arc.path), **src.episode_metadata(ep)}
     if timing_meta is not None:
         metadata["recorded_timing"] = timing_meta
