@@ -68,6 +68,7 @@ from rhinovla_data.sources.tfrecord import (
     rlds_episode,
 )
 from rhinovla_data.write.assemble import assemble
+from rhinovla_data.write.lerobot_ingest import RESAMPLE_HELP, recorded_rows
 from rhinovla_data.write.episode import SlotEpisode, View
 from rhinovla_data.write.shards import RunOptions, convert_sharded
 from rhinovla_data.write.summary import WriteSummary
@@ -435,7 +436,13 @@ class LeRobotRef:
     source_id: str
 
 
-def load_lerobot_episode(src, mapping: RobotMapping, ref: LeRobotRef, warnings: tuple[str, ...] = ()) -> SlotEpisode:
+def load_lerobot_episode(
+    src, mapping: RobotMapping, ref: LeRobotRef, warnings: tuple[str, ...] = (), resample: bool = False,
+) -> SlotEpisode:
+    """One episode of a LeRobot port. Rows recorded off the declared fps grid are written one per
+    frame with a warning giving the measured rate, or with `resample` put on the grid by nearest
+    recorded row, the views following the same rows (rhinovla_data.write.lerobot_ingest.recorded_rows)."""
+    from rhinovla_data.sources.frames import FramePick
     from rhinovla_data.sources.lerobot import LeRobotSourceError
 
     ep = src.episode(ref.index)
@@ -449,6 +456,11 @@ def load_lerobot_episode(src, mapping: RobotMapping, ref: LeRobotRef, warnings: 
     problems: list[str] = []
     if rows != n or n == 0:
         raise EpisodeError(ref.source_id, [f"{data_file}: {rows} rows but the episode metadata gives length {n}"], file=data_file)
+    notes = list(warnings)
+    picked, timing = recorded_rows(src, ep, cols, None, resample, data_file, notes, problems) if n > 1 else (None, None)
+    if picked is not None:
+        cols = {k: v[picked] for k, v in cols.items()}
+        n = int(picked.size)
 
     def resolve(field: str) -> str:
         return field if field in cols else lerobot_field(field)
@@ -475,14 +487,26 @@ def load_lerobot_episode(src, mapping: RobotMapping, ref: LeRobotRef, warnings: 
         problems.append(f"{src.info_path}: episode {ep.index} has no task text")
     views = []
     for spec in mapping.views:
-        key = lerobot_camera(spec.source)
-        if key not in src.video_keys:
-            problems.append(f"view {spec.key} (camera {spec.camera}): no video feature {key!r} (has: {', '.join(src.video_keys) or 'none'})")
+        key = spec.source if spec.source in src.view_keys else lerobot_camera(spec.source)
+        if key not in src.view_keys:  # video features and `dtype: image` columns
+            problems.append(f"view {spec.key} (camera {spec.camera}): no video or image feature {key!r} (has: {', '.join(src.view_keys) or 'none'})")
             continue
-        views.append(View(spec, src.video(ep, key)))
+        if not src.has_video(ep, key):
+            what = "column not found" if key in src.image_keys else "file not found"
+            problems.append(f"{src.view_location(ep, key)}: {what}: {key} of episode {ep.index}")
+            continue
+        try:
+            frames = src.video(ep, key)
+        except (LeRobotSourceError, FrameSourceError) as err:
+            problems.append(str(err))
+            continue
+        views.append(View(spec, frames if picked is None else FramePick(frames, tuple(int(i) for i in picked))))
     if problems:
         raise EpisodeError(ref.source_id, problems, file=data_file)
-    return SlotEpisode(ref.source_id, data_file, arrays, task, views, metadata=src.episode_metadata(ep), warnings=list(warnings))
+    metadata = src.episode_metadata(ep)
+    if timing is not None:
+        metadata["recorded_timing"] = timing
+    return SlotEpisode(ref.source_id, data_file, arrays, task, views, metadata=metadata, warnings=notes)
 
 
 def is_lerobot(src: str | Path) -> bool:
@@ -510,7 +534,7 @@ def _select(refs: list, episodes: list[int] | None, max_episodes: int | None, wh
 def convert(
     src: str | Path, out_dir: str | Path, dataset: str, options: RunOptions = RunOptions(),
     *, mapping: str | None = None, split: str | None = None, episodes: list[int] | None = None,
-    max_episodes: int | None = None, blank_views: str = "quarantine",
+    max_episodes: int | None = None, blank_views: str = "quarantine", resample: bool = False,
 ) -> WriteSummary:
     """Convert an OXE dataset (RLDS shards or a LeRobot port) into one LeRobot v3.0 dataset.
 
@@ -519,6 +543,9 @@ def convert(
     positions in source order (shards in name order, records in file order); `max_episodes`
     the first N. Damaged records and bad episodes are quarantined (summary + meta/quarantine.json).
     RLDS sources run sharded (`options.workers`, `options.executor`, `options.resume`).
+    A LeRobot port's rows recorded off its declared fps are written with a warning giving the
+    measured rate, or with `resample` put on the declared grid by nearest row; RLDS steps carry
+    no recorded times, so `resample` is refused for them.
     """
     if blank_views not in BLANK_VIEWS:
         raise RhinoVLAError(f"blank_views must be one of {', '.join(BLANK_VIEWS)}, got {blank_views!r}")
@@ -527,7 +554,9 @@ def convert(
         raise RhinoVLAError(f"{src}: does not exist")
     if is_lerobot(src):
         options.require_in_process("a LeRobot source converts in one process (--workers/--executor apply to RLDS shards)")
-        return _convert_lerobot(src, out_dir, robot_mapping, episodes, max_episodes, options)
+        return _convert_lerobot(src, out_dir, robot_mapping, episodes, max_episodes, options, resample)
+    if resample:
+        raise RhinoVLAError(f"{src}: --resample applies to LeRobot ports only (RLDS steps carry no recorded times)")
     source = find_rlds(src, split)
     if source.features is None:
         log.warning("%s: no features.json next to the shard; shapes and dtypes are inferred", source.shards[0])
@@ -546,7 +575,7 @@ def _load_rlds(features: str | None, blank_views: str, ref: RecordRef, mapping: 
     return load_rlds_episode(features, ref, mapping, blank_views)
 
 
-def _convert_lerobot(src, out_dir, mapping: RobotMapping, episodes, max_episodes, options: RunOptions) -> WriteSummary:
+def _convert_lerobot(src, out_dir, mapping: RobotMapping, episodes, max_episodes, options: RunOptions, resample: bool) -> WriteSummary:
     from rhinovla_data.sources.lerobot import LeRobotSource, LeRobotSourceError
 
     try:
@@ -565,7 +594,7 @@ def _convert_lerobot(src, out_dir, mapping: RobotMapping, episodes, max_episodes
         refs = [LeRobotRef(e.index, f"{source.name}/episode_{e.index:06d}") for e in source.episodes]
         refs = _select(refs, episodes, max_episodes, str(src))
         return convert_sharded(
-            refs, lambda ref, _m: load_lerobot_episode(source, run_mapping, ref, warnings), run_mapping, out_dir, options,
+            refs, lambda ref, _m: load_lerobot_episode(source, run_mapping, ref, warnings, resample), run_mapping, out_dir, options,
             describe=_describe,
         )
 
@@ -581,6 +610,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", nargs="+", type=int, metavar="N", help="only these SOURCE episode positions (0-based, in source order: shards by name, records in file order)")
     p.add_argument("--max-episodes", type=int, metavar="N", help="only the first N episodes")
     p.add_argument("--blank-views", choices=BLANK_VIEWS, default="quarantine", help="episodes whose mapped camera holds only flat placeholder frames: quarantine (default) or keep")
+    p.add_argument("--resample", action="store_true", help=RESAMPLE_HELP)
     p.add_argument("--demo", action="store_true", help="generate fixture RLDS shards for --dataset (default bridge) and convert them")
 
 
@@ -590,7 +620,7 @@ def from_args(args: argparse.Namespace) -> Invocation:
         raise RhinoVLAError(f"give --dataset NAME (known: {', '.join(DATASETS)})")
     dataset_mapping(dataset or "", args.robot)  # unknown dataset / schema error: before anything is written
     params = {"mapping": args.robot, "split": args.split, "episodes": args.episodes,
-              "max_episodes": args.max_episodes, "blank_views": args.blank_views}
+              "max_episodes": args.max_episodes, "blank_views": args.blank_views, "resample": args.resample}
     return Invocation(args.src, dataset or "", params)
 
 

@@ -87,16 +87,21 @@ def check_remuxable(path: str | Path, fps: int, n_frames: int, reference: Stream
 
 
 def remux(src: str | Path, dst: Path) -> None:
-    """Copy the first video stream of `src` into a new mp4 at `dst`, timestamps starting at 0."""
+    """Copy the first video stream of `src` into a new mp4 at `dst`, the first frame shown at time 0.
+
+    The shift is the stream's presentation start, not its first dts: a stream with B-frames
+    (x265, x264 above `ultrafast`) decodes ahead of display, so its first dts is negative (-2
+    frames for x265's defaults) and a dts shift would show frame 0 at 2 / fps, where lerobot
+    (tolerance_s 1e-4) no longer finds it. The muxer keeps the negative dts (an edit list)."""
     with av.open(str(src)) as inp, av.open(str(dst), "w") as out:
         s_in = inp.streams.video[0]
         s_out = out.add_stream_from_template(s_in, opaque=True)
-        offset = None
+        offset = s_in.start_time  # in s_in.time_base; None when the container does not say
         for packet in inp.demux(s_in):
             if packet.dts is None:  # the demuxer's flush packet
                 continue
             if offset is None:
-                offset = packet.dts
+                offset = packet.pts if packet.pts is not None else packet.dts
             packet.dts -= offset
             if packet.pts is not None:
                 packet.pts -= offset

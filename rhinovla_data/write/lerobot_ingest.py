@@ -275,7 +275,7 @@ def load_episode(arc: Archive, ref: EpisodeRef, run: RobotMapping | None = None,
     cut = ref.cut
     picked, timing_meta = None, None
     if rows == n and n > 1:
-        picked, timing_meta = _timing(src, ep, cols, cut, resample, data_file, warnings, problems)
+        picked, timing_meta = recorded_rows(src, ep, cols, cut, resample, data_file, warnings, problems)
         if picked is not None:
             cols = {k: v[picked] for k, v in cols.items()}
             n = rows = int(picked.size)
@@ -322,11 +322,16 @@ def _frames(source: FrameSource, cut: Cut | None, picked: np.ndarray | None = No
     return source if cut is None or cut.label == "" and cut.start == 0 else FrameRange(source, cut.start, cut.end)
 
 
-def _timing(
+def recorded_rows(
     src: LeRobotSource, ep: LeRobotEpisode, cols: dict[str, np.ndarray], cut: Cut | None, resample: bool | None,
     data_file: str, warnings: list[str], problems: list[str],
 ) -> tuple[np.ndarray | None, dict | None]:
     """Compare the rows' recorded timestamps with the declared fps (never re-time silently).
+
+    Shared by every reader of LeRobot episodes (this module's load_episode, the OXE hub ports).
+    `resample`: True puts the rows on the declared grid by nearest row, False warns naming
+    --resample, None warns without naming it (a family that offers no such flag); `cut`: an
+    episode cut into parts is never resampled.
 
     Returns (rows to keep for the declared grid, or None for every row as recorded; what the
     sidecar records, or None when the rows are on the grid).
