@@ -86,6 +86,14 @@ def check_remuxable(path: str | Path, fps: int, n_frames: int, reference: Stream
     return sig
 
 
+def presentation_start(stream, first_packet) -> int:
+    """When a video stream's first frame is shown, in its time_base: the stream's start_time, else
+    the first packet's pts. Not its first dts: with B-frames that is earlier (see remux)."""
+    if stream.start_time is not None:
+        return int(stream.start_time)
+    return int(first_packet.pts if first_packet.pts is not None else first_packet.dts)
+
+
 def remux(src: str | Path, dst: Path) -> None:
     """Copy the first video stream of `src` into a new mp4 at `dst`, the first frame shown at time 0.
 
@@ -96,12 +104,12 @@ def remux(src: str | Path, dst: Path) -> None:
     with av.open(str(src)) as inp, av.open(str(dst), "w") as out:
         s_in = inp.streams.video[0]
         s_out = out.add_stream_from_template(s_in, opaque=True)
-        offset = s_in.start_time  # in s_in.time_base; None when the container does not say
+        offset = None
         for packet in inp.demux(s_in):
             if packet.dts is None:  # the demuxer's flush packet
                 continue
             if offset is None:
-                offset = packet.pts if packet.pts is not None else packet.dts
+                offset = presentation_start(s_in, packet)
             packet.dts -= offset
             if packet.pts is not None:
                 packet.pts -= offset

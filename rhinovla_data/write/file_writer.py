@@ -91,6 +91,8 @@ def concat_mp4(segments: list[Path], dst: Path) -> None:
     """
     import av
 
+    from rhinovla_data.write.encoding import presentation_start
+
     if not segments:
         raise ValueError("no segments to concatenate")
     tmp = dst.with_name(f".{dst.name}.partial")
@@ -109,8 +111,8 @@ def concat_mp4(segments: list[Path], dst: Path) -> None:
                 for packet in inp.demux(s_in):
                     if packet.dts is None:  # the demuxer's flush packet
                         continue
-                    if first is None:
-                        first = packet.dts
+                    if first is None:  # shown first, not decoded first (B-frames: see encoding.remux)
+                        first = presentation_start(s_in, packet)
                         shift = round(offset / tb) - first
                     packet.dts += shift
                     if packet.pts is not None:
