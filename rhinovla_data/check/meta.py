@@ -20,6 +20,7 @@ import pyarrow.parquet as pq
 from rhinovla_data.contract.columns import INSTANCE_ID
 from rhinovla_data.contract.schema import SLOT_DIM
 from rhinovla_data.contract.sidecar import EPISODES, QUARANTINE, SIDECAR, SidecarError, iter_episodes
+from rhinovla_data.contract.tolerance import TOLERANCE_S  # lerobot's default `tolerance_s`
 from rhinovla_data.check.report import ValidationReport
 
 NO_TASK, SEVERAL_TASKS = -1, -2  # EpisodeFacts.task: no frame seen, frames of several tasks
@@ -61,8 +62,6 @@ FILE_TARGETS = "meta/episodes files exist"
 UNIQUE_SOURCES = "source episodes unique"
 SUBTASKS = "sub-tasks match the language columns"
 TASKS_FILE = "meta/tasks.parquet"
-
-TOLERANCE_S = 1e-4  # lerobot's default `tolerance_s`: a frame further than this from its timestamp does not load
 
 
 def _is_count(x: Any, positive: bool = False) -> bool:

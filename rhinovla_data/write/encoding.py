@@ -89,10 +89,24 @@ def check_remuxable(path: str | Path, fps: int, n_frames: int, reference: Stream
     return sig
 
 
+def presentation_start(stream, first_packet) -> int:
+    """When a video stream's first frame is shown, in its time_base: the stream's start_time, else
+    the first packet's pts. Not its first dts: with B-frames that is earlier (see remux)."""
+    if stream.start_time is not None:
+        return int(stream.start_time)
+    return int(first_packet.pts if first_packet.pts is not None else first_packet.dts)
+
+
 def remux(src: str | Path, dst: str | Path | BinaryIO, packets: range | None = None) -> None:
-    """Copy the first video stream of `src` into a new mp4 at `dst` (a path or a writable binary
-    file), timestamps starting at 0. packets: only the packets at these positions of the stream's
-    decode order (a span that starts at a keyframe; rhinovla_data.tools.video_span)."""
+    """Copy the first video stream of `src` into a new mp4 at `dst`, the first frame shown at time 0.
+
+    The shift is the stream's presentation start, not its first dts: a stream with B-frames
+    (x265, x264 above `ultrafast`) decodes ahead of display, so its first dts is negative (-2
+    frames for x265's defaults) and a dts shift would show frame 0 at 2 / fps, where lerobot
+    (tolerance_s 1e-4) no longer finds it. The muxer keeps the negative dts (an edit list).
+    dst: a path or a writable binary file. packets: only the packets at these positions of the
+    stream's decode order (a span that starts at a keyframe, rhinovla_data.tools.video_span: shifted
+    by its first dts, which that module accounts for)."""
     target = str(dst) if isinstance(dst, (str, Path)) else dst
     with av.open(str(src)) as inp, av.open(target, "w", format="mp4") as out:
         s_in = inp.streams.video[0]
@@ -108,7 +122,7 @@ def remux(src: str | Path, dst: str | Path | BinaryIO, packets: range | None = N
                     break
                 continue
             if offset is None:
-                offset = packet.dts
+                offset = presentation_start(s_in, packet) if packets is None else packet.dts
             packet.dts -= offset
             if packet.pts is not None:
                 packet.pts -= offset

@@ -27,7 +27,7 @@ import numpy as np
 from rhinovla_data.contract.errors import EpisodeError, RhinoVLAError
 from rhinovla_data.contract.mapping import Entry, RobotMapping, Source, ViewSpec
 from rhinovla_data.contract.problems import check_selection
-from rhinovla_data.sources.frames import FramePick, FrameRange, FrameSource
+from rhinovla_data.sources.frames import FramePick, FrameRange, FrameSource, FrameSourceError
 from rhinovla_data.sources.lerobot import INFO, LeRobotEpisode, LeRobotSource, LeRobotSourceError, archive_stem, is_archive
 from rhinovla_data.sources.timing import grid_rows, recorded_timing
 from rhinovla_data.write.assemble import assemble
@@ -138,6 +138,10 @@ def _resolve_source(src: LeRobotSource, s: Source) -> str | None:
         missing = [n for n in s.names if n not in have]
         if missing:
             return f"{s.describe()} has no column named {', '.join(map(repr, missing))} (has: {', '.join(have)})"
+        twice = [n for n in src.duplicate_names(s.field, s.subfield) if n in s.names]
+        if twice:
+            where = ", ".join(f"{n!r} at columns {[i for i, x in enumerate(have) if x == n]}" for n in twice)
+            return f"{s.describe()} names several columns {where}, so selecting them by name is ambiguous: select them by `index:` instead"
     return None
 
 
@@ -184,7 +188,7 @@ def prepare_archive(path: Path, mapping: RobotMapping, robot_type: str | None = 
         arc.problems.append(str(err))
         return arc
     for view in mapping.views:
-        bound = view.pick(set(src.video_keys))
+        bound = view.pick(set(src.view_keys))
         if bound is not None:
             arc.views[view.key] = bound
             declared = src.video_info(bound.source).get("video.fps")
@@ -198,9 +202,18 @@ def prepare_archive(path: Path, mapping: RobotMapping, robot_type: str | None = 
 
 def _no_view(src: LeRobotSource, view: ViewSpec) -> str:
     return (
-        f"{src.info_path}: no video feature {' or '.join(map(repr, view.candidates))} for view {view.key} "
-        f"(camera {view.camera}); has: {', '.join(src.video_keys) or 'none'}"
+        f"{src.info_path}: no video or image feature {' or '.join(map(repr, view.candidates))} for view {view.key} "
+        f"(camera {view.camera}); has: {', '.join(src.view_keys) or 'none'}"
     )
+
+
+def stray_hint(src: LeRobotSource, key: str) -> str:
+    """'' or a note naming mp4s of `key` found elsewhere in the tree than video_path puts them."""
+    stray = [] if key in src.image_keys else src.stray_videos(key)
+    if not stray:
+        return ""
+    return (f"; but {', '.join(stray)}{' ...' if len(stray) == 3 else ''} hold(s) {key} elsewhere: info.json's video_path "
+            f"{src.info.get('video_path')!r} does not say where the files are (fix the template or move the files)")
 
 
 def has_view(archives: list[Archive], ref: EpisodeRef, view: ViewSpec) -> bool:
@@ -254,7 +267,7 @@ def load_episode(arc: Archive, ref: EpisodeRef, run: RobotMapping | None = None,
     n = int(ep.length)
     rows = next((int(c.shape[0]) for c in cols.values()), 0)
     if rows != n:
-        meta = "meta/episodes.jsonl" if src.version == "v2.1" else "meta/episodes/"
+        meta = "meta/episodes.jsonl" if src.per_episode_files else "meta/episodes/"
         problems.append(f"{data_file}: {rows} rows but {meta} gives the episode length {n}")
     fi = cols.get("frame_index")
     if fi is not None and fi.shape[0] == n and not np.array_equal(fi.reshape(-1), np.arange(n)):
@@ -262,7 +275,7 @@ def load_episode(arc: Archive, ref: EpisodeRef, run: RobotMapping | None = None,
     cut = ref.cut
     picked, timing_meta = None, None
     if rows == n and n > 1:
-        picked, timing_meta = _timing(src, ep, cols, cut, resample, data_file, warnings, problems)
+        picked, timing_meta = recorded_rows(src, ep, cols, cut, resample, data_file, warnings, problems)
         if picked is not None:
             cols = {k: v[picked] for k, v in cols.items()}
             n = rows = int(picked.size)
@@ -282,18 +295,18 @@ def load_episode(arc: Archive, ref: EpisodeRef, run: RobotMapping | None = None,
             kind = "required view" if want.required else (
                 "optional view, but other episodes of this run have it (one set of views per dataset)"
             )
-            try:
-                where = src.describe(src.video_path(ep, bound.source))
-            except LeRobotSourceError as err:
-                where = str(err)
-            problems.append(f"{where}: file not found: {bound.source} of episode {ep.index} ({kind})")
+            what = "column not found" if bound.source in src.image_keys else "file not found"
+            problems.append(f"{src.view_location(ep, bound.source)}: {what}: {bound.source} of episode {ep.index} ({kind})")
     if problems and rows != n:
         raise EpisodeError(ref.source_id, problems, file=data_file)
     arrays, slot_problems = assemble(mapping, cols.get, n, subfields=src.subfield_columns, names=src.subfield_column_names)
     problems += slot_problems
     if problems:
         raise EpisodeError(ref.source_id, problems, file=data_file)
-    views = [View(spec, _frames(src.video(ep, spec.source), cut, picked)) for spec in views]
+    try:
+        views = [View(spec, _frames(src.video(ep, spec.source), cut, picked)) for spec in views]
+    except (LeRobotSourceError, FrameSourceError) as err:
+        raise EpisodeError(ref.source_id, [str(err)], file=data_file) from err
     metadata = {"archive": str(arc.path), **src.episode_metadata(ep)}
     if timing_meta is not None:
         metadata["recorded_timing"] = timing_meta
@@ -309,11 +322,16 @@ def _frames(source: FrameSource, cut: Cut | None, picked: np.ndarray | None = No
     return source if cut is None or cut.label == "" and cut.start == 0 else FrameRange(source, cut.start, cut.end)
 
 
-def _timing(
+def recorded_rows(
     src: LeRobotSource, ep: LeRobotEpisode, cols: dict[str, np.ndarray], cut: Cut | None, resample: bool | None,
     data_file: str, warnings: list[str], problems: list[str],
 ) -> tuple[np.ndarray | None, dict | None]:
     """Compare the rows' recorded timestamps with the declared fps (never re-time silently).
+
+    Shared by every reader of LeRobot episodes (this module's load_episode, the OXE hub ports).
+    `resample`: True puts the rows on the declared grid by nearest row, False warns naming
+    --resample, None warns without naming it (a family that offers no such flag); `cut`: an
+    episode cut into parts is never resampled.
 
     Returns (rows to keep for the declared grid, or None for every row as recorded; what the
     sidecar records, or None when the rows are on the grid).
@@ -406,13 +424,11 @@ def open_archives(
         if view.required and bound and not any(has_view(archives, r, view) for r in bound):
             arc = archives[bound[0].archive]
             assert arc.source is not None
-            try:
-                example = arc.source.describe(arc.source.video_path(bound[0].episode, arc.views[view.key].source))
-            except LeRobotSourceError as err:
-                example = str(err)
+            key = arc.views[view.key].source
+            example = arc.source.view_location(bound[0].episode, key)
             raise RhinoVLAError(
                 f"view {view.key} (camera {view.camera}) is required by {Path(mapping.path).name}, but none of the {len(bound)} episode(s) "
-                f"has its video file (e.g. {example} is missing), so nothing was written; mark the view `required: false` to convert "
-                "without it, or fetch the videos"
+                f"has its video file (e.g. {example} is missing{stray_hint(arc.source, key)}), so nothing was written; mark the view "
+                "`required: false` to convert without it, or fetch the videos"
             )
     return archives, refs, errors
