@@ -90,12 +90,15 @@ def _known_hashes(roots: Iterable[str | Path]) -> dict[tuple[int, int, int, int]
     known = {}
     for r in roots:
         doc = read_manifest(r)
-        for rel, entry in (doc or {}).get("files", {}).items():
+        if doc is None:
+            continue
+        sealed = (Path(r) / MANIFEST).stat().st_mtime_ns  # written last: a file changed since is newer (a rewrite of the same size)
+        for rel, entry in doc.get("files", {}).items():
             try:
                 ident = _identity(Path(r) / rel)
             except OSError:
                 continue
-            if ident[2] == entry.get("size"):
+            if ident[2] == entry.get("size") and ident[3] < sealed:
                 known[ident] = entry["sha256"]
     return known
 

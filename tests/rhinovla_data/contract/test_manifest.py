@@ -114,3 +114,17 @@ def test_hashes_of_hard_linked_files_are_reused_and_still_right(tree, tmp_path):
     assert doc["files"]["videos/a.mp4"]["sha256"] == want
     assert doc["files"]["videos/b.mp4"]["sha256"] == hashlib.sha256((out / "videos" / "b.mp4").read_bytes()).hexdigest() != want
     assert check_manifest(out, full=True) == []
+
+
+@pytest.mark.parametrize("rel", ["meta/info.json", "data/chunk-000/file-001.parquet"])
+def test_a_file_rewritten_after_the_manifest_with_its_size_is_hashed_again_when_reused(tree, rel):
+    """A finished shard renamed into place as the dataset, then a file of it rewritten (the
+    sidecar's quarantine count: "2" -> "7"): the recorded hash must not be reused for it."""
+    root, files = tree
+    new = bytes(reversed(files[rel]))
+    tmp = root / (rel + ".new")
+    tmp.write_bytes(new)
+    os.replace(tmp, root / rel)  # an atomic rewrite, after the manifest
+    doc = write_manifest(root, reuse=[root])
+    assert doc["files"][rel]["sha256"] == hashlib.sha256(new).hexdigest()
+    assert check_manifest(root, full=True) == []
