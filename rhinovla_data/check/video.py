@@ -111,7 +111,8 @@ def check_view_declarations(report: ValidationReport, view: View, modality: str 
         return
     h, w, c = view.shape
     for name, want in (("video.height", h), ("video.width", w), ("video.channels", c)):
-        if name in view.info and view.info[name] != want:
+        gray_as_rgb = name == "video.channels" and view.info.get(name) == 1 and c == 3 and _gray(view.info.get("video.pix_fmt"))
+        if name in view.info and view.info[name] != want and not gray_as_rgb:  # lerobot's decoders give a gray stream as RGB
             report.add(STREAMS, f"{where}.info.{name}", f"{view.info[name]!r}, the feature's shape says {want}")
     if modality is not None:
         want_c = 1 if modality == "depth" else 3
@@ -124,6 +125,10 @@ def check_view_declarations(report: ValidationReport, view: View, modality: str 
                    "lerobot scales the frames by it)")
 
 
+def _gray(pix_fmt) -> bool:
+    return isinstance(pix_fmt, str) and pix_fmt.startswith("gray")
+
+
 def _stream_problems(res: FileResult, rel: str, stream, view: View, fps: int | None, eps: list[Episode]) -> None:
     """Header checks of one file's stream; notes its declared frame count and the frames its episodes span."""
     rate = stream.average_rate or stream.guessed_rate
@@ -133,7 +138,7 @@ def _stream_problems(res: FileResult, rel: str, stream, view: View, fps: int | N
     if view.shape is not None and (cc.height, cc.width) != view.shape[:2]:
         res.add(STREAMS, rel, f"frames are {cc.height}x{cc.width}, meta/info.json declares {view.key} {view.shape[0]}x{view.shape[1]}")
     fmt = cc.pix_fmt or ""
-    if view.shape is not None and fmt and (fmt.startswith("gray") != (view.shape[2] == 1)):
+    if view.shape is not None and fmt and view.shape[2] == 1 and not _gray(fmt):  # a gray stream in an RGB view decodes as RGB
         res.add(STREAMS, rel, f"pixel format {fmt}, meta/info.json declares {view.shape[2]} channel(s) for {view.key}")
     if view.depth and fmt and not fmt.startswith("gray"):
         res.add(STREAMS, rel, f"pixel format {fmt} in depth view {view.key} (lerobot's depth codec stores gray12le)")

@@ -160,7 +160,7 @@ def test_gripper_scale_agreement_is_recorded_per_episode(converted):
 def test_optional_view_missing_in_some_archives_quarantines_those_episodes(converted):
     r = converted[4]
     assert "task_3002/3_4/episode_000003" in r
-    assert "no video feature 'observation.images.head_left_fisheye' for view observation.images.head_left_rgb" in r["task_3002/3_4/episode_000003"]
+    assert "no video or image feature 'observation.images.head_left_fisheye' for view observation.images.head_left_rgb" in r["task_3002/3_4/episode_000003"]
     assert "optional view, but other sources of this run have it" in r["task_3002/3_4/episode_000003"]
     assert "task_3002/5_5.tar.gz: unreadable archive" in r["task_3002/5_5/*"]
 
@@ -201,7 +201,7 @@ def test_archive_problems_are_found_before_reading_episodes(tmp_path):
     text = " ".join(arc.problems)
     assert "fps 15 but the mapping agibot_g2.yaml is 30 fps" in text
     assert "field_descriptions of observation.state have no sub-field 'state/joint/position' (required by state[left_arm])" in text
-    assert "no video feature 'observation.images.hand_left' for view observation.images.left_wrist_rgb (camera hand_left); has: observation.images.top_head (required view)" in text
+    assert "no video or image feature 'observation.images.hand_left' for view observation.images.left_wrist_rgb (camera hand_left); has: observation.images.top_head (required view)" in text
     arc.source.close()
     with pytest.raises(RhinoVLAError, match="no LeRobot v2.1 / v3.0 archive"):
         find_archives(tree / "data" / "meta")
