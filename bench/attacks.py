@@ -3,6 +3,10 @@
     uv run python bench/attacks.py                     # every attempt -> bench/results/attacks.md
     uv run python bench/attacks.py --only yaml         # attempts whose name contains "yaml"
     uv run python bench/attacks.py --item "29.4"       # attempts of one issue section or class
+    # a run in parts (e.g. at the same time), each saved, then one results file from the parts:
+    uv run python bench/attacks.py --item "29.1 every" --save every.json
+    uv run python bench/attacks.py --skip-item "29.1 every" --save rest.json
+    uv run python bench/attacks.py --combine every.json rest.json  # -> bench/results/attacks.md
 
 Each attempt builds its input with the fixture generators (layouts named in their docstrings) or
 from ../shared/data/real, runs one command in a subprocess (`python -c "...main()"`, the same code
@@ -28,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import signal
 import struct
@@ -985,46 +990,97 @@ def _bag(t: Path, **kw) -> tuple[Path, Path]:
     return bag, fx.write_mapping(t / "map.yaml")
 
 
+def _bag_rows(out: Path, source: str) -> tuple[dict, "np.ndarray"] | str:
+    """The sidecar entry of the episode converted from `source` and its (T, 72) observation.state rows."""
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    from rhinovla_data.contract.sidecar import read_sidecar
+
+    if not out.exists():
+        return f"{out} not written"
+    eps = [e for e in read_sidecar(out, episodes=True)["episodes"] if e["source"] == source]
+    if len(eps) != 1:
+        return f"{len(eps)} episodes converted from {source}"
+    rows = [pq.read_table(p, columns=["episode_index", "observation.state"]).to_pydict() for p in sorted((out / "data").rglob("*.parquet"))]
+    state = [s for r in rows for i, s in zip(r["episode_index"], r["observation.state"]) if i == eps[0]["episode_index"]]
+    return eps[0], np.asarray(state, np.float32)
+
+
+def _reference_state(bag: Path, mapping: Path) -> "np.ndarray":
+    """(T, 72) state the reader gives `bag` as recorded (rhinovla_data.sources.bag_read through converters.rosbag)."""
+    import numpy as np
+
+    from converters import rosbag
+
+    m = rosbag.load_mapping(mapping)
+    (ref,) = rosbag.segment_refs(rosbag.discover([bag]), m, rosbag.Settings())
+    return np.asarray(rosbag.load_episode(ref, m, rosbag.Settings()).arrays.state, np.float32)
+
+
 @attempt("bag metadata.yaml removed", B_BAGS)
 def _(t):
+    """README (ROS bags): a bag directory without metadata.yaml is read as bare storage files, each with a
+    warning naming the fix (`ros2 bag reindex DIR`), never skipped or read silently. Correct when the bag
+    converts to the same state as with its metadata.yaml, the warning is in the output and in the episode's
+    warnings, and the other bag converts too."""
+    import numpy as np
+
     bag, mapping = _bag(t)
+    want = _reference_state(bag, mapping)
     (bag / "metadata.yaml").unlink()
-    return Attempt(["rosbag", str(t / "bags"), "--mapping", str(mapping), "--out", str(t / "out")], oracle=refused(t / "out", "metadata.yaml"))
+    note = f"no metadata.yaml in {bag}: read as a bare mcap storage file"
+
+    def same(code: int, text: str) -> str | None:
+        if code != 0:
+            return f"exit {code}: {text.strip()[-160:]}"
+        if note not in text or f"ros2 bag reindex {bag}" not in text:
+            return f"no warning with {note!r} and the reindex fix in the output"
+        got = _bag_rows(t / "out", "b0")
+        if isinstance(got, str):
+            return got
+        entry, state = got
+        if not any(note in w for w in entry["warnings"]):
+            return f"the episode's warnings do not hold {note!r}: {entry['warnings']}"
+        if state.shape != want.shape or not np.array_equal(state, want):
+            return f"state {state.shape} differs from the bag read with its metadata.yaml {want.shape}"
+        other = _bag_rows(t / "out", "b1")
+        return other if isinstance(other, str) else validates(t / "out")()
+
+    return Attempt(["rosbag", str(t / "bags"), "--mapping", str(mapping), "--out", str(t / "out")], oracle=same)
 
 
-def _jumped(jump_s: float):
-    """Header stamps after the bag's first second jump by `jump_s` (a clock reset or an NTP step)."""
-    from converters.fixtures import rosbag as fx
-
-    real = fx.topic_stamps
-
-    def stamps(bag):
-        out = real(bag)
-        if bag.name != "b0":
-            return out
-        cut = fx.T0_NS + 1_000_000_000
-        return {k: (s + (s >= cut) * int(jump_s * 1e9)) for k, s in out.items()}
-
-    return real, stamps
+def _clock_bag(t: Path, jump_s: float, log: bool) -> Path:
+    """Bag b0's header stamps from 1 s on shifted by `jump_s` (log: the recorder's clock jumped too, as
+    an NTP step or a clock reset on the recording machine does; else only the sensor's header clock)."""
+    _bag(t, clock_jump=("*", 1.0, jump_s), jump_log=log)
+    return t / "map.yaml"
 
 
-def _clock_bag(t: Path, jump_s: float) -> Path:
-    from converters.fixtures import rosbag as fx
+def _back_jump(log: bool):
+    """README (ROS bags, clock jumps): a message stamped more than --max-gap-ms before an earlier one of
+    its topic quarantines the bag naming topic and message; the other bag converts and validates."""
 
-    real, jumped = _jumped(jump_s)
-    fx.topic_stamps = jumped
-    try:
-        _bag(t)
-    finally:
-        fx.topic_stamps = real
-    return fx.write_mapping(t / "map.yaml")
+    def make(t):
+        mapping = _clock_bag(t, -0.9, log)
+        named = quarantined(t / "out", "clock jumps back 0.")
+
+        def check(code: int, text: str) -> str | None:
+            if code != 0:
+                return f"exit {code}: {text.strip()[-160:]}"
+            if named():
+                b0 = _bag_rows(t / "out", "b0")
+                return named() if isinstance(b0, str) else f"b0 not quarantined: converted with {len(b0[1])} frames, warnings {b0[0]['warnings']}"
+            other = _bag_rows(t / "out", "b1")
+            return other if isinstance(other, str) else validates(t / "out")()
+
+        return Attempt(["rosbag", str(t / "bags"), "--mapping", str(mapping), "--out", str(t / "out")], oracle=check, named_oracle=True)
+
+    return make
 
 
-@attempt("bag clock jumps 0.9 s backwards", B_BAGS)
-def _(t):
-    mapping = _clock_bag(t, -0.9)
-    return Attempt(["rosbag", str(t / "bags"), "--mapping", str(mapping), "--out", str(t / "out")],
-                   oracle=refused(t / "out", "backward", "jump", "not increasing", "non-monotonic"))
+attempt("bag header clock jumps 0.9 s backwards", B_BAGS)(_back_jump(False))
+attempt("bag clock jumps 0.9 s backwards (header and recorder clocks)", B_BAGS)(_back_jump(True))
 
 
 def _checksum_reference(t: Path, raw: Path) -> dict[str, str]:
@@ -1334,7 +1390,7 @@ def _(t):
 
 @attempt("bag clock jumps +1e6 s, tolerance 1e9 ms", B_CLOCK)
 def _(t):
-    mapping = _clock_bag(t, 1e6)
+    mapping = _clock_bag(t, 1e6, True)
 
     def bounded(code: int, text: str) -> str | None:  # within the caps, refused or converted: both bounded
         return None
@@ -1349,14 +1405,19 @@ def _section(item: str) -> str:
     return item.split(" ", 1)[0] if item.startswith("29.") else "17"
 
 
-def report(results, only: str, item: str) -> list[str]:
+def report(results, only: str, item: str, skip: str = "", match: str = "", commands: list[str] | None = None, load: float | None = None) -> list[str]:
+    """The results file's lines; `commands` and `load`: a run made of parts (--combine)."""
+    command = "Command: `uv run python bench/attacks.py`" + (f" --only {only!r}" if only else "") + (f" --item {item!r}" if item else "") \
+        + (f" --skip-item {skip!r}" if skip else "") + (f" --match {match!r}" if match else "")
+    if commands:
+        command = "Commands (parts run at the same time, then `--combine`d): " + "; ".join(commands)
     counts = {c: sum(r.category == c for r in results) for c in CATEGORIES}
     cols = CATEGORIES[:-1]
     lines = [
         "# Attempts of issues 17 and 29 (hostile inputs and faults), classified",
         "",
-        "Command: `uv run python bench/attacks.py`" + (f" --only {only!r}" if only else "") + (f" --item {item!r}" if item else ""),
-        f"Machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f} at the end; memory cap {MAX_RSS >> 20} MB per process tree "
+        command,
+        f"Machine: {os.cpu_count()} cores; load average {os.getloadavg()[0] if load is None else load:.1f} at the end; memory cap {MAX_RSS >> 20} MB per process tree "
         f"(image bombs: 2048 MB); time limit {TIME_LIMIT} s (FIFO attempts 120 s).",
         "",
         "| " + " | ".join(cols) + " | total |",
@@ -1379,13 +1440,52 @@ def report(results, only: str, item: str) -> list[str]:
     return lines
 
 
+def _read_part(path: Path) -> dict:
+    """A part saved by --save, or the printed lines of a run (`[outcome] item name (S s, M MB): detail`,
+    for a part stopped before its end; its command is then not known and shown as the log's name)."""
+    import re
+
+    if path.suffix == ".json":
+        return json.loads(path.read_text())
+    results = []
+    for line in path.read_text().splitlines():
+        m = re.match(r"\[\s*([a-z ]+)\] (.*)$", line)
+        if not m:
+            continue
+        for name, (item, _) in ATTEMPTS.items():
+            head = f"{item} {name} ("
+            if m.group(2).startswith(head):
+                n = re.match(r"([0-9.]+) s, ([0-9.]+) MB\): (.*)$", m.group(2)[len(head):])
+                results.append({"name": name, "item": item, "category": m.group(1), "detail": n.group(3),
+                                "seconds": float(n.group(1)), "peak_mb": float(n.group(2)), "extra": {}})
+                break
+    return {"command": f"(the printed lines of {path.name}, stopped after {len(results)} attempts)", "load": float("nan"), "results": results}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", default="", help="run the attempts whose name contains this")
     ap.add_argument("--item", default="", help="run the attempts whose item (issue section / class) starts with this, e.g. 29.4 or 17")
+    ap.add_argument("--match", default="", help="run the attempts whose item matches this regular expression, e.g. '\\[(B|C)\\]$'")
+    ap.add_argument("--skip-item", default="", help="leave out the attempts whose item starts with this (with --save: one part of a run)")
+    ap.add_argument("--save", default="", help="also write the results as JSON here (a part of a run, for --combine)")
+    ap.add_argument("--combine", nargs="+", default=[], metavar="PART", help="write the results file from saved parts (no attempt is run)")
     ap.add_argument("--results", default=str(ROOT / "bench" / "results" / "attacks.md"))
     args = ap.parse_args()
-    chosen = {k: v for k, v in ATTEMPTS.items() if args.only in k and v[0].startswith(args.item)}
+    if args.combine:
+        from attack_kit import Result
+
+        parts = [_read_part(Path(p)) for p in args.combine]
+        by_name = {r["name"]: Result(**r) for part in parts for r in part["results"]}
+        results = [by_name[n] for n in ATTEMPTS if n in by_name]  # registration order
+        commands = [part["command"] for part in parts]
+        lines = report(results, "", "", commands=commands, load=max((part["load"] for part in parts if part["load"] == part["load"]), default=os.getloadavg()[0]))
+        Path(args.results).write_text("\n".join(lines) + "\n")
+        print("\n".join(lines[5 : next(i for i, ln in enumerate(lines) if ln.startswith("| item |"))]))
+        return 0
+    chosen = {k: v for k, v in ATTEMPTS.items()
+              if args.only in k and v[0].startswith(args.item) and re.search(args.match, v[0])
+              and not (args.skip_item and v[0].startswith(args.skip_item))}
     results = []
     try:
         for name, (item, make) in chosen.items():
@@ -1395,8 +1495,14 @@ def main() -> int:
             results.append(r)
     finally:
         drop_cache()
-    lines = report(results, args.only, args.item)
-    if not args.only and not args.item:
+    lines = report(results, args.only, args.item, skip=args.skip_item, match=args.match)
+    if args.save:
+        import dataclasses
+
+        command = lines[2].removeprefix("Command: ")
+        Path(args.save).write_text(json.dumps({"command": command, "load": os.getloadavg()[0],
+                                               "results": [dataclasses.asdict(r) for r in results]}))
+    if not args.only and not args.item and not args.skip_item and not args.match:
         Path(args.results).write_text("\n".join(lines) + "\n")
     print("\n".join(lines[5 : next(i for i, ln in enumerate(lines) if ln.startswith("| item |"))]))
     return 0
