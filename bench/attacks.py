@@ -1480,6 +1480,11 @@ def main() -> int:
         results = [by_name[n] for n in ATTEMPTS if n in by_name]  # registration order
         commands = [part["command"] for part in parts]
         lines = report(results, "", "", commands=commands, load=max((part["load"] for part in parts if part["load"] == part["load"]), default=os.getloadavg()[0]))
+        missing = [n for n in ATTEMPTS if n not in by_name]
+        if missing:
+            per = {i: sum(ATTEMPTS[n][0] == i for n in missing) for i in dict.fromkeys(ATTEMPTS[n][0] for n in missing)}
+            lines.insert(4, f"Not run (parts stopped before their end): {len(missing)} of {len(ATTEMPTS)} attempts: "
+                         + ", ".join(f"{k} {v}" for k, v in per.items()) + ".")
         Path(args.results).write_text("\n".join(lines) + "\n")
         print("\n".join(lines[5 : next(i for i, ln in enumerate(lines) if ln.startswith("| item |"))]))
         return 0
