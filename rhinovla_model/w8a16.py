@@ -26,6 +26,7 @@ here; its kernels' outputs are tested equal to the reference on CPU (tests/rhino
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
@@ -156,17 +157,46 @@ def _gemv_fp32(layer: W8A16Linear, x: torch.Tensor) -> torch.Tensor:
     return _int8pack(layer, x, torch.float32, layer.scales)
 
 
+SCRATCH_MIN_BYTES = 1 << 17  # glibc's default mmap threshold (128 KiB): larger blocks are fresh pages every call
+_SCRATCH = threading.local()  # per thread: {(device, dtype): 1-D float workspace of at most tile_elems elements}
+
+
+def _scratch(numel: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """A reused 1-D workspace of >= numel elements (one per thread, device and dtype, shared by every layer).
+    Why: a fresh tile of >= 128 KiB is an allocation glibc serves with fresh mmap pages, so every call paid
+    its page faults (probe, 1 thread, loaded machine: M=1, 512 -> 1536 took 43 ms with a fresh tile, 2.2 ms
+    with the workspace); the workspace's pages are faulted once. It is transient float weight: at most one
+    tile (tile_elems elements, 4 MiB fp32 by default) per thread and dtype, whatever the model's size."""
+    pool = _SCRATCH.__dict__.setdefault("pool", {})
+    key = (device, dtype)
+    buf = pool.get(key)
+    if buf is None or buf.numel() < numel:
+        buf = pool[key] = torch.empty(numel, dtype=dtype, device=device)
+    return buf
+
+
 @register_kernel("tiles")
 def _tiles(layer: W8A16Linear, x: torch.Tensor) -> torch.Tensor:
+    """Dequantize at most tile_elems weight elements at a time (tiles of >= SCRATCH_MIN_BYTES into a reused
+    per-thread workspace, _scratch: bounded by tile_elems, not by the model) and run each tile's GEMM at the activation dtype's
+    dense rate. Under autograd each tile gets its own tensor (the workspace would be overwritten while saved)."""
     k, n = layer.in_features, layer.out_features
     q = layer.qweight if layer.qweight.shape[1] == k else layer.qweight[:, :k]  # (N, K) int8 (a view when padded)
     s, b = layer._scales_col, layer.bias  # (N, 1) fp32, (N,)
     if x.dtype != torch.float32:
         s, b = s.to(x.dtype), None if b is None else b.to(x.dtype)
-    rows = max(1, layer.config.tile_elems // k)  # output channels per tile
-    if rows >= n:  # one tile, the whole (small) weight: two calls (the dequantizing multiply, the GEMM with its bias)
-        return F.linear(x, q * s, b)  # int8 * scale promotes to x's dtype
-    outs = [F.linear(x, q[i : i + rows] * s[i : i + rows], None if b is None else b[i : i + rows]) for i in range(0, n, rows)]
+    rows = min(n, max(1, layer.config.tile_elems // k))  # output channels per tile
+    # the workspace pays where a fresh tile would be mmap-served (large tiles); small tiles come from the heap faster
+    reuse = rows * k * x.element_size() >= SCRATCH_MIN_BYTES and not (torch.is_grad_enabled() and x.requires_grad)
+    buf = _scratch(rows * k, x.dtype, x.device) if reuse else None
+
+    def tile(i: int) -> torch.Tensor:  # (rows_i, K) float: q[i:i+rows] * s[i:i+rows]
+        qi, si = q[i : i + rows], s[i : i + rows]
+        return torch.mul(qi, si, out=buf[: qi.shape[0] * k].view(qi.shape[0], k)) if reuse else qi * si
+
+    if rows >= n:  # one tile, the whole (small) weight: the dequantizing multiply, then the GEMM with its bias
+        return F.linear(x, tile(0), b)
+    outs = [F.linear(x, tile(i), None if b is None else b[i : i + rows]) for i in range(0, n, rows)]
     return torch.cat(outs, dim=-1)  # (..., N)
 
 

@@ -197,3 +197,28 @@ def test_emulate_a_run_dir(tmp_path):
     rep = emulate(_tiny_run(tmp_path), "r1", optimizations="none")
     assert rep["settings"]["source"] == "rhinovla_model (tiny preset) traced on meta"
     assert 0 < rep["total_ms"] < emulate("rhinovla", "r1", optimizations="none")["total_ms"]
+
+
+@pytest.mark.parametrize("grad", [False, True])
+def test_tiles_workspace_is_shared_without_aliasing_outputs(grad):
+    """Large tiles are dequantized into one reused per-thread workspace: a layer's output must not change
+    when another layer (or the same one) runs next, and under autograd the backward must still be right."""
+    from rhinovla_model import w8a16
+
+    cfg = W8A16Config(tile_elems=1 << 16)
+    torch.manual_seed(0)
+    lins = [nn.Linear(256, 1024), nn.Linear(512, 384)]  # tiles of 256 x 256 / 128 x 512 fp32 = 256 KiB each
+    layers = [W8A16Linear.from_linear(lin, cfg) for lin in lins]
+    xs = [torch.randn(40, 256, requires_grad=grad), torch.randn(50, 512, requires_grad=grad)]  # M > 32: the tiles
+    with torch.set_grad_enabled(grad):
+        ys = [layer(x) for layer, x in zip(layers, xs)]
+        again = [layer(x) for layer, x in zip(layers, xs)]
+    refs = [x.detach() @ layer.dequantize().t() + layer.bias for layer, x in zip(layers, xs)]
+    for y, y2, ref in zip(ys, again, refs):
+        torch.testing.assert_close(y.detach(), ref, rtol=1e-5, atol=1e-4)
+        torch.testing.assert_close(y.detach(), y2.detach(), rtol=0, atol=0)
+    if not grad:  # the no-grad calls went through the workspace (one fp32 buffer of >= one tile)
+        assert w8a16._SCRATCH.pool[(torch.device("cpu"), torch.float32)].numel() >= 1 << 16
+    if grad:
+        ys[0].sum().backward()
+        torch.testing.assert_close(xs[0].grad, layers[0].dequantize().sum(0).expand(40, 256), rtol=1e-5, atol=1e-4)
