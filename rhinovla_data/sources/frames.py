@@ -147,8 +147,7 @@ class PngSequence:
 
     def _bytes(self, i: int) -> bytes:
         f = self._file(i)
-        if not f.is_file():  # also a FIFO or a directory: never opened (a FIFO would block)
-            raise FrameSourceError(f"{f}: image missing{' (not a regular file)' if f.exists() else ''}")
+        regular(f, "image file")  # also a FIFO, a directory, a dangling link: named, never opened (a FIFO would block)
         try:
             return f.read_bytes()
         except OSError as err:

@@ -572,7 +572,7 @@ class LeRobotSource:
         """task_index -> text, from meta/tasks.parquet (v3.0) or meta/tasks.jsonl (v2.x), whichever the
         dataset has (some converters write the other one); {} when neither (episodes carry their tasks)."""
         tpath, jpath = self.root / "meta/tasks.parquet", self.root / "meta/tasks.jsonl"
-        if tpath.is_file():
+        if tpath.exists() or tpath.is_symlink():  # a FIFO, a directory or a dangling link is named by _parquet
             df = self._parquet(tpath).to_pandas()
             if "task_index" not in df.columns:
                 raise LeRobotSourceError(f"{self.describe(tpath)}: no task_index column (has: {', '.join(map(str, df.columns))})")
@@ -581,11 +581,11 @@ class LeRobotSource:
                 return {int(i): self._text(t, f"{self.describe(tpath)}: task_index {i}") for t, i in zip(texts, df["task_index"], strict=True)}
             except (TypeError, ValueError) as err:
                 raise LeRobotSourceError(f"{self.describe(tpath)}: task_index must be integers ({err})") from err
-        if jpath.is_file():
+        if jpath.exists() or jpath.is_symlink():
             tasks = {}
-            for r in self._jsonl("meta/tasks.jsonl"):
+            for i, r in enumerate(self._jsonl("meta/tasks.jsonl"), 1):
                 try:
-                    tasks[int(r["task_index"])] = self._text(r["task"], f"{self.describe(jpath)}: task_index {r.get('task_index')!r}.task")
+                    tasks[int(r["task_index"])] = self._text(r["task"], f"{self.describe(jpath)}: row {i}.task")
                 except (KeyError, TypeError, ValueError) as err:
                     raise LeRobotSourceError(f"{self.describe(jpath)}: bad row {r!r} (rule: {{task_index, task}}; {err!r})") from err
             return tasks

@@ -283,6 +283,6 @@ def test_a_v21_data_file_holding_another_episode_is_refused(tmp_path):
 
 def test_unsupported_version_is_refused(tmp_path):
     (tmp_path / "ds/meta").mkdir(parents=True)
-    (tmp_path / "ds/meta/info.json").write_text(json.dumps({"codebase_version": "v2.0", "fps": 30, "features": {}, "data_path": "x"}))
-    with pytest.raises(LeRobotSourceError, match="codebase_version 'v2.0' not supported"):
+    (tmp_path / "ds/meta/info.json").write_text(json.dumps({"codebase_version": "v1.6", "fps": 30, "features": {}, "data_path": "x"}))
+    with pytest.raises(LeRobotSourceError, match="codebase_version 'v1.6' not supported"):
         LeRobotSource(tmp_path / "ds")
