@@ -16,6 +16,7 @@ refuse the dataset before reading anything, with the fix (`lfs_message`).
 from __future__ import annotations
 
 import os
+import stat
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -26,7 +27,8 @@ POINTER_HEAD = b"version https://git-lfs.github.com/spec/"
 def is_pointer(path: str | Path) -> bool:
     """Is this file a Git LFS pointer (small, starting with the spec's `version` line)?"""
     try:
-        if os.path.getsize(path) >= MAX_POINTER_BYTES:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode) or st.st_size >= MAX_POINTER_BYTES:  # a FIFO would block the open; its reader names it
             return False
         with open(path, "rb") as f:
             head = f.read(64)

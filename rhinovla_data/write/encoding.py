@@ -32,6 +32,7 @@ from typing import BinaryIO
 import av
 import numpy as np
 
+from rhinovla_data.contract.inputs import InputError, require_regular
 from rhinovla_data.sources.frames import settled
 from rhinovla_data.write.image_stats import DownsampledRGB, Uint8ChannelStats
 from rhinovla_data.write.lerobot_format import RunningQuantileStats, auto_downsample_height_width
@@ -64,6 +65,10 @@ class StreamSignature:
 
 def stream_signature(path: str | Path) -> tuple[StreamSignature, int]:
     """(signature, frame count) of the first video stream of an mp4. Raises RemuxError."""
+    try:
+        require_regular(path, "video file")  # a FIFO would block PyAV's open forever
+    except InputError as err:
+        raise RemuxError(str(err)) from None
     try:
         with av.open(str(path)) as c:
             s = c.streams.video[0]
@@ -159,6 +164,11 @@ class CopiedStreamCheck:
     def run(self) -> None:
         tracker, n = Uint8ChannelStats(), 0
         sample = DownsampledRGB(tracker.update, self.BATCH)  # lerobot's decoding and streaming-stats downsampling
+        try:
+            require_regular(self.path, "video file")  # started ahead of the episode's probe: a FIFO would block here
+        except InputError as err:
+            self.error = str(err)
+            return
         try:
             with av.open(self.path) as c:
                 stream = c.streams.video[0]

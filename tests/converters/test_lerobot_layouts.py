@@ -132,7 +132,12 @@ def _check_values(out, doc: dict, w: Written) -> float:
     return worst
 
 
-@pytest.mark.parametrize("name", [x.name for x in LAYOUTS])
+# The default run keeps one layout of each kind (v2.0, v2.1, v3.0 with a per-feature fps, image
+# features); the other 13 run with -m slow (each converts and validates, ~15-75 s on 2 cores).
+DEFAULT_LAYOUTS = {"reachy2_v20", "realman_robocoin_v21", "reachy2_v30_feature_fps", "libero_panda_images_v21"}
+
+
+@pytest.mark.parametrize("name", [pytest.param(x.name, marks=() if x.name in DEFAULT_LAYOUTS else pytest.mark.slow) for x in LAYOUTS])
 def test_real_layout_drafts_converts_and_keeps_its_values(tmp_path, capsys, name):
     lay = layout(name)
     w = write_layout(tmp_path / name, lay)

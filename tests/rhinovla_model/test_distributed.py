@@ -54,7 +54,7 @@ def test_two_processes_on_cpu(demo_data_dir, tmp_path, tiny_cfg):
     torchrun = Path(sys.executable).with_name("torchrun")
     env = {**os.environ, "RHINOVLA_DATA_DIR": str(demo_data_dir), "OMP_NUM_THREADS": "1"}
     cmd = [str(torchrun), "--standalone", "--nproc_per_node", "2", "-m", "rhinovla_cli.train", "--mix", str(MIX), "--preset", "tiny",
-           "--max-steps", "3", "--batch-size", "2", "--val-every", "1000", "--out", str(out), "--no-progress"]
+           "--max-steps", "3", "--batch-size", "2", "--val-every", "1000", "--holdout", "0", "--out", str(out), "--no-progress"]  # the whole mixture, as _rank_inputs reads it
     p = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=400)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
     ck = resolve_checkpoint(out)

@@ -34,6 +34,14 @@ EXPECT = {
 }
 
 
+@pytest.fixture(autouse=True)
+def _no_reader_blocked_on_a_fifo():
+    """Every test here: no code opened a FIFO it was given (it would have hung without _unblock_later)."""
+    before = len(UNBLOCKED)
+    yield
+    assert UNBLOCKED[before:] == [], f"a reader blocked opening {UNBLOCKED[before:]}: check the path is a regular file first"
+
+
 def make(kind: str, path: Path) -> Path:
     """Put a non-regular `kind` at `path` (removing what is there)."""
     if path.is_symlink() or path.is_file():
@@ -57,9 +65,13 @@ def make(kind: str, path: Path) -> Path:
     return path
 
 
+UNBLOCKED: list[Path] = []  # FIFOs some reader had opened and blocked on (a regression: tests assert none)
+
+
 def _unblock_later(fifo: Path, after_s: float = 30.0) -> None:
     """A reader that opens the FIFO blocks until a writer comes: be that writer after a while, so a
-    regression fails this test (with wrong output) instead of hanging the suite."""
+    regression fails this test (UNBLOCKED names the FIFO) instead of hanging the suite. The
+    non-blocking open of the write end succeeds only when a reader holds the FIFO open."""
 
     def write() -> None:
         if threading.Event().wait(after_s) or not fifo.exists():
@@ -68,6 +80,7 @@ def _unblock_later(fifo: Path, after_s: float = 30.0) -> None:
             fd = os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)
         except OSError:
             return
+        UNBLOCKED.append(fifo)
         os.close(fd)
 
     threading.Thread(target=write, daemon=True).start()

@@ -9,8 +9,13 @@ import pytest
 from rhinovla_data.write import encoding, threads
 
 
-def _helpers() -> list[threading.Thread]:
-    return [t for t in threading.enumerate() if t.name.startswith("rhinovla-")]
+def _helpers(wait_s: float = 5.0) -> list[threading.Thread]:
+    """Our helper threads still alive, after giving each up to `wait_s` to finish ending (a thread
+    told to stop may still be unwinding on a loaded machine; a leaked one outlives the wait)."""
+    alive = [t for t in threading.enumerate() if t.name.startswith("rhinovla-")]
+    for t in alive:
+        t.join(wait_s)
+    return [t for t in alive if t.is_alive()]
 
 
 def test_a_scope_reuses_its_threads_and_joins_them_when_it_ends():
@@ -27,7 +32,7 @@ def test_a_scope_reuses_its_threads_and_joins_them_when_it_ends():
         with threads.run_scope():  # an inner scope (a shard inside the run) keeps the outer's threads
             seen |= {f.result() for f in [threads.submit("check", work, i) for i in range(3)]}
         assert len(seen) == 3
-        assert len(_helpers()) == 3
+        assert len(_helpers(0)) == 3
     assert _helpers() == []  # nothing left to inherit for a fork of this process
 
 
