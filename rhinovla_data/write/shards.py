@@ -414,7 +414,8 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
     ]
     results: dict[int, WriteSummary] = {}
     kept = [t for t in tasks if Path(t.shard_dir).exists() and not _damaged(Path(t.shard_dir))]  # renamed into place only when finalized
-    todo = [t for t in tasks if t.index not in {k.index for k in kept}]
+    finished = {k.index for k in kept}
+    todo = [t for t in tasks if t.index not in finished]
     for t, summary in zip(kept, _runner(pool)([_FinishedShard(t.shard_dir, mapping.robot) for t in kept]), strict=True):
         results[t.index] = summary
     if results:
@@ -661,10 +662,10 @@ def _merge_parallel(facts: list[Any], tmp: Path, work: Path, name: str, mapping:
 def _hashed_on(run: Callable[[Sequence[Callable[[], Any]]], list[Any]], root: Path, reuse: list[Path]) -> dict[str, dict]:
     """Manifest entries of the merged output's new files (data, meta), one job per file on the run's
     pool: the workers that wrote them read them back, not the driver."""
-    from functools import reduce
-
-    jobs = [_Hash(str(root), [rel]) for rel in unhashed_files(root, reuse)]
-    return reduce(lambda a, b: {**a, **b}, run(jobs), {})
+    hashed: dict[str, dict] = {}
+    for part in run([_Hash(str(root), [rel]) for rel in unhashed_files(root, reuse)]):
+        hashed.update(part)
+    return hashed
 
 
 @dataclass
