@@ -10,7 +10,8 @@ placement, rhinovla_data.write.assemble); pass 2 keeps the image messages the ke
 
 Faults of one topic: a message that does not deserialize as its type (e.g. "CDR message size
 mismatch for sensor_msgs/msg/JointState"), a field path the message does not have, or a clock
-that jumps back (a message stamped more than `max_gap_ms` before an earlier one of its topic).
+that jumps back (a message stamped more than `max_gap_ms` before an earlier one of its topic:
+the recorder's log clock in write order, rhinovla_data.sources.bag_order, then the stamps used).
 The bag is quarantined naming bag, topic, message index and rule when the topic feeds a required
 entry or a view; a topic read only by optional entries (or by action entries the mapping derives
 from the next state) is masked with a warning instead, and the bag converts.
@@ -36,7 +37,7 @@ import numpy as np
 
 from rhinovla_data.contract.errors import EpisodeError
 from rhinovla_data.contract.mapping import RobotMapping, Source, ViewSpec
-from rhinovla_data.sources import mcap_protobuf, ros
+from rhinovla_data.sources import bag_order, mcap_protobuf, ros
 from rhinovla_data.sources.bag_fields import FieldError, Series, pick_stamp, resolve_field, series
 from rhinovla_data.sources.frames import FrameSourceError
 from rhinovla_data.sources.rosbag import BagRef, Malformed, Segment, Settings, bare_file_note, open_backend
@@ -249,8 +250,9 @@ def _topic_faults(ref: BagRef, plan: _Plan, p1: _Pass1, settings: Settings) -> N
             plan.drop_topic(t, err.removeprefix(f"bag {ref.source_id}: "))
         else:
             plan.problems.append(err)
+    stepped = _recorder_clock_steps(ref, plan, settings, skip=set(p1.malformed))
     for t in sorted(plan.used):
-        if t in p1.malformed or t not in plan.used:
+        if t in p1.malformed or t in stepped or t not in plan.used:
             continue
         jump = ros.backward_jump(np.asarray(p1.msg_stamps[t], np.int64), settings.max_gap_ns)
         if jump is None:
@@ -263,6 +265,31 @@ def _topic_faults(ref: BagRef, plan: _Plan, p1: _Pass1, settings: Settings) -> N
             plan.drop_topic(t, why)
         else:
             plan.problems.append(f"bag {ref.source_id}: {why}")
+
+
+def _recorder_clock_steps(ref: BagRef, plan: _Plan, settings: Settings, skip: set[str]) -> set[str]:
+    """Topics whose log times step back in write order (rhinovla_data.sources.bag_order): masked or problems."""
+    try:
+        written = bag_order.log_times_in_write_order(ref.path, plan.used - skip)
+    except Exception as err:  # the bag was readable; only its indexes were not (mcap, sqlite3, rosbags raise several types)
+        plan.warnings.append(f"the write order of {ref.path} was not checked for a recorder clock step ({type(err).__name__}: {err})")
+        return set()
+    stepped = set()
+    for t in sorted(written):
+        jump = ros.backward_jump(written[t], settings.max_gap_ns)
+        if jump is None:
+            continue
+        i, before, at = jump
+        why = (f"topic {t} message {i} in write order: the recorder (log) clock jumps back {(before - at) / ros.NS:.3f} s (log time "
+               f"{at / ros.NS:.6f} s written after {before / ros.NS:.6f} s) (rule: a bag's log times run forward in the order it was "
+               f"written, back by at most --max-gap-ms {settings.max_gap_ms:g}; bag readers sort messages by log time, which would "
+               "interleave the messages recorded after the step with the earlier ones)")
+        stepped.add(t)
+        if plan.tolerates(t):
+            plan.drop_topic(t, why)
+        else:
+            plan.problems.append(f"bag {ref.source_id}: {why}")
+    return stepped
 
 
 def _stream_stamps(plan: _Plan, p1: _Pass1) -> dict[str, np.ndarray]:

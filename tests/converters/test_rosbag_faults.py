@@ -294,6 +294,67 @@ def test_a_backward_jump_in_an_optional_topic_masks_it(tmp_path):
     assert any("topic /joint_states message" in w and "clock jumps back" in w and "not read by state[arm]" in w for w in ep.warnings)
 
 
+STEPS = [("mcap", "*", 0.9, -0.9), ("sqlite3", "*", 1.2, -1.5), ("ros1", "/joint_states", 0.7, -0.6), ("bare_mcap", "*", 1.0, -3.0)]
+
+
+@pytest.mark.parametrize("storage, topic, at, jump", STEPS, ids=[f"{s}{t}{j}" for s, t, _, j in STEPS])
+def test_bag_order_reads_log_times_as_written(tmp_path, storage, topic, at, jump):
+    """The write order of each storage (MCAP message indexes, sqlite3 row ids, ROS 1 index
+    entries) gives back every topic's log times exactly as the fixture wrote them, steps included."""
+    from converters.fixtures.rosbag import written_log_times
+    from rhinovla_data.sources.bag_order import log_times_in_write_order
+
+    bag = FixtureBag(f"order_{storage}", storage=storage, seed=95, clock_jump=(topic, at, jump), jump_log=True)
+    path = write_bag(tmp_path, bag)
+    want = written_log_times(bag)
+    assert any((np.diff(w) < 0).any() for w in want.values())  # the step is in the written order
+    got = log_times_in_write_order(path, set(want))
+    assert set(got) == set(want)
+    for t in want:
+        np.testing.assert_array_equal(got[t], want[t], err_msg=t)
+
+
+@pytest.mark.parametrize("storage, topic, at, jump", STEPS, ids=[f"{s}{t}{j}" for s, t, _, j in STEPS])
+@pytest.mark.parametrize("stamps", ["header", "log"])
+def test_a_recorder_clock_that_steps_back_with_the_header_clock_is_named(tmp_path, storage, topic, at, jump, stamps):
+    """Issue 29: when the recorder's clock and the header stamps both step back, a log-time reader
+    interleaves the messages after the step with the earlier ones and both clocks look monotonic:
+    the bag converted from two moments at once. The step is found in write order and named."""
+    m = _mapping(tmp_path)
+    bag = FixtureBag(f"step_{storage}", storage=storage, seed=96, clock_jump=(topic, at, jump), jump_log=True)
+    with pytest.raises(EpisodeError) as err:
+        _load_all(write_bag(tmp_path, bag), m, rosbag.Settings(stamps=stamps))
+    text = " ".join(err.value.reasons)
+    assert "in write order: the recorder (log) clock jumps back" in text, text
+    from converters.fixtures.rosbag import written_log_times
+
+    written = written_log_times(bag)
+    named = [t for t in sorted(written) if f"topic {t} message " in text]
+    assert named and (topic == "*" or named == [topic]), text
+    w = written[named[0]]
+    i = int(np.argmax(np.maximum.accumulate(w)[:-1] - w[1:] > 0)) + 1
+    back = (int(w[:i].max()) - int(w[i])) / 1e9
+    assert f"topic {named[0]} message {i} in write order: the recorder (log) clock jumps back {back:.3f} s" in text, text
+
+
+def test_a_recorder_clock_step_in_an_optional_topic_masks_it(tmp_path):
+    state = [{**MAPPING["state"][0], "required": False}, MAPPING["state"][1]]
+    m = _mapping(tmp_path, state=state)
+    bag = FixtureBag("step_opt", seed=97, clock_jump=("/joint_states", 1.0, -0.8), jump_log=True)
+    (ep,) = _load_all(write_bag(tmp_path, bag), m)[1]
+    assert not ep.arrays.state_mask[:, ARM].any()
+    assert any("topic /joint_states message" in w and "recorder (log) clock jumps back" in w and "not read by state[arm]" in w
+               for w in ep.warnings), ep.warnings
+
+
+def test_a_clean_bag_has_no_step_in_write_order_on_any_storage(tmp_path):
+    """The write-order check is quiet on clean bags of every storage (jitter reorders within --max-gap-ms)."""
+    m = _mapping(tmp_path)
+    for storage in ("mcap", "sqlite3", "ros1", "bare_mcap"):
+        (ep,) = _load_all(write_bag(tmp_path / storage, FixtureBag(f"clean_{storage}", storage=storage, seed=98)), m)[1]
+        assert ep.n_frames > 10 and not any("write order" in w for w in ep.warnings), (storage, ep.warnings)
+
+
 @pytest.mark.parametrize("jump_s", [1e6, 20 * 24 * 3600.0])
 def test_a_forward_clock_jump_is_a_gap_and_a_tolerance_bridging_it_is_bounded(tmp_path, jump_s):
     """Issue 29 (unbounded): a +1e6 s jump with a huge tolerance built a 3 GB grid. The jump is a
