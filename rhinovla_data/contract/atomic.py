@@ -1,6 +1,7 @@
 """Atomic writes: a reader (or a killed run) never sees half a file or half a dataset.
 
-Files are written to a temp file in the same directory and renamed over the target. Directories
+Files are written to a temp file in the same directory and renamed over the target (not synced:
+write_text_atomic says why). Directories
 are built under a hidden staging name beside the target (`.NAME.partial-XXXXXXXX`) and swapped
 onto it only when complete; an existing target is moved aside first and removed afterwards.
 A process killed half-way leaves those names behind; `recover_swap` (called by the next writer of
@@ -19,14 +20,17 @@ from typing import Any
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:
-    """Write via a temp file in the same directory + fsync + os.replace."""
+    """Write via a temp file in the same directory + os.replace.
+
+    No fsync: the rename is atomic for every reader and for a killed process (what the writers
+    promise: a killed run loses nothing finished); surviving a power cut is the file system's
+    business for these files as for the data files beside them, which are not synced either. An
+    fsync per small JSON file cost 0.1-0.2 s each on a busy disk (8 per conversion)."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

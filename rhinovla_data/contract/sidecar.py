@@ -133,9 +133,7 @@ def _write_episodes_file(root: str | Path, write) -> int:
     try:
         with tmp.open("wb") as f:
             n = write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        os.replace(tmp, path)  # atomic, not synced (rhinovla_data.contract.atomic.write_text_atomic)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
