@@ -151,7 +151,8 @@ def kernel_plan(q: nn.Module, config: W8A16Config) -> str:
         return "reference (whole weight dequantized per call)"
     gemv = sum(m.fused for m in q.modules() if isinstance(m, W8A16Linear))
     return (f"gemv (torch._weight_int8pack_mm) for M <= {config.gemv_max_rows} rows on {gemv} layers with K*N >= "
-            f"{config.gemv_min_weight}; tiles ({config.tile_elems} weight elements dequantized at a time, dense GEMM) otherwise")
+            f"{config.gemv_min_weight}; tiles ({config.tile_elems} weight elements dequantized at a time into one reused per-thread "
+            "workspace, dense GEMM) otherwise")
 
 
 def _write(q: nn.Module, report: dict, out: Path, overwrite: bool, config_doc: dict, norm_stats: dict | None) -> None:
