@@ -112,9 +112,12 @@ def masked_column_stats(values: np.ndarray, mask: np.ndarray, quantiles: list[fl
     out = {k: np.empty(d, dtype) for k in ("min", "max", "mean", "std")}
     out["count"] = np.array([n])
     out |= {k: np.empty(d, np.float64) for k in qkeys}
-    patterns, which = np.unique(mask.T, axis=0, return_inverse=True)  # (P, N) distinct mask columns, (D,) their pattern
-    for p, rows in enumerate(patterns):
-        cols = np.flatnonzero(which.reshape(-1) == p)
+    packed = np.packbits(mask, axis=0)  # (N/8, D): each slot's mask column as bytes
+    patterns: dict[bytes, list[int]] = {}
+    for col in range(d):
+        patterns.setdefault(packed[:, col].tobytes(), []).append(col)
+    for cols in patterns.values():  # slots with one mask column
+        rows = mask[:, cols[0]]  # (N,)
         if not rows.any():
             for k in out:
                 if k != "count":
@@ -144,41 +147,59 @@ def column_stats(values: np.ndarray, quantiles: list[float]) -> dict[str, np.nda
         "count": np.array([n]),
     }
     ordered = np.sort(batch, axis=0)  # (N, D)
-    edges = _edges(lo, hi)  # (BINS+1, D)
-    cols = np.arange(d)
+    edges = Edges(lo, hi)
     targets = [q * n for q in quantiles]
     kth = ordered[[min(max(math.ceil(t), 1), n) - 1 for t in targets]]  # (Q, D) the first value whose cumulative count reaches q x n
-    reach = np.stack([np.searchsorted(edges[:, i], kth[:, i], side="right") for i in range(d)], axis=1)  # (Q, D) edges <= kth
+    reach = edges.count_le(kth)  # (Q, D) edges <= kth
     for q, target, count_le in zip(quantiles, targets, reach, strict=True):
         idx = np.clip(count_le - 1, 0, BINS - 1)  # (D,) the bin holding the kth value; the last bin is closed
         if target <= 0:
             idx = np.zeros(d, np.int64)
-        left, right = edges[idx, cols], edges[np.minimum(idx + 1, BINS), cols]  # (D,) in the edges' dtype
+        left, right = edges.at(idx), edges.at(np.minimum(idx + 1, BINS))  # (D,) in the edges' dtype
         before = _count_lt(ordered, left).astype(np.float64)  # (D,) cumsum[idx - 1]
         upto = np.where(idx == BINS - 1, n, _count_lt(ordered, right)).astype(np.float64)  # (D,) cumsum[idx]
         in_bin = upto - before
         with np.errstate(divide="ignore", invalid="ignore"):
             inside = left + (target - before) / in_bin * (right - left)  # (D,) float64, as lerobot's scalar arithmetic
         on_edge = (idx == 0) | (in_bin == 0)  # lerobot returns the edge itself (its dtype) there
-        value = np.where(idx == 0, edges[0], np.where(in_bin == 0, left, inside))
+        value = np.where(idx == 0, edges.at(np.zeros(d, np.int64)), np.where(in_bin == 0, left, inside))
         # np.array() of lerobot's per-dimension scalars is float64 unless every one was an edge
         stats[f"q{int(q * 100):02d}"] = value.astype(edges.dtype if on_edge.all() else np.float64)
     return stats
 
 
-def _edges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """(BINS+1, D): column d is `np.linspace(lo[d] - 1e-10, hi[d] + 1e-10, BINS + 1)`, to the bit.
+class Edges:
+    """The (BINS+1, D) bin edges lerobot's histograms use, column d `np.linspace(lo[d] - 1e-10,
+    hi[d] + 1e-10, BINS + 1)` to the bit, computed only where they are read.
 
-    One linspace call per group of columns: numpy computes a zero step (a constant column, or a
-    step lost to underflow) by another formula, applied to every column of a call that has one,
-    so columns with and without a zero step go to separate calls."""
-    start, stop = lo - 1e-10, hi + 1e-10  # (D,) in lo's dtype, as lerobot's scalar expressions
-    zero = (np.subtract(stop, start, dtype=start.dtype) / BINS) == 0  # (D,) numpy's any_step_zero, per column
-    edges = np.empty((BINS + 1, len(lo)), start.dtype)
-    for group in (zero, ~zero):
-        if group.any():
-            edges[:, group] = np.linspace(start[group], stop[group], BINS + 1)
-    return edges
+    numpy's linspace gives edge i as `i * step + start` (step = (stop - start) / BINS), or as
+    `i / BINS * (stop - start) + start` for a call with a zero step (a constant column, or a step
+    lost to underflow), and the last edge as stop; each is one rounding per operation in the
+    column's dtype, so the same operations on (D,) vectors give the same bits. The edges of a
+    column never decrease, so a binary search over them is searchsorted's."""
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray):
+        self.start, self.stop = lo - 1e-10, hi + 1e-10  # (D,) in lo's dtype, as lerobot's scalar expressions
+        self.dtype = self.start.dtype
+        self.delta = np.subtract(self.stop, self.start, dtype=self.dtype)  # (D,)
+        self.step = self.delta / BINS  # (D,)
+        self.zero = self.step == 0  # (D,) numpy's any_step_zero, per column (one linspace call per kind)
+
+    def at(self, idx: np.ndarray) -> np.ndarray:
+        """(..., D) edges at integer indices (..., D) in [0, BINS]."""
+        i = idx.astype(self.dtype)
+        value = np.where(self.zero, i / BINS * self.delta + self.start, i * self.step + self.start)
+        return np.where(idx == BINS, self.stop, value).astype(self.dtype, copy=False)
+
+    def count_le(self, x: np.ndarray) -> np.ndarray:
+        """(Q, D): how many edges of column d are <= x[:, d] (searchsorted side='right')."""
+        lo, hi = np.zeros(x.shape, np.int64), np.full(x.shape, BINS + 1, np.int64)
+        while (open_ := lo < hi).any():  # 13 halvings of [0, BINS + 1]
+            mid = (lo + hi) // 2
+            le = self.at(np.minimum(mid, BINS)) <= x
+            lo = np.where(open_ & le, mid + 1, lo)
+            hi = np.where(open_ & ~le, mid, hi)
+        return lo
 
 
 def _count_lt(ordered: np.ndarray, values: np.ndarray) -> np.ndarray:

@@ -22,12 +22,16 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
+import os
 import threading
 from collections.abc import Callable, Iterator
 from typing import Any
 
-# threads per role: a check per copied view of an episode, one prefetching load at a time
-ROLE_THREADS = {"check": 16, "load": 1}
+# threads per role: as many decoding checks at once as there are cores (each decodes on one
+# thread once an episode's views fill the cores, encoding.check_threads; more of them at once only
+# contend: bench/convert.py f1 on 2 cores, the checks' CPU seconds 1.96 with 16 threads, 1.38 with
+# 2), one prefetching load at a time
+ROLE_THREADS = {"check": max(1, os.cpu_count() or 1), "load": 1}
 
 _lock = threading.Lock()
 _pools: dict[str, cf.ThreadPoolExecutor] | None = None  # the open scope's pools, by role

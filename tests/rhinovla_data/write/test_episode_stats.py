@@ -113,3 +113,23 @@ def test_near_constant_columns_where_the_edges_round_together(seed):
         "tiny": rng.normal(0, 1e-12, (n, 3)).astype(np.float32),
     }
     _assert_same(data)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_mixed_columns_with_zero_and_underflowing_steps_in_one_batch(seed):
+    """Edges are computed only where read: columns whose step is zero (constant), underflows (denormal
+    ranges), rounds into equal edges or spans 1e15 share one batch, in both dtypes, against lerobot."""
+    rng = np.random.default_rng(200 + seed)
+    n = int(rng.integers(2, 500))
+    kinds = [
+        lambda: np.full(n, rng.normal()),  # constant: zero step
+        lambda: rng.integers(0, 3, n) * 1e-44,  # denormal range: the step underflows to zero in float32
+        lambda: rng.normal(0, 1, n) * 1e15,  # squares near float32's largest
+        lambda: 1e7 + rng.integers(0, 2, n),  # two values an ulp or so apart
+        lambda: rng.choice([-1.0, 0.0, 1.0], n),  # heavy ties on bin borders
+        lambda: rng.normal(0, 1, n),
+        lambda: np.sort(rng.normal(0, 1, n)),
+    ]
+    for dtype in (np.float32, np.float64):
+        cols = [kinds[int(k)]() for k in rng.integers(0, len(kinds), 12)]
+        _assert_same({"x": np.stack(cols, axis=1).astype(dtype)})

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 
 import pytest
@@ -18,7 +19,8 @@ def _helpers(wait_s: float = 5.0) -> list[threading.Thread]:
     return [t for t in alive if t.is_alive()]
 
 
-def test_a_scope_reuses_its_threads_and_joins_them_when_it_ends():
+def test_a_scope_reuses_its_threads_and_joins_them_when_it_ends(monkeypatch):
+    monkeypatch.setitem(threads.ROLE_THREADS, "check", 3)
     gate = threading.Barrier(3)
 
     def work(_):
@@ -34,6 +36,36 @@ def test_a_scope_reuses_its_threads_and_joins_them_when_it_ends():
         assert len(seen) == 3
         assert len(_helpers(0)) == 3
     assert _helpers() == []  # nothing left to inherit for a fork of this process
+
+
+@pytest.mark.parametrize("cap", [1, 2, 3])
+def test_no_more_checks_run_at_once_than_the_role_has_threads(monkeypatch, cap):
+    """Two episodes' checks queued at once (the next one's start when it is loaded) decode at most
+    ROLE_THREADS["check"] at a time (the cores: more only contend), in the order they were queued."""
+    monkeypatch.setitem(threads.ROLE_THREADS, "check", cap)
+    lock, running, peak, order = threading.Lock(), [0], [0], []
+    first = threading.Barrier(cap)
+
+    def work(i):
+        with lock:
+            running[0] += 1
+            peak[0] = max(peak[0], running[0])
+            order.append(i)
+        if i < cap:
+            first.wait(timeout=10)  # the first `cap` run at once, so the rest queue behind them
+        with lock:
+            running[0] -= 1
+        return i
+
+    with threads.run_scope():
+        futures = [threads.submit("check", work, i) for i in range(6)]
+        assert [f.result() for f in futures] == list(range(6))
+    assert peak[0] == cap
+    assert sorted(order[:cap]) == list(range(cap))
+
+
+def test_the_check_threads_are_the_cores():
+    assert threads.ROLE_THREADS["check"] == max(1, os.cpu_count() or 1)
 
 
 def test_outside_a_scope_each_task_gets_a_thread_and_errors_reach_the_caller():
