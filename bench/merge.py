@@ -194,6 +194,64 @@ def child_finish(method: str, shards_dir: str, out: str, data_mb: str) -> dict:
     return res
 
 
+DATA_SCALE_FRAMES = 400_000  # frames of the merge planned to time one output data file at lerobot's 100 MB
+
+
+def child_datafile(shards_dir: str, tmp: str) -> dict:
+    """The first output data file (DataFileJob) of a merge planned at lerobot's 100 MB limit: one shard
+    repeated until the merge holds DATA_SCALE_FRAMES frames, so the file timed is a full-size one
+    (~1,200 shards' rows) with its per-row-group and per-stats-batch costs at their real counts."""
+    import dataclasses
+
+    import pyarrow.parquet as pq
+
+    from rhinovla_data.write.merge import plan_merge, shard_facts
+
+    facts = shard_facts(min(Path(shards_dir).iterdir()))
+    k = -(-DATA_SCALE_FRAMES // facts.frames)
+    plan = plan_merge([dataclasses.replace(facts) for _ in range(k)], Path(tmp) / "data_scale", "rhinovla/scale", data_files_size_in_mb=100.0)
+    job = plan.data[0]
+    t = time.perf_counter()
+    job()
+    seconds = time.perf_counter() - t
+    frames = pq.ParquetFile(job.dst).metadata.num_rows
+    shutil.rmtree(Path(tmp) / "data_scale", ignore_errors=True)
+    return {"frames": frames, "seconds": seconds, "sources": len(job.sources), "files_planned": len(plan.data)}
+
+
+META_SCALE_ROWS = (4_096, 16_384)  # meta/episodes rows of the two MetaFileJobs timed at scale
+
+
+def child_metafile(out: str, tmp: str) -> dict:
+    """MetaFileJob at the sizes of real output files: the serial finish's meta/episodes rows repeated
+    into parts of RUN shards x SHARD_EPISODES rows (what a MetaPartJob hands on), written into one
+    file of each META_SCALE_ROWS size. Its cost is per row group and column more than per row, so
+    the finish's 32-episode job alone would overstate it at Beta's size."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from rhinovla_data.write.merge import RUN, MetaFileJob
+
+    files = sorted((Path(out) / "meta" / "episodes").rglob("*.parquet"))
+    rows = pa.concat_tables([pq.read_table(f) for f in files])
+    per_part = RUN * SHARD_EPISODES
+    part_table = pa.concat_tables([rows] * -(-per_part // rows.num_rows)).slice(0, per_part)
+    part = Path(tmp) / "meta_scale_part.arrow"
+    with pa.OSFile(str(part), "wb") as sink, pa.ipc.new_file(sink, part_table.schema) as writer:
+        writer.write_table(part_table)
+    schema = part_table.schema.serialize().to_pybytes()
+    seconds = []
+    for n in META_SCALE_ROWS:
+        dst = Path(tmp) / f"meta_scale_{n}.parquet"
+        job = MetaFileJob(str(dst), schema, [(str(part), [SHARD_EPISODES] * RUN)] * (n // per_part))
+        t = time.perf_counter()
+        job()
+        seconds.append(time.perf_counter() - t)
+        assert pq.ParquetFile(dst).metadata.num_rows == n
+        dst.unlink()
+    return {"rows": list(META_SCALE_ROWS), "seconds": seconds, "columns": part_table.num_columns}
+
+
 def child_driver(shards_dir: str, tmp: str) -> dict:
     """The driver's serial costs at scale: planning per shard, adding job results, aggregating runs, joining parts."""
     import dataclasses
@@ -300,6 +358,8 @@ def finish_rates(tmp: Path, n: int, episodes: int, frames: int, data_mb: float, 
         print(json.dumps(rows[m]), flush=True)
     check(tmp / "finish_serial", n * episodes)
     rows["driver"] = run_child("driver", str(shards), str(tmp))
+    rows["meta_scale"] = run_child("metafile", str(tmp / "finish_serial"), str(tmp))
+    rows["data_scale"] = run_child("datafile", str(shards), str(tmp))
     for m in methods:
         shutil.rmtree(tmp / f"finish_{m}")
     shutil.rmtree(shards)
@@ -323,8 +383,11 @@ def project_finish(rows: dict, storage_gbps: float, data_file_mb: float = 100.0)
     cores = NODES * CORES
     beta = {k: shards if k in PER_SHARD else BETA_EPISODES if k in PER_EPISODE else BETA_FRAMES for k in rate}
     cpu = {k: rate[k] * beta[k] for k in rate}  # core-seconds at Beta's size
+    data_job = rate.get("DataFileJob", 0) * frames_per_file
+    if "data_scale" in rows:  # one full-size output file timed: its seconds per frame, at Beta's frames per file
+        data_job = rows["data_scale"]["seconds"] / rows["data_scale"]["frames"] * frames_per_file
     longest = {  # the one job of each kind that takes longest at Beta's size
-        "DataFileJob": rate.get("DataFileJob", 0) * frames_per_file,
+        "DataFileJob": data_job,
         "MetaPartJob": rate.get("MetaPartJob", 0) * 64,
         "ShardRunJob": rate.get("ShardRunJob", 0) * 64,
         "_EpisodesPart": rate.get("_EpisodesPart", 0) * 64 * SHARD_EPISODES,
@@ -333,6 +396,10 @@ def project_finish(rows: dict, storage_gbps: float, data_file_mb: float = 100.0)
     passes = max(1, s["passes"])
     per_pass = max(rate.get("_Scan", 0) / passes * frames_per_file, cpu.get("_Scan", 0) / passes / cores)
     longest["MetaFileJob"] = rate.get("MetaFileJob", 0) * BETA_EPISODES / meta_files  # the second wave, beside the first pass
+    if "meta_scale" in rows:  # measured at output-file sizes: a line through the two, at Beta's rows per file
+        (n1, n2), (s1, s2) = rows["meta_scale"]["rows"], rows["meta_scale"]["seconds"]
+        per_row = (s2 - s1) / (n2 - n1)
+        longest["MetaFileJob"] = s1 + per_row * (BETA_EPISODES / meta_files - n1)
     scan_wave = max(per_pass, longest["MetaFileJob"]) + (passes - 1) * per_pass
     tasks = data_files * (1 + passes) + meta_files + shards / 64 * 2 + runs
     ray_s = tasks * rows.get("ray", {}).get("ray_task_cpu_s", 0.0)
@@ -352,7 +419,7 @@ def project_finish(rows: dict, storage_gbps: float, data_file_mb: float = 100.0)
     return {
         "shards": shards, "data_files": data_files, "meta_files": meta_files, "frames_per_file": frames_per_file, "runs": runs, "passes": passes,
         "jobs_first_wave_s": first_wave, "longest_job_s": longest, "jobs_passes_s": scan_wave, "driver": driver, "storage_s": storage,
-        "io_tb": io_bytes / 1e12, "total_s": total, "bytes_per_frame": bytes_per_frame, "rates": rate, "cpu_core_s": cpu,
+        "io_tb": io_bytes / 1e12, "total_s": total, "meta_rows_per_file": BETA_EPISODES / meta_files, "bytes_per_frame": bytes_per_frame, "rates": rate, "cpu_core_s": cpu,
     }
 
 
@@ -370,7 +437,7 @@ def main() -> None:
     args = p.parse_args()
     if args.child:
         kind, *rest = args.child
-        fn = {"finish": child_finish, "driver": child_driver}.get(kind)
+        fn = {"finish": child_finish, "driver": child_driver, "metafile": child_metafile, "datafile": child_datafile}.get(kind)
         print(json.dumps(fn(*rest) if fn else child_merge(kind, *rest)))
         return
 
@@ -457,6 +524,21 @@ def report(args, started: str, rows: list, finish: dict, proj: dict) -> str:
         f"{d['join_per_episode_s'] * 1e6:.2f} µs per episode ({d['episode_entry_bytes']} bytes each); Ray: "
         f"{finish.get('ray', {}).get('ray_task_s', float('nan')) * 1e3:.1f} ms per no-op task on this 2-node cluster (4 in flight: "
         f"latency), {finish.get('ray', {}).get('ray_task_cpu_s', float('nan')) * 1e3:.2f} ms of the driver's CPU per task.",
+    ]
+    if "data_scale" in finish:
+        m = finish["data_scale"]
+        L += ["", (f"An output data file (DataFileJob) at lerobot's 100 MB: the first of {m['files_planned']} files of a merge of one shard "
+                   f"repeated, {m['frames']:,} frames from {m['sources']} source files in {m['seconds']:.1f} s "
+                   f"({m['seconds'] / m['frames'] * 1e6:.1f} µs per frame; the finish's small files: "
+                   f"{s['jobs'].get('DataFileJob', 0) / s['frames'] * 1e6:.1f}); the projection takes this rate.")]
+    if "meta_scale" in finish:
+        m = finish["meta_scale"]
+        sizes = ", ".join(f"{n:,} rows {t:.2f} s" for n, t in zip(m["rows"], m["seconds"], strict=True))
+        alone = s["jobs"].get("MetaFileJob", 0) / s["episodes"] * proj["meta_rows_per_file"]
+        L += ["", (f"A meta/episodes writer (MetaFileJob) at output-file sizes, the finish's rows repeated in parts of {SHARD_EPISODES * 64} "
+                   f"({m['columns']} columns): {sizes}; the projection takes the line through them at "
+                   f"{proj['meta_rows_per_file']:,.0f} rows per file (the {s['episodes']}-episode job's rate alone: {alone:.1f} s).")]
+    L += [
         "",
         f"## Projection: the finish of AgiBot World Beta on {NODES} nodes x {CORES} cores",
         "",

@@ -7,14 +7,52 @@ the views a conversion encodes (lerobot's VideoEncoderConfig fields, `EncoderSet
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib
 import logging
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 _verbose = False
+_core_share: int | None = None  # the cores this process's media work may use (set in a worker), None: all
+
+
+def set_core_share(cores: int | None) -> None:
+    """This process's share of the machine: a worker of a W-worker run gets cores / W (workers.py).
+    Encoders and decoders that size their threads by the machine's cores (x265's pool, the copy
+    checks) then use the share, so W workers side by side do not each start a thread per core."""
+    global _core_share
+    _core_share = None if cores is None else max(1, int(cores))
+
+
+@contextlib.contextmanager
+def core_share_of(cores: int | None) -> Iterator[None]:
+    """`set_core_share(cores)` for the block, the share before it restored after."""
+    global _core_share
+    before = _core_share
+    set_core_share(cores)
+    try:
+        yield
+    finally:
+        _core_share = before
+
+
+def core_share() -> int:
+    """The cores this process's media work may use: its share, else every core."""
+    return _core_share or max(1, os.cpu_count() or 1)
+
+
+def threaded_codec_options(settings: EncoderSettings, options: dict[str, str]) -> dict[str, str]:
+    """The codec options of an encode in this process: x265's thread pool held to the process's share
+    when it has one (`pools=N`; lerobot's `threads` does not reach x265). Never recorded in info.json:
+    a thread count changes the bitstream, not the decoded codes (x265 lossless)."""
+    if _core_share is None or settings.vcodec not in ("hevc", "libx265"):
+        return options
+    params = options.get("x265-params", "")
+    return {**options, "x265-params": f"{params}:pools={_core_share}" if params else f"pools={_core_share}"}
 
 
 def quiet_media_logs(verbose: bool | None = None) -> None:

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import json
-import os
 import queue
 import tempfile
 import threading
@@ -34,6 +33,7 @@ import numpy as np
 
 from rhinovla_data.contract.inputs import InputError, require_regular
 from rhinovla_data.sources.frames import settled
+from rhinovla_data.sources.media import core_share
 from rhinovla_data.write.image_stats import DownsampledRGB, Uint8ChannelStats
 from rhinovla_data.write.lerobot_format import RunningQuantileStats, auto_downsample_height_width
 from rhinovla_data.write.stream_encoder import StreamingEncoder
@@ -138,7 +138,7 @@ def remux(src: str | Path, dst: str | Path | BinaryIO, packets: range | None = N
 def check_threads(views: int) -> int:
     """Decoder threads of each of `views` copy checks running at once: one each when the views alone
     fill the cores (decoder threads cost ~2x the CPU per frame here), else 0 (the decoder's own choice)."""
-    return 1 if views >= (os.cpu_count() or 1) else 0
+    return 1 if views >= core_share() else 0
 
 
 class CopiedStreamCheck:

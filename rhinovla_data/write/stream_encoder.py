@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from rhinovla_data.sources.media import DepthEncoderSettings, EncoderSettings
+from rhinovla_data.sources.media import DepthEncoderSettings, EncoderSettings, threaded_codec_options
 from rhinovla_data.write.lerobot_format import RunningQuantileStats, auto_downsample_height_width
 
 log = logging.getLogger(__name__)
@@ -105,7 +105,8 @@ class _EncoderThread(threading.Thread):
                     height, width = data.shape[:2]
                     self.path.parent.mkdir(parents=True, exist_ok=True)
                     container = av.open(str(self.path), "w")
-                    stream = container.add_stream(s.vcodec, self.fps, options=s.get_codec_options(self.encoder_threads, as_strings=True))
+                    options = threaded_codec_options(s, s.get_codec_options(self.encoder_threads, as_strings=True))
+                    stream = container.add_stream(s.vcodec, self.fps, options=options)
                     stream.pix_fmt = s.pix_fmt
                     stream.width, stream.height = width, height
                     stream.time_base = Fraction(1, self.fps)

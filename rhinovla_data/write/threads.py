@@ -22,16 +22,17 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
-import os
 import threading
 from collections.abc import Callable, Iterator
 from typing import Any
 
-# threads per role: as many decoding checks at once as there are cores (each decodes on one
-# thread once an episode's views fill the cores, encoding.check_threads; more of them at once only
-# contend: bench/convert.py f1 on 2 cores, the checks' CPU seconds 1.96 with 16 threads, 1.38 with
-# 2), one prefetching load at a time
-ROLE_THREADS = {"check": max(1, os.cpu_count() or 1), "load": 1}
+from rhinovla_data.sources.media import core_share
+
+# threads per role (None: the process's cores, media.core_share()): as many decoding checks at once
+# as there are cores (each decodes on one thread once an episode's views fill the cores,
+# encoding.check_threads; more at once only contend: bench/convert.py f1 on 2 cores, the checks'
+# CPU seconds 1.96 with 16 threads, 1.38 with 2), one prefetching load at a time
+ROLE_THREADS: dict[str, int | None] = {"check": None, "load": 1}
 
 _lock = threading.Lock()
 _pools: dict[str, cf.ThreadPoolExecutor] | None = None  # the open scope's pools, by role
@@ -60,7 +61,7 @@ def submit(role: str, fn: Callable[..., Any], *args: Any) -> cf.Future:
     with _lock:
         if _pools is not None:
             if role not in _pools:
-                _pools[role] = cf.ThreadPoolExecutor(ROLE_THREADS[role], thread_name_prefix=f"rhinovla-{role}")
+                _pools[role] = cf.ThreadPoolExecutor(ROLE_THREADS[role] or core_share(), thread_name_prefix=f"rhinovla-{role}")
             return _pools[role].submit(fn, *args)
     future: cf.Future = cf.Future()
 

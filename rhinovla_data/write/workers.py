@@ -80,6 +80,14 @@ def die_with_parent() -> None:
     threading.Thread(target=_watch_parent, args=(parent.sentinel,), name="rhinovla-parent-watch", daemon=True).start()
 
 
+def start_worker(cores: int) -> None:
+    """Pool initializer: exit with the parent, and use `cores` (this worker's share of the machine)."""
+    from rhinovla_data.sources.media import set_core_share
+
+    die_with_parent()
+    set_core_share(cores)
+
+
 def _watch_parent(sentinel: int) -> None:
     multiprocessing.connection.wait([sentinel])
     os._exit(1)  # at once: no cleanup that could block; the unfinished shard is redone on --resume
@@ -116,6 +124,13 @@ def _ready(_task: Any = None) -> int:
     return os.getpid()
 
 
+def worker_cores(_task: Any = None) -> int:
+    """The cores this process's media work uses (its share in a worker; for tests and diagnostics)."""
+    from rhinovla_data.sources.media import core_share
+
+    return core_share()
+
+
 class LocalPool:
     """`workers` processes forked from a preloaded fork server (in-process when workers <= 1)."""
 
@@ -125,6 +140,7 @@ class LocalPool:
         self._pool: cf.ProcessPoolExecutor | None = None
         self._warm: list[cf.Future] = []  # one start-up task per worker: done when it is up
         self.start_method: str | None = None  # how the workers were started (fork, forkserver, spawn)
+        self.share = max(1, (os.cpu_count() or 1) // max(1, workers))  # each worker's cores: its x265 pool and copy checks
 
     def __enter__(self) -> LocalPool:
         if self.workers > 1:
@@ -145,7 +161,7 @@ class LocalPool:
             ctx = multiprocessing.get_context(method)
             if method == "forkserver":
                 prestart(self.preload)  # the preload takes effect when the server starts (once per process; later runs reuse it)
-            self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=die_with_parent)
+            self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=start_worker, initargs=(self.share,))
             # start every worker now, while the caller plans the run
             self._warm = [self._pool.submit(_ready) for _ in range(self.workers)]
         return self._pool
@@ -191,7 +207,7 @@ class LocalPool:
                         todo.clear()
                 if todo and up == 0 and not isolate:
                     t = todo.popleft()
-                    on_done(t, fn(t))
+                    on_done(t, self._here(fn, t))
                     continue
                 if not inflight:  # waiting for the first worker
                     cf.wait(self._warm, timeout=0.05, return_when=cf.FIRST_COMPLETED)
@@ -215,6 +231,14 @@ class LocalPool:
             self.close(kill=True)
             raise
         return crashed
+
+    def _here(self, fn: Callable[[Any], Any], task: Any) -> Any:
+        """A task run in this process while no worker is up, with a worker's share of the cores (its
+        encoders' threads, and so the bytes it writes, are those of the workers)."""
+        from rhinovla_data.sources.media import core_share_of
+
+        with core_share_of(self.share):
+            return fn(task)
 
     def close(self, kill: bool = False) -> None:
         pool, self._pool, self._warm = self._pool, None, []

@@ -103,3 +103,39 @@ def test_depth_view_reads_back_through_lerobot_within_half_a_quantum(pngs, tmp_p
         assert (mm[src == 0] == lo).all()  # no reading comes back as depth_min (lerobot clips)
         assert (mm[src > hi] == hi).all()  # beyond the range: depth_max
     assert 0 < worst <= (hi + cfg.shift * 1000) * span / 4095 / 2 + 0.5  # <= 2.72 mm anywhere in range
+
+
+@pytest.mark.parametrize("share", [1, 2])
+def test_a_workers_x265_pool_is_its_share_of_the_cores_and_the_codes_do_not_change(pngs, tmp_path, monkeypatch, share):
+    """A worker's depth encoder runs x265's pool at the worker's share of the cores (`pools=N`, which
+    lerobot's `threads` does not reach), unrecorded in info.json's encoder settings; the decoded codes
+    are those of the encode without a share (lossless)."""
+    import av
+
+    from rhinovla_data.sources import media
+
+    quiet_media_logs()
+    cfg = depth_encoder()
+    recorded = dict(cfg.extra_options)
+    opts = cfg.get_codec_options(None, as_strings=True)
+    assert media.threaded_codec_options(cfg, opts) == opts  # no share: lerobot's options as they are
+    codes = {}
+    for run, cores in (("all", None), ("share", share)):
+        media.set_core_share(cores)
+        try:
+            if cores is not None:
+                assert media.threaded_codec_options(cfg, opts)["x265-params"] == f"{opts['x265-params']}:pools={share}"
+                assert media.threaded_codec_options(media.rgb_encoder(), {"g": "2"}) == {"g": "2"}  # x265 only
+            (tmp_path / run).mkdir()
+            enc = ConversionEncoder(FPS, depth_encoder=cfg)
+            enc.remux_next({}, None)
+            enc.start_episode([KEY], tmp_path / run, [KEY])
+            for img in pngs.frames():
+                enc.feed_frame(KEY, img)
+            path, _ = enc.finish_episode()[KEY]
+        finally:
+            media.set_core_share(None)
+        with av.open(str(path)) as c:
+            codes[run] = np.stack([f.to_ndarray() for f in c.decode(c.streams.video[0])])
+    assert cfg.extra_options == recorded  # what info.json records
+    assert codes["all"].shape[0] == pngs.n and np.array_equal(codes["share"], codes["all"])

@@ -7,6 +7,7 @@ meta/episodes files and several runs of shards, so the jobs really are split."""
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,7 @@ from rhinovla_data.check.stats import dataset_norm_stats
 from rhinovla_data.check.validate import validate_dataset
 from rhinovla_data.contract.files import read_vector_columns
 from rhinovla_data.contract.norm_stats import masked_stats
+from rhinovla_data.sources import media
 from rhinovla_data.write import merge, shards
 from rhinovla_data.write.shards import RunOptions
 
@@ -60,9 +62,12 @@ def reversed_runner(pool):
 
 
 def test_serial_pool_and_reordered_finishes_write_the_same_bytes(raw, tmp_path, split, monkeypatch):
+    """The serial run's depth encoder gets a 2-worker run's share of the cores: x265's bitstream
+    depends on its thread pool (the decoded codes do not: test_depth_encoding.py), the finish on nothing."""
     runs = {}
     for name, opts in (("serial", RunOptions(progress=False, shard_size=2)), ("pool", RunOptions(progress=False, shard_size=2, workers=2))):
-        s = convert(raw, tmp_path / name, options=opts)
+        with media.core_share_of(max(1, (os.cpu_count() or 1) // 2) if name == "serial" else None):
+            s = convert(raw, tmp_path / name, options=opts)
         assert s.shards == 5 and s.episodes == 8 and len(s.quarantined) == 1
         runs[name] = s
     monkeypatch.setattr(shards, "_runner", reversed_runner)

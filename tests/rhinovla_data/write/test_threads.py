@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import threading
 
 import pytest
@@ -38,11 +37,8 @@ def test_a_scope_reuses_its_threads_and_joins_them_when_it_ends(monkeypatch):
     assert _helpers() == []  # nothing left to inherit for a fork of this process
 
 
-@pytest.mark.parametrize("cap", [1, 2, 3])
-def test_no_more_checks_run_at_once_than_the_role_has_threads(monkeypatch, cap):
-    """Two episodes' checks queued at once (the next one's start when it is loaded) decode at most
-    ROLE_THREADS["check"] at a time (the cores: more only contend), in the order they were queued."""
-    monkeypatch.setitem(threads.ROLE_THREADS, "check", cap)
+def _peak_of_checks(n: int, cap: int) -> tuple[int, list[int]]:
+    """Run n checks in a scope, the first `cap` held until all of them run; (peak at once, start order)."""
     lock, running, peak, order = threading.Lock(), [0], [0], []
     first = threading.Barrier(cap)
 
@@ -58,14 +54,34 @@ def test_no_more_checks_run_at_once_than_the_role_has_threads(monkeypatch, cap):
         return i
 
     with threads.run_scope():
-        futures = [threads.submit("check", work, i) for i in range(6)]
-        assert [f.result() for f in futures] == list(range(6))
-    assert peak[0] == cap
+        futures = [threads.submit("check", work, i) for i in range(n)]
+        assert [f.result() for f in futures] == list(range(n))
+    return peak[0], order
+
+
+@pytest.mark.parametrize("cap", [1, 2, 3])
+def test_no_more_checks_run_at_once_than_the_role_has_threads(monkeypatch, cap):
+    """Two episodes' checks queued at once (the next one's start when it is loaded) decode at most
+    ROLE_THREADS["check"] at a time, in the order they were queued."""
+    monkeypatch.setitem(threads.ROLE_THREADS, "check", cap)
+    peak, order = _peak_of_checks(6, cap)
+    assert peak == cap
     assert sorted(order[:cap]) == list(range(cap))
 
 
-def test_the_check_threads_are_the_cores():
-    assert threads.ROLE_THREADS["check"] == max(1, os.cpu_count() or 1)
+@pytest.mark.parametrize("share", [1, 2])
+def test_the_check_threads_are_the_process_cores(share):
+    """By default as many checks run at once as the process has cores: all of them, or a worker's
+    share (media.set_core_share); more only contend."""
+    from rhinovla_data.sources import media
+
+    assert threads.ROLE_THREADS["check"] is None
+    media.set_core_share(share)
+    try:
+        peak, _ = _peak_of_checks(3 * share, share)
+    finally:
+        media.set_core_share(None)
+    assert peak == share
 
 
 def test_outside_a_scope_each_task_gets_a_thread_and_errors_reach_the_caller():

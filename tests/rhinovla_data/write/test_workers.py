@@ -98,6 +98,26 @@ def test_workers_start_once_and_serve_every_task():
     assert {pid for _, pid in doc["calls"]} <= set(doc["first"])
 
 
+@pytest.mark.parametrize("workers", [2, 3])
+def test_each_worker_takes_its_share_of_the_cores(workers):
+    """x265's pool and the copy checks of a worker are sized by its share (cores / workers, at least
+    1), so workers side by side do not each start a thread per core; the parent keeps every core."""
+    r = run_script(f"""
+        from rhinovla_data.sources import media
+        from rhinovla_data.write import threads
+        with w.LocalPool({workers}) as pool:
+            while pool.ready_workers() < {workers}:
+                time.sleep(0.01)
+            shares = []
+            pool.run(list(range({workers} * 2)), w.worker_cores, lambda t, c: shares.append(c), isolate=True)
+        print(json.dumps({{"shares": shares, "parent": media.core_share(), "cpus": os.cpu_count()}}))
+    """)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["parent"] == doc["cpus"]
+    assert doc["shares"] == [max(1, doc["cpus"] // workers)] * (workers * 2)
+
+
 def test_this_process_converts_until_a_worker_is_up_but_never_an_isolated_task(tmp_path):
     (tmp_path / "slow_start.py").write_text("import time\ntime.sleep(3)\n")  # a fork server slow to import
     r = run_script(f"""
