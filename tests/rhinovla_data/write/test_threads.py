@@ -10,9 +10,10 @@ from rhinovla_data.write import encoding, threads
 
 
 def _helpers(wait_s: float = 5.0) -> list[threading.Thread]:
-    """Our helper threads still alive, after giving each up to `wait_s` to finish ending (a thread
-    told to stop may still be unwinding on a loaded machine; a leaked one outlives the wait)."""
-    alive = [t for t in threading.enumerate() if t.name.startswith("rhinovla-")]
+    """The roles' threads still alive, after giving each up to `wait_s` to finish ending (a thread
+    told to stop may still be unwinding on a loaded machine; a leaked one outlives the wait). A
+    command line's stop watcher, which another test in this process may have started, is not one."""
+    alive = [t for t in threading.enumerate() if t.name.startswith(("rhinovla-check", "rhinovla-load"))]
     for t in alive:
         t.join(wait_s)
     return [t for t in alive if t.is_alive()]

@@ -119,16 +119,22 @@ def test_each_worker_takes_its_share_of_the_cores(workers):
 
 
 def test_this_process_converts_until_a_worker_is_up_but_never_an_isolated_task(tmp_path):
-    (tmp_path / "slow_start.py").write_text("import time\ntime.sleep(3)\n")  # a fork server slow to import
+    # workers slow to come up: each one's start-up task takes 3 s (a fork server slow to import made
+    # the pool's own start wait for it instead, so whether this process saw no worker up was a race)
+    (tmp_path / "slow_start.py").write_text(
+        "import os, time\n\ndef ready(_task=None):\n    time.sleep(3)\n    return os.getpid()\n\n"
+        "def pid(_task=None):\n    return os.getpid()\n")
     r = run_script(f"""
         import sys
         sys.path.insert(0, {str(tmp_path)!r})
-        w.START_METHOD = "forkserver"  # the server imports slow_start; "auto" would import it here, then fork
+        import slow_start
+        w.START_METHOD = "forkserver"  # "auto" forks and waits for forks to be up (milliseconds) before running anything
+        w._ready = slow_start.ready
         me, calls = os.getpid(), []
         with w.LocalPool(2, preload=["slow_start"]) as pool:
-            pool.run(list(range(4)), w._ready, lambda t, pid: calls.append(pid))
+            pool.run(list(range(4)), slow_start.pid, lambda t, pid: calls.append(pid))
             early = calls[:]
-            pool.run([9], w._ready, lambda t, pid: calls.append(pid), isolate=True)
+            pool.run([9], slow_start.pid, lambda t, pid: calls.append(pid), isolate=True)
             print(json.dumps({{"me": me, "early": early, "isolated": calls[-1]}}))
     """)
     assert r.returncode == 0, r.stderr
