@@ -37,6 +37,7 @@ def judged(tmp_path_factory, demo_data_dir):
     base = tmp_path_factory.mktemp("judge")
     mp.setenv("WANDB_MODE", "offline")
     mp.setenv("WANDB_SILENT", "true")
+    mp.setenv("WANDB__SERVICE_WAIT", "300")  # wandb-core's start-up on a loaded machine (30 s by default; once not enough here)
     mp.setenv("WANDB_CACHE_DIR", str(base / "wandb-cache"))
     mp.setenv("WANDB_CONFIG_DIR", str(base / "wandb-config"))
     out = base / "run"
