@@ -22,6 +22,7 @@ from rhinovla_data.contract.inputs import InputError, require_regular
 from rhinovla_data.contract.lazy import lazy_import
 from rhinovla_data.sources import image_header
 from rhinovla_data.sources.frame_error import FrameSourceError
+from rhinovla_data.sources.stream_facts import stream_facts
 
 __all__ = ["FrameSourceError", "FrameSource", "Probe", "VideoFile", "PngSequence", "Resized", "FrameRange", "Checked", "decoded_ahead", "settled"]
 
@@ -71,15 +72,8 @@ class VideoFile:
     def probe(self) -> Probe:
         try:
             regular(self.path, "video file")
-            with av.open(self.path) as container:
-                if not container.streams.video:
-                    raise FrameSourceError(f"{self.path}: corrupt or unreadable video (no video stream)")
-                stream = container.streams.video[0]
-                n = stream.frames
-                if not n:  # container without a frame count: count packets (no decoding)
-                    n = sum(1 for p in container.demux(stream) if p.size)
-                rate = stream.average_rate or stream.guessed_rate
-                return Probe(int(n), stream.codec_context.height, stream.codec_context.width, 3, "uint8", float(rate) if rate else None)
+            facts = stream_facts(self.path)  # read once per file (the copy plan asks again)
+            return Probe(facts.frames, facts.height, facts.width, 3, "uint8", float(facts.rate) if facts.rate else None)
         except FrameSourceError:
             raise
         except FileNotFoundError as err:

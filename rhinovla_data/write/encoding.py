@@ -34,6 +34,7 @@ import numpy as np
 from rhinovla_data.contract.inputs import InputError, require_regular
 from rhinovla_data.sources.frames import settled
 from rhinovla_data.sources.media import core_share
+from rhinovla_data.sources.stream_facts import stream_facts
 from rhinovla_data.write.image_stats import DownsampledRGB, Uint8ChannelStats
 from rhinovla_data.write.lerobot_format import RunningQuantileStats, auto_downsample_height_width
 from rhinovla_data.write.stream_encoder import StreamingEncoder
@@ -70,14 +71,10 @@ def stream_signature(path: str | Path) -> tuple[StreamSignature, int]:
     except InputError as err:
         raise RemuxError(str(err)) from None
     try:
-        with av.open(str(path)) as c:
-            s = c.streams.video[0]
-            fps = s.average_rate or s.guessed_rate
-            n = s.frames or sum(1 for p in c.demux(s) if p.size)
-            sig = StreamSignature(s.codec_context.codec.canonical_name, s.codec_context.width, s.codec_context.height, s.codec_context.pix_fmt or "", Fraction(fps) if fps else Fraction(0))
-            return sig, int(n)
+        f = stream_facts(path)  # read once per file (the view's probe asked already)
     except (av.error.FFmpegError, OSError, IndexError, ValueError) as err:
         raise RemuxError(f"{path}: cannot read the stream ({err})") from err
+    return StreamSignature(f.codec, f.width, f.height, f.pix_fmt, f.rate or Fraction(0)), f.frames
 
 
 def check_remuxable(path: str | Path, fps: int, n_frames: int, reference: StreamSignature | None) -> StreamSignature:

@@ -10,10 +10,10 @@ writes each file once:
   (as lerobot writes them), the same arrow schema (the `datasets` features of lerobot's
   `get_hf_features_from_features`, with their `huggingface` metadata) and the same roll-over
   rule (current file size + average bytes per frame x episode frames >= data_files_size_in_mb);
-- videos/KEY/chunk-XXX/file-YYY.mp4: the episodes of a file are listed while they come (a
-  stream-copied view: its source mp4; an encoded view: the encoder's per-episode temp file)
-  and, when the file is full or at the end, muxed ONCE: one pass over their packets, timestamps
-  rebased so episode k starts where episode k-1 ends (what lerobot's concat demuxer does),
+- videos/KEY/chunk-XXX/file-YYY.mp4: each episode's mp4 (a stream-copied view: its source mp4;
+  an encoded view: the encoder's per-episode temp file) is muxed into the file once, when the
+  episode is added: its packets appended, timestamps rebased so episode k starts where episode
+  k-1 ends (what lerobot's concat demuxer does); the file is closed when full or at the end,
   with lerobot's roll-over rule (size so far + episode size >= video_files_size_in_mb) and its
   from/to timestamps (the running sum of each episode mp4's stream duration);
 - meta/episodes/chunk-XXX/file-YYY.parquet: lerobot's rows (the same columns, built with
@@ -33,7 +33,7 @@ same episodes with both writers and compares everything else.
 from __future__ import annotations
 
 import shutil
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
@@ -61,63 +61,93 @@ class PreparedEpisode:
 
 
 @dataclass
-class _Segment:
-    path: Path
-    temporary: bool  # an encoder's temp file, removed once muxed
-
-
-@dataclass
 class _VideoFile:
     chunk: int
     file: int
-    segments: list[_Segment] = field(default_factory=list)
-    size: int = 0  # bytes of the segments so far
+    mux: Mp4Concat | None = None  # the file's episodes so far, muxed as they came
+    size: int = 0  # bytes of the episodes' mp4s so far
     duration: float = 0.0  # seconds so far (lerobot's from_timestamp of the next episode)
 
 
 next_indices = lf.next_indices  # lerobot's `update_chunk_file_indices`: the next (chunk, file)
 
 
-def concat_mp4(segments: list[Path], dst: Path) -> None:
-    """Mux the first video stream of each mp4 into `dst`, one after the other, in one pass.
+class Mp4Concat:
+    """Mux the first video stream of mp4 files into `dst`, one file at a time, as they come.
+
+        cat = Mp4Concat(dst); seconds = cat.append(episode_mp4); ...; cat.close()
 
     Episode k's packets are shifted so that its first packet lands where episode k-1's stream
     ends (its stream duration; lerobot's concat demuxer places files the same way), so decoded
-    frame i of episode k has timestamp from_timestamp(k) + i / fps. Every segment must use the
-    same codec parameters (the writer checks stream signatures before copying).
+    frame i of episode k has timestamp from_timestamp(k) + i / fps. Every file must use the
+    same codec parameters (the writer checks stream signatures before copying). The mp4 is
+    written to a hidden partial file and renamed to `dst` by `close()`; `abort()` drops it.
     """
-    import av
 
-    from rhinovla_data.write.encoding import presentation_start
+    def __init__(self, dst: Path):
+        self.dst = Path(dst)
+        self._tmp = self.dst.with_name(f".{self.dst.name}.partial")
+        self._out = None
+        self._stream = None
+        self._offset = Fraction(0)  # seconds of the files appended so far
 
+    def append(self, path: Path) -> float:
+        """Mux one file's packets after the others'; returns its duration as lerobot's
+        `get_video_duration_in_s` reads it (its from/to timestamps)."""
+        import av
+
+        from rhinovla_data.write.encoding import presentation_start
+
+        if self._out is None:
+            self.dst.parent.mkdir(parents=True, exist_ok=True)
+            self._out = av.open(str(self._tmp), "w", format="mp4")
+        with av.open(str(path)) as inp:
+            s_in = inp.streams.video[0]
+            tb = s_in.time_base
+            if self._stream is None:
+                self._stream = self._out.add_stream_from_template(s_in, opaque=True)
+                self._stream.time_base = tb
+            first, shift = None, 0
+            for packet in inp.demux(s_in):
+                if packet.dts is None:  # the demuxer's flush packet
+                    continue
+                if first is None:  # shown first, not decoded first (B-frames: see encoding.remux)
+                    first = presentation_start(s_in, packet)
+                    shift = round(self._offset / tb) - first
+                packet.dts += shift
+                if packet.pts is not None:
+                    packet.pts += shift
+                packet.stream = self._stream
+                self._out.mux(packet)
+            self._offset += _stream_duration(s_in, inp)
+            return lf.stream_duration_s(inp)
+
+    def close(self) -> None:
+        if self._out is None:
+            raise ValueError(f"{self.dst}: no file appended")
+        self._out.close()
+        self._out = None
+        self._tmp.replace(self.dst)
+
+    def abort(self) -> None:
+        if self._out is not None:
+            self._out.close()
+            self._out = None
+        self._tmp.unlink(missing_ok=True)
+
+
+def concat_mp4(segments: list[Path], dst: Path) -> None:
+    """Mux the first video stream of each mp4 into `dst`, one after the other, in one pass (Mp4Concat)."""
     if not segments:
         raise ValueError("no segments to concatenate")
-    tmp = dst.with_name(f".{dst.name}.partial")
-    with av.open(str(tmp), "w", format="mp4") as out:
-        s_out = None
-        offset = Fraction(0)  # seconds
+    cat = Mp4Concat(dst)
+    try:
         for path in segments:
-            with av.open(str(path)) as inp:
-                s_in = inp.streams.video[0]
-                tb = s_in.time_base
-                if s_out is None:
-                    s_out = out.add_stream_from_template(s_in, opaque=True)
-                    s_out.time_base = tb
-                first = None
-                shift = 0
-                for packet in inp.demux(s_in):
-                    if packet.dts is None:  # the demuxer's flush packet
-                        continue
-                    if first is None:  # shown first, not decoded first (B-frames: see encoding.remux)
-                        first = presentation_start(s_in, packet)
-                        shift = round(offset / tb) - first
-                    packet.dts += shift
-                    if packet.pts is not None:
-                        packet.pts += shift
-                    packet.stream = s_out
-                    out.mux(packet)
-                offset += _stream_duration(s_in, inp)
-    tmp.replace(dst)
+            cat.append(path)
+    except BaseException:
+        cat.abort()
+        raise
+    cat.close()
 
 
 def _stream_duration(stream, container) -> Fraction:
@@ -125,11 +155,6 @@ def _stream_duration(stream, container) -> Fraction:
     if stream.duration is not None:
         return Fraction(stream.duration) * stream.time_base
     return Fraction(container.duration, 1_000_000)
-
-
-def video_duration_s(path: Path) -> float:
-    """lerobot's `get_video_duration_in_s` (the to_timestamp - from_timestamp of an episode)."""
-    return lf.video_duration_s(path)
 
 
 class FileLevelDataset:
@@ -284,16 +309,21 @@ class FileLevelDataset:
             self._data_writer = None
 
     def _place_video(self, key: str, path: Path, temporary: bool) -> dict[str, Any]:
+        if not path.is_file():
+            raise RhinoVLAError(f"{path}: the episode's video disappeared before it was written into the dataset")
         size = path.stat().st_size
-        duration = video_duration_s(path)
         cur = self._videos.get(key)
         if cur is None:
             cur = self._videos[key] = _VideoFile(0, 0)
         elif cur.size / MB + size / MB >= self.meta.video_files_size_in_mb:
-            self._mux(key, cur)
+            self._close_video(cur)
             cur = self._videos[key] = _VideoFile(*next_indices(cur.chunk, cur.file, self.meta.chunks_size))
+        if cur.mux is None:
+            cur.mux = Mp4Concat(self.root / self.meta.video_path.format(video_key=key, chunk_index=cur.chunk, file_index=cur.file))
         start = cur.duration
-        cur.segments.append(_Segment(path, temporary))
+        duration = cur.mux.append(path)  # now, while the next episode's copies are still being checked
+        if temporary:  # the encoder's own temp directory
+            shutil.rmtree(path.parent, ignore_errors=True)
         cur.size += size
         cur.duration = start + duration
         return {
@@ -303,17 +333,11 @@ class FileLevelDataset:
             f"videos/{key}/to_timestamp": start + duration,
         }
 
-    def _mux(self, key: str, vf: _VideoFile) -> None:
-        missing = [str(s.path) for s in vf.segments if not s.path.is_file()]
-        if missing:
-            raise RhinoVLAError(f"{missing[0]}: the episode's video disappeared before it was written into the dataset ({len(missing)} missing)")
-        dst = self.root / self.meta.video_path.format(video_key=key, chunk_index=vf.chunk, file_index=vf.file)
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        concat_mp4([s.path for s in vf.segments], dst)
-        for s in vf.segments:
-            if s.temporary:  # the encoder's own temp directory
-                shutil.rmtree(s.path.parent, ignore_errors=True)
-        vf.segments = []
+    @staticmethod
+    def _close_video(vf: _VideoFile) -> None:
+        if vf.mux is not None:
+            vf.mux.close()
+            vf.mux = None
 
     def _add_meta_row(self, row: dict[str, Any], length: int) -> None:
         # lerobot's rule (DatasetMetadata._save_episode_metadata): a new meta/episodes file once the
@@ -353,9 +377,8 @@ class FileLevelDataset:
         if self._finalized:
             return
         self._close_data()
-        for key, vf in self._videos.items():
-            if vf.segments:
-                self._mux(key, vf)
+        for vf in self._videos.values():
+            self._close_video(vf)
         self._flush_meta()
         meta = self.meta
         lf.write_tasks(list(self._tasks), self.root)  # insertion order: the task_index values 0, 1, ...
@@ -374,8 +397,12 @@ class FileLevelDataset:
         return None if self._stats is None else lf.serialize_dict(self._stats)
 
     def abort(self) -> None:
-        """Release the open data file (the caller removes the directory)."""
+        """Release the open data and video files (the caller removes the directory)."""
         self._close_data()
+        for vf in self._videos.values():
+            if vf.mux is not None:
+                vf.mux.abort()
+                vf.mux = None
 
 
 def _stats_view(values: np.ndarray, ft: dict) -> np.ndarray:

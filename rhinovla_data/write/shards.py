@@ -251,8 +251,8 @@ class _Loader:
         ref, self.at = self.refs[self.at], self.at + 1
         current, self._ahead = self._ahead, None
         if self._prefetch and self.at < len(self.refs):
-            if current is None:
-                current = submit("load", self._load, ref)
+            if current is None:  # the first episode: its checks start as soon as it is loaded, too
+                current = submit("load", self._load_ahead, ref)
             self._ahead = submit("load", self._load_ahead, self.refs[self.at])
         return current.result() if current is not None else self._load(ref)
 

@@ -328,8 +328,9 @@ class SlotDatasetWriter:
         self._episodes: list[dict[str, Any]] = []
         self._anticipation = threading.Lock()  # `anticipate` runs on the load thread
         self._copyable: frozenset[str] | None = None  # the views copied so far or planned: what a coming episode may copy
-        self._waiting: SlotEpisode | None = None  # an episode loaded before the first plan
         self._writing: SlotEpisode | None = None
+        # before the dataset exists: the first episode's copy checks start as soon as it is loaded
+        self._encoder = ConversionEncoder(mapping.fps, depth_encoder=depth_encoder())
         self.summary = WriteSummary(out_dir=str(self.out_dir), robot=mapping.robot)
         self._t0 = 0.0
 
@@ -427,7 +428,6 @@ class SlotDatasetWriter:
                 self._tmp, self.repo_id, self.mapping.fps, self._features, self.mapping.robot, encoders,
                 frame_columns={n: (ft, types[n]) for n, ft in language.FEATURES.items()},  # written with the data, not after
             )
-            self._encoder = ConversionEncoder(self.mapping.fps, depth_encoder=depth_encoder())
             self._encoder.copy_in_place = True  # copied views are muxed from their source, once per dataset file
         if self._ds is None:
             from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -444,7 +444,6 @@ class SlotDatasetWriter:
                 video_backend=video_backend(),
             )
             # lerobot's writer runs its streaming path with our encoder: no dropped frames, stream copy
-            self._encoder = ConversionEncoder(self.mapping.fps, depth_encoder=depth_encoder())
             self._ds.writer._streaming_encoder = self._encoder
         return self._ds
 
@@ -484,17 +483,16 @@ class SlotDatasetWriter:
 
     def anticipate(self, ep: SlotEpisode) -> None:
         """A coming episode (just loaded, any thread): start the decoding checks of the mp4s it may
-        copy (the views this dataset copies), so they run while the episodes before it are saved.
-        Before the first episode has planned its copies, the episode waits for that plan. Speculative:
-        `write` plans the copies for real and uses the checks of the views it copies."""
+        copy (the views this dataset copies; before the first plan, every view that may be copied),
+        so they run while the episodes before it are saved. Speculative: `write` plans the copies
+        for real and uses the checks of the views it copies (the others finish unread)."""
         if self.reencode or ep.n_frames == 0:
             return
         with self._anticipation:
-            if self._copyable is None:
-                self._waiting = ep
-                return
+            copyable = self._copyable
         sources = {v.spec.key: v.source.path for v in ep.views
-                   if v.spec.modality == "rgb" and isinstance(v.source, VideoFile) and v.spec.key in self._copyable}
+                   if v.spec.modality == "rgb" and isinstance(v.source, VideoFile)
+                   and (v.spec.key in copyable if copyable is not None else v.spec.copyable)}
         if sources:
             self._encoder.anticipate(ep.source_id, sources, ep.n_frames)
 
@@ -502,9 +500,6 @@ class SlotDatasetWriter:
         """This episode's copies are planned: the views an episode after it may copy are known."""
         with self._anticipation:
             self._copyable = frozenset(self._copied_views | set(copies))
-            waiting, self._waiting = self._waiting, None
-        if waiting is not None and waiting is not self._writing:
-            self.anticipate(waiting)
 
     def write(self, ep: SlotEpisode) -> int:
         """Append one episode; returns its episode_index. Raises EpisodeError (nothing written) on bad views."""
