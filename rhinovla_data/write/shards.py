@@ -216,9 +216,10 @@ def _with_facts(summary: WriteSummary, shard: Path) -> WriteSummary:
 
 
 class _Loader:
-    """`next()` loads the shard's episodes in order; with `task.prefetch`, the one after it is
-    loaded on the run's load thread meanwhile (HDF5 and media reads overlap the writing and the
-    copy checks), and handed to `loaded` (the writer's `anticipate`: its copy checks start at once).
+    """`next()` loads the shard's episodes in order, each handed to `loaded` as soon as it is
+    loaded (the writer's `anticipate`: its copy checks start at once); with `task.prefetch`, the
+    one after it is loaded on the run's load thread meanwhile (HDF5 and media reads overlap the
+    writing and the copy checks).
     Used inside a threads.run_scope, whose single load thread runs one load at a time, so a loader
     never runs concurrently with itself."""
 
@@ -254,7 +255,7 @@ class _Loader:
             if current is None:  # the first episode: its checks start as soon as it is loaded, too
                 current = submit("load", self._load_ahead, ref)
             self._ahead = submit("load", self._load_ahead, self.refs[self.at])
-        return current.result() if current is not None else self._load(ref)
+        return current.result() if current is not None else self._load_ahead(ref)
 
 
 def run_views(
