@@ -352,8 +352,11 @@ class SlotDatasetWriter:
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is None:
             self._finish()
-        else:
-            shutil.rmtree(self._tmp, ignore_errors=True)
+            return
+        if hasattr(self._ds, "abort"):  # the file-level writer's open data and video files
+            with contextlib.suppress(Exception):  # the error that stopped the run is what the user must see
+                self._ds.abort()
+        shutil.rmtree(self._tmp, ignore_errors=True)
 
     # -- episodes --------------------------------------------------------------------------
     def quarantine(self, err: EpisodeError) -> None:

@@ -11,6 +11,7 @@ converters/fixtures/agibot.py (AgiBot World Beta layout).
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import subprocess
@@ -205,3 +206,37 @@ def test_a_real_file_size_limit_is_named_by_the_command(raw, tmp_path):
     assert r.returncode == 2, r.stderr[-2000:]
     assert "file too large" in r.stderr and "ulimit -f" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "out").exists()
+
+
+def _open_files_under(root: Path) -> list[str]:
+    """Paths under `root` that this process holds open (its /proc/self/fd links)."""
+    held = []
+    for fd in Path("/proc/self/fd").iterdir():
+        with contextlib.suppress(OSError):
+            target = os.readlink(fd)
+            if target.startswith(str(root)):
+                held.append(target)
+    return held
+
+
+@pytest.mark.parametrize("where", ["data", "video"])
+def test_a_disk_error_mid_shard_releases_the_files_it_had_open(raw, tmp_path, monkeypatch, where):
+    """The file-level writer holds a dataset mp4 open per view while episodes are added: a run
+    stopped by a disk error after the first episode closes and removes them with the rest."""
+    from rhinovla_data.write import file_writer
+
+    target, name = (file_writer.FileLevelDataset, "_write_data") if where == "data" else (file_writer.Mp4Concat, "append")
+    real, calls = getattr(target, name), []
+
+    def failing(self, *args, **kwargs):
+        calls.append(name)
+        if len(calls) == (2 if where == "data" else 4):  # the second episode's parquet rows / first view
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), "/the/file")
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(target, name, failing)
+    out = tmp_path / "out"
+    with pytest.raises(RhinoVLAError, match="/the/file: no space left on the device"):
+        convert(raw, out, options=RunOptions(shard_size=4, progress=False))
+    assert _open_files_under(tmp_path) == []
+    assert not out.exists() and sorted(p.name for p in tmp_path.glob(".out.*") if not p.name.endswith(".work")) == []
