@@ -2,10 +2,11 @@
 
 A conversion asks about every source mp4 several times before it decodes it: the view's probe
 (frame count and size, sources/frames.VideoFile.probe) and the copy plan (codec, pixel format,
-rate, frame count: write/encoding.stream_signature). Each PyAV open probes the stream (it starts
-the decoder: for AV1, dav1d and its threads), ~2-5 ms a file; bench/convert.py's 8 episodes x 3
-cameras opened each mp4 twice for these questions. `stream_facts` opens it once and remembers the
-answer for as long as the file's inode, size and modification time stay the same.
+rate, frame count: write/encoding.stream_signature). Each PyAV open probes the stream: 0.4 ms of
+CPU for bench/convert.py's 480x640 AV1 files on an idle core, several ms of wall time beside the
+copy checks; its 8 episodes x 3 cameras opened each mp4 twice for these questions. `stream_facts`
+opens it once and remembers the answer for as long as the file's inode, size and modification
+time stay the same.
 
     facts = stream_facts(path)   # after the caller's require_regular: a FIFO would block the open
     facts.frames, facts.height, facts.width, facts.rate, facts.codec, facts.pix_fmt

@@ -119,8 +119,9 @@ class Mp4Concat:
                     packet.pts += shift
                 packet.stream = self._stream
                 self._out.mux(packet)
-            self._offset += _stream_duration(s_in, inp)
-            return lf.stream_duration_s(inp)
+            seconds = _stream_duration(s_in, inp)
+            self._offset += seconds
+            return float(seconds)  # lerobot's float of the same quotient (int * Fraction, or int / 10**6)
 
     def close(self) -> None:
         if self._out is None:

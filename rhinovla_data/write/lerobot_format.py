@@ -238,17 +238,10 @@ def video_duration_s(path: Path) -> float:
     import av
 
     with av.open(str(path)) as c:
-        return stream_duration_s(c)
-
-
-def stream_duration_s(container) -> float:
-    """lerobot's get_video_duration_in_s of an open container (its first video stream)."""
-    import av
-
-    s = container.streams.video[0]
-    if s.duration is not None:
-        return float(s.duration * s.time_base)
-    return float(container.duration / av.time_base)
+        s = c.streams.video[0]
+        if s.duration is not None:
+            return float(s.duration * s.time_base)
+        return float(c.duration / av.time_base)
 
 
 # -- parquet ----------------------------------------------------------------------------------------

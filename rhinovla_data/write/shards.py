@@ -239,7 +239,7 @@ class _Loader:
     def _load(self, ref: Any) -> SlotEpisode:
         return self.task.load(ref, self.task.mapping)
 
-    def _load_ahead(self, ref: Any) -> SlotEpisode:
+    def _load_and_check(self, ref: Any) -> SlotEpisode:
         ep = self._load(ref)
         if self.loaded is not None:
             try:
@@ -253,9 +253,9 @@ class _Loader:
         current, self._ahead = self._ahead, None
         if self._prefetch and self.at < len(self.refs):
             if current is None:  # the first episode: its checks start as soon as it is loaded, too
-                current = submit("load", self._load_ahead, ref)
-            self._ahead = submit("load", self._load_ahead, self.refs[self.at])
-        return current.result() if current is not None else self._load_ahead(ref)
+                current = submit("load", self._load_and_check, ref)
+            self._ahead = submit("load", self._load_and_check, self.refs[self.at])
+        return current.result() if current is not None else self._load_and_check(ref)
 
 
 def run_views(
