@@ -191,6 +191,7 @@ def test_the_real_bridge_shard_converts(tmp_path):
         (["--workers", "0"], "--workers: expected a whole number >= 1, got 0"),
     ],
 )
+@pytest.mark.skipif(not BRIDGE.is_dir(), reason="../shared/data/real/rlds_bridge is not present")
 def test_bad_options_exit_2_before_anything_is_written(tmp_path, capsys, args, expect):
     """Issue 17 item 5: these used to exit 1 after creating OUT (or convert nothing and exit 0)."""
     bad = tmp_path / "bad_bridge.yaml"
