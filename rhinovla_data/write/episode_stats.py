@@ -148,23 +148,21 @@ def column_stats(values: np.ndarray, quantiles: list[float]) -> dict[str, np.nda
     }
     ordered = np.sort(batch, axis=0)  # (N, D)
     edges = Edges(lo, hi)
-    targets = [q * n for q in quantiles]
+    targets = np.array([q * n for q in quantiles])  # (Q,) lerobot's q x n, as Python floats
     kth = ordered[[min(max(math.ceil(t), 1), n) - 1 for t in targets]]  # (Q, D) the first value whose cumulative count reaches q x n
-    reach = edges.count_le(kth)  # (Q, D) edges <= kth
-    for q, target, count_le in zip(quantiles, targets, reach, strict=True):
-        idx = np.clip(count_le - 1, 0, BINS - 1)  # (D,) the bin holding the kth value; the last bin is closed
-        if target <= 0:
-            idx = np.zeros(d, np.int64)
-        left, right = edges.at(idx), edges.at(np.minimum(idx + 1, BINS))  # (D,) in the edges' dtype
-        before = _count_lt(ordered, left).astype(np.float64)  # (D,) cumsum[idx - 1]
-        upto = np.where(idx == BINS - 1, n, _count_lt(ordered, right)).astype(np.float64)  # (D,) cumsum[idx]
-        in_bin = upto - before
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inside = left + (target - before) / in_bin * (right - left)  # (D,) float64, as lerobot's scalar arithmetic
-        on_edge = (idx == 0) | (in_bin == 0)  # lerobot returns the edge itself (its dtype) there
-        value = np.where(idx == 0, edges.at(np.zeros(d, np.int64)), np.where(in_bin == 0, left, inside))
+    idx = np.clip(edges.count_le(kth) - 1, 0, BINS - 1)  # (Q, D) the bin holding the kth value; the last bin is closed
+    idx[targets <= 0] = 0
+    left, right = edges.at(idx), edges.at(np.minimum(idx + 1, BINS))  # (Q, D) in the edges' dtype
+    before, upto = np.split(_count_lt(ordered, np.concatenate([left, right])).astype(np.float64), 2)  # (Q, D) cumsum[idx - 1], cumsum[idx]
+    upto[idx == BINS - 1] = n
+    in_bin = upto - before
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inside = left + (targets[:, None] - before) / in_bin * (right - left)  # (Q, D) float64, as lerobot's scalar arithmetic
+    on_edge = (idx == 0) | (in_bin == 0)  # lerobot returns the edge itself (its dtype) there
+    value = np.where(idx == 0, edges.at(np.zeros_like(idx)), np.where(in_bin == 0, left, inside))  # (Q, D)
+    for q, row, edge in zip(quantiles, value, on_edge.all(axis=1), strict=True):
         # np.array() of lerobot's per-dimension scalars is float64 unless every one was an edge
-        stats[f"q{int(q * 100):02d}"] = value.astype(edges.dtype if on_edge.all() else np.float64)
+        stats[f"q{int(q * 100):02d}"] = row.astype(edges.dtype if edge else np.float64)
     return stats
 
 
@@ -188,13 +186,29 @@ class Edges:
     def at(self, idx: np.ndarray) -> np.ndarray:
         """(..., D) edges at integer indices (..., D) in [0, BINS]."""
         i = idx.astype(self.dtype)
-        value = np.where(self.zero, i / BINS * self.delta + self.start, i * self.step + self.start)
+        with np.errstate(invalid="ignore", over="ignore"):  # a range past the dtype's largest: lerobot's linspace gives inf / nan too
+            value = np.where(self.zero, i / BINS * self.delta + self.start, i * self.step + self.start)
         return np.where(idx == BINS, self.stop, value).astype(self.dtype, copy=False)
 
     def count_le(self, x: np.ndarray) -> np.ndarray:
-        """(Q, D): how many edges of column d are <= x[:, d] (searchsorted side='right')."""
-        lo, hi = np.zeros(x.shape, np.int64), np.full(x.shape, BINS + 1, np.int64)
-        while (open_ := lo < hi).any():  # 13 halvings of [0, BINS + 1]
+        """(Q, D): how many edges of column d are <= x[:, d] (searchsorted side='right').
+
+        The count the edge formula gives, checked against the two edges around it (all or none
+        where every edge is `start`); where that fails (x within a rounding of an edge, a step
+        lost to underflow), a binary search over [0, BINS + 1]."""
+        regular = ~self.zero & np.isfinite(self.step)  # (D,) the edges follow i * step + start
+        with np.errstate(all="ignore"):
+            guess = (x.astype(np.float64) - self.start) / np.where(regular, self.step, 1).astype(np.float64)  # (Q, D)
+        count = np.floor(np.clip(np.nan_to_num(guess, nan=0.0), -1, BINS)).astype(np.int64) + 1  # (Q, D) in [0, BINS + 1]
+        around = self.at(np.clip(np.stack([count - 1, count]), 0, BINS))  # (2, Q, D) the edges before and at the count
+        held = regular & ((count == 0) | (around[0] <= x)) & ((count == BINS + 1) | ~(around[1] <= x))
+        flat = self.delta == 0  # (D,) every edge is start: all of them or none are <= x
+        count = np.where(flat, np.where(self.start <= x, BINS + 1, 0), count)
+        held |= flat
+        if held.all():
+            return count
+        lo, hi = np.where(held, count, 0), np.where(held, count, BINS + 1)  # (Q, D)
+        while (open_ := lo < hi).any():
             mid = (lo + hi) // 2
             le = self.at(np.minimum(mid, BINS)) <= x
             lo = np.where(open_ & le, mid + 1, lo)
@@ -202,9 +216,16 @@ class Edges:
         return lo
 
 
+_COMPARISONS = 1 << 22  # booleans of one comparison in _count_lt (4 MB)
+
+
 def _count_lt(ordered: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """Per column d: how many ordered[:, d] are < values[d] (searchsorted side='left')."""
-    return (ordered < values[None, :]).sum(axis=0)
+    """(K, D): per column d, how many ordered[:, d] are < values[k, d] (searchsorted side='left'),
+    a few million comparisons at a time."""
+    n, d = ordered.shape
+    rows = max(1, _COMPARISONS // max(1, n * d))
+    parts = [(ordered[None] < values[k : k + rows, None, :]).sum(axis=1) for k in range(0, len(values), rows)]
+    return np.concatenate(parts) if len(parts) > 1 else parts[0]
 
 
 def refresh_episode_stats(root) -> int:

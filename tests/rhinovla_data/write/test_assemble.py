@@ -227,3 +227,23 @@ def test_a_missing_subfield_or_column_name_is_a_problem_naming_what_exists():
     )
     assert "field observation.state: no sub-field 'left_arm' in the source's field descriptions" in problems
     assert "field /joint_states/position: no column named 'finger_joint' (has: wrist)" in problems
+
+
+def test_each_field_is_read_once_per_episode_with_the_same_slots(monkeypatch):
+    """Entries that read parts of one field (the AgiBot arms: both halves of state/joint/position)
+    get it from one read; the slots are those of a getter read every time."""
+    import rhinovla_data.write.assemble as assemble_module
+
+    fields = raw()
+    calls: list[str] = []
+
+    def counted(key):
+        calls.append(key)
+        return fields(key)
+
+    once, _ = assemble(get_robot_mapping("agibot_g1"), counted, N)
+    monkeypatch.setattr(assemble_module, "_read_once", lambda get: get)
+    again, _ = assemble(get_robot_mapping("agibot_g1"), fields, N)
+    assert sorted(calls) == sorted(set(calls)) and "state/joint/position" in calls
+    for name in ("state", "action", "state_mask", "action_mask"):
+        assert np.array_equal(getattr(once, name), getattr(again, name))

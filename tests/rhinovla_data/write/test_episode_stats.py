@@ -133,3 +133,58 @@ def test_mixed_columns_with_zero_and_underflowing_steps_in_one_batch(seed):
     for dtype in (np.float32, np.float64):
         cols = [kinds[int(k)]() for k in rng.integers(0, len(kinds), 12)]
         _assert_same({"x": np.stack(cols, axis=1).astype(dtype)})
+
+
+def _edge_columns(rng, dtype, n: int = 40) -> np.ndarray:
+    """(n, D) columns of every edge regime: regular, constant (all edges equal), a step lost to
+    underflow, a range that overflows to inf, near-equal values, huge and tiny magnitudes."""
+    finfo = np.finfo(dtype)
+    cols = [
+        rng.normal(0, 1, n),
+        np.full(n, rng.normal()),
+        rng.integers(0, 3, n) * (1e-44 if dtype == np.float32 else 1e-320),
+        np.where(rng.random(n) < 0.5, finfo.max * 0.9, -finfo.max * 0.9),
+        1e7 + rng.integers(0, 2, n),
+        rng.normal(0, 1, n) * 1e-30,
+        np.zeros(n),
+    ]
+    return np.stack(cols, axis=1).astype(dtype)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("seed", range(3))
+def test_edge_counts_equal_searchsorted_over_lerobots_edges(dtype, seed):
+    """Edges.count_le (the formula's count, checked, else a binary search) is searchsorted(side='right')
+    over np.linspace(lo - 1e-10, hi + 1e-10, 5001) for queries on every edge, one ulp either side
+    of it, and at the columns' own values, in every edge regime."""
+    from rhinovla_data.write.episode_stats import BINS, Edges
+
+    rng = np.random.default_rng(300 + seed)
+    values = _edge_columns(rng, dtype)
+    lo, hi = values.min(axis=0), values.max(axis=0)
+    edges = Edges(lo, hi)
+    with np.errstate(all="ignore"):
+        lines = [np.linspace(lo[d] - 1e-10, hi[d] + 1e-10, BINS + 1) for d in range(values.shape[1])]  # (D, BINS + 1)
+    picks = rng.integers(0, BINS + 1, 64)
+    for x in (
+        np.stack([line[picks] for line in lines], axis=1),
+        np.stack([np.nextafter(line[picks], -np.inf) for line in lines], axis=1).astype(dtype),
+        np.stack([np.nextafter(line[picks], np.inf) for line in lines], axis=1).astype(dtype),
+        values,
+    ):
+        x = x.astype(dtype)
+        want = np.stack([np.searchsorted(line, x[:, d], side="right") for d, line in enumerate(lines)], axis=1)
+        assert np.array_equal(edges.count_le(x), want)
+
+
+def test_counts_below_values_come_out_the_same_in_several_parts(monkeypatch):
+    """_count_lt compares a few million values at a time: split into parts, the counts are the same."""
+    import rhinovla_data.write.episode_stats as es
+
+    rng = np.random.default_rng(7)
+    ordered = np.sort(rng.normal(0, 1, (300, 9)).astype(np.float32), axis=0)
+    queries = rng.normal(0, 1, (10, 9)).astype(np.float32)
+    want = np.stack([np.searchsorted(ordered[:, d], queries[:, d], side="left") for d in range(9)], axis=1)
+    assert np.array_equal(es._count_lt(ordered, queries), want)
+    monkeypatch.setattr(es, "_COMPARISONS", 300 * 9 * 3)  # 3 queries per part: 4 parts
+    assert np.array_equal(es._count_lt(ordered, queries), want)
