@@ -379,9 +379,12 @@ class ScanResult:
 
 def exact_stats(
     first: Partial, scan: Callable[[Scan], ScanResult], *, where: str, cap: int = 1 << 20, quantiles: tuple[float, ...] = QUANTILES,
+    keys: Callable[[str, int], np.ndarray] | None = None,
 ) -> dict[str, Any]:
     """The statistics of the data `first` was computed over: `scan(Scan)` runs a selection pass over
-    ALL of it (in this process, or mapped over parts and merged) until every order statistic is known."""
+    ALL of it (in this process, or mapped over parts and merged) until every order statistic is known.
+    `keys(kind, slot)`: the order keys of all of a slot's active values, where the caller holds them
+    (`held_stats`): each order statistic is then selected from them at once, with no pass."""
     stat_keys = ("mean", "std", "min", "max", *map(quantile_key, quantiles))
     if not first.kinds:
         raise EmptyStatsError(f"{where}: no rows (rule: statistics need a non-empty dataset)")
@@ -391,13 +394,19 @@ def exact_stats(
         for d, n in enumerate(int(c) for c in k.count):
             if n == 0:
                 continue
-            for r in sorted({r for q in quantiles for r in linear_quantile_ranks(n, q)[:2]}):
-                t = _Target(kind, d, r, shift=bits, rank_in=r)
-                if k.vmin[d] == k.vmax[d]:
+            slot = [_Target(kind, d, r, shift=bits, rank_in=r) for r in sorted({r for q in quantiles for r in linear_quantile_ranks(n, q)[:2]})]
+            if k.vmin[d] == k.vmax[d]:
+                for t in slot:
                     t.value = float(k.vmin[d])
-                else:
+            elif keys is not None:  # the k-th smallest key, as a selection pass ending in a collected bin finds it
+                ranks = [t.rank for t in slot]
+                chosen = np.partition(keys(kind, d), ranks)[ranks]
+                for t, key in zip(slot, chosen, strict=True):
+                    t.value = key_value(int(key), k.dtype)
+            else:
+                for t in slot:
                     _descend(t, k.hist[d], first.b)
-                targets.append(t)
+            targets += slot
     while pending := [t for t in targets if t.value is None]:
         questions = sorted({t.question(cap) for t in pending})
         index = {q: i for i, q in enumerate(questions)}
@@ -457,6 +466,25 @@ Batches = Callable[[], Iterator[tuple[Any, int, dict[str, tuple[np.ndarray, np.n
 BATCH_ROWS = 1024
 
 
+def held_stats(first: Partial, parts: list[dict[str, tuple[np.ndarray, np.ndarray]]], *, where: str,
+               quantiles: tuple[float, ...] = QUANTILES) -> dict[str, Any]:
+    """`exact_stats` of data this process holds: `parts` are the {kind: (values (n, D), mask (n, D))}
+    batches `first` was computed over (in any cut). The same numbers as streaming them from files."""
+    held: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # kind -> (keys grouped by slot, each slot's [start, end))
+
+    def slot_keys(kind: str, slot: int) -> np.ndarray:
+        if kind not in held:
+            active = [_active(v, np.asarray(m, dtype=bool)) for v, m in (p[kind] for p in parts if kind in p)]
+            slots = np.concatenate([s for _, s in active])
+            order = np.argsort(slots, kind="stable")
+            keys = order_keys(np.concatenate([x for x, _ in active]))[order]
+            held[kind] = (keys, np.searchsorted(slots[order], np.arange(first.kinds[kind].count.size + 1)))
+        keys, bounds = held[kind]
+        return keys[bounds[slot] : bounds[slot + 1]]
+
+    return exact_stats(first, lambda s: s.run(("", 0, p) for p in parts), where=where, quantiles=quantiles, keys=slot_keys)
+
+
 def file_batches(files: list[Path], batch_rows: int = BATCH_ROWS) -> Batches:
     """Re-iterable (file, first row, {kind: (values (n, 72), mask (n, 72) bool)}) over data files."""
     columns = [c for pair in KINDS.values() for c in pair]
@@ -502,6 +530,35 @@ LEROBOT_QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)  # the quantiles lerobot 0.6 
 # What a slot masked in every frame gets in meta/stats.json: MEAN_STD, MIN_MAX, QUANTILES and
 # QUANTILE10 normalization all map its 0 to exactly 0 (SPEC section 3).
 IDENTITY = {"mean": 0.0, "std": 1.0, "min": -1.0, "max": 1.0, "q01": -1.0, "q10": -1.0, "q50": 0.0, "q90": 1.0, "q99": 1.0}
+
+
+HELD_BYTES = 16 << 20  # the state / action arrays a writer keeps for its finish (~23,000 frames of 72 slots)
+
+
+class WrittenStats:
+    """`dataset_norm_stats` of a dataset as it is written: pass 1 of each episode's batch as it is
+    added, and the batches themselves while they fit in `held_bytes`; `stats(root)` then selects
+    every order statistic from them (`held_stats`), else in passes over the finished data files."""
+
+    def __init__(self, held_bytes: int | None = None):
+        self.first = Partial()
+        self.held: list[dict[str, tuple[np.ndarray, np.ndarray]]] | None = []
+        self._bytes, self._cap = 0, HELD_BYTES if held_bytes is None else held_bytes
+
+    def add(self, data: dict[str, tuple[np.ndarray, np.ndarray]], where: str) -> None:
+        self.first.add(data, where)
+        if self.held is not None:
+            self._bytes += sum(v.nbytes + m.nbytes for v, m in data.values())
+            if self._bytes > self._cap:
+                self.held = None  # from here on, the finish reads the files
+            else:
+                self.held.append(data)
+
+    def stats(self, root: Path) -> dict[str, Any]:
+        if self.held is not None:
+            return held_stats(self.first, self.held, where=str(root), quantiles=LEROBOT_QUANTILES)
+        batches = dataset_batches(root)
+        return exact_stats(self.first, lambda s: s.run(batches()), where=str(root), quantiles=LEROBOT_QUANTILES)
 
 
 def dataset_norm_stats(root: Path) -> dict[str, Any]:

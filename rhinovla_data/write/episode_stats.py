@@ -179,7 +179,8 @@ class Edges:
     def __init__(self, lo: np.ndarray, hi: np.ndarray):
         self.start, self.stop = lo - 1e-10, hi + 1e-10  # (D,) in lo's dtype, as lerobot's scalar expressions
         self.dtype = self.start.dtype
-        self.delta = np.subtract(self.stop, self.start, dtype=self.dtype)  # (D,)
+        with np.errstate(over="ignore"):  # a range past the dtype's largest: inf, as in lerobot's linspace
+            self.delta = np.subtract(self.stop, self.start, dtype=self.dtype)  # (D,)
         self.step = self.delta / BINS  # (D,)
         self.zero = self.step == 0  # (D,) numpy's any_step_zero, per column (one linspace call per kind)
 

@@ -42,7 +42,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from rhinovla_data.check.stats import WrittenStats
 from rhinovla_data.contract.errors import RhinoVLAError
+from rhinovla_data.contract.norm_stats import KINDS
 from rhinovla_data.write import lerobot_format as lf
 from rhinovla_data.write.episode_stats import episode_stats, slot_masks
 
@@ -194,6 +196,7 @@ class FileLevelDataset:
             self._columns += list(extra)
             self.meta.info.features.update({n: ft for n, (ft, _) in extra.items()})
         self._stats: dict | None = None
+        self._norm = WrittenStats()  # the sidecar's masked statistics, fed episode by episode
         self._tasks: dict[str, int] = {}
         self._frames = 0
         self._episodes = 0
@@ -258,6 +261,8 @@ class FileLevelDataset:
             self._tasks.setdefault(t, len(self._tasks))
         row: dict[str, Any] = {"episode_index": index, "tasks": list(set(tasks)), "length": length}
         row.update(self._write_data(prepared.data, length))
+        self._norm.add({kind: (prepared.data[v], prepared.data[m]) for kind, (v, m) in KINDS.items() if v in prepared.data},
+                       f"{self.root}: episode {index}")
         for key in meta.video_keys:
             path, _, temporary = videos[key]
             row.update(self._place_video(key, Path(path), temporary))
@@ -392,6 +397,11 @@ class FileLevelDataset:
         if self._stats is not None and write_stats:
             lf.write_stats(self._stats, self.root)
         self._finalized = True
+
+    def norm_stats(self) -> dict[str, Any]:
+        """check.stats.dataset_norm_stats of the finalized dataset (the same numbers), mostly computed
+        as its episodes were added."""
+        return self._norm.stats(self.root)
 
     def stats_document(self) -> dict | None:
         """meta/stats.json as lerobot's write_stats would write it (None before any episode)."""

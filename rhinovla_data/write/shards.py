@@ -164,6 +164,7 @@ class ShardTask:
     writer: str = "file"  # SlotDatasetWriter engine
     exclude: dict[str, str] = field(default_factory=dict)  # source id -> quarantine reason
     prefetch: bool = False  # load the next episode on a thread while this one is written (see convert_sharded)
+    merged: bool = True  # other shards join it in the merge, which plans from its facts (else it is the dataset)
 
     @property
     def marker(self) -> Path:
@@ -203,15 +204,19 @@ def _run_shard(task: ShardTask) -> WriteSummary:
             convert_one(writer, ahead.next, sid)
     task.marker.unlink(missing_ok=True)
     heap.trim()  # what the shard freed, so the next shard in this process starts low (contract/heap.py)
-    return _with_facts(writer.summary, Path(task.shard_dir))
+    return _with_facts(writer.summary, Path(task.shard_dir), read=task.merged)
 
 
-def _with_facts(summary: WriteSummary, shard: Path) -> WriteSummary:
-    """The shard's merge facts read here, where the shard was written (the driver never reads a shard)."""
+ALONE = "the run's one shard"  # WriteSummary.facts of a finished shard that is the whole dataset: no merge plan reads facts
+
+
+def _with_facts(summary: WriteSummary, shard: Path, read: bool = True) -> WriteSummary:
+    """The shard's merge facts read here, where the shard was written (the driver never reads a shard);
+    `read=False`: ALONE instead, for a finished shard that no merge plans from."""
     from rhinovla_data.write.merge import shard_facts
 
     if (shard / SIDECAR).exists():
-        summary.facts = shard_facts(shard)
+        summary.facts = shard_facts(shard) if read else ALONE
     return summary
 
 
@@ -410,7 +415,8 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
         mapping = pin_view_sizes(mapping, refs, load, describe)
         heap.trim()  # the episode it loaded
     tasks = [
-        ShardTask(i, list(refs[s : s + shard_size]), str(shards_dir / f"shard-{i:05d}"), load, mapping, describe, reencode, writer=options.writer, prefetch=prefetch)
+        ShardTask(i, list(refs[s : s + shard_size]), str(shards_dir / f"shard-{i:05d}"), load, mapping, describe, reencode, writer=options.writer,
+                  prefetch=prefetch, merged=len(refs) > shard_size)
         for i, s in enumerate(range(0, len(refs), shard_size))
     ]
     results: dict[int, WriteSummary] = {}
@@ -586,7 +592,8 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
         log.error("no episode converted; %s %s; quarantine report: %s", out, "left unchanged" if out.exists() else "not created", total.quarantine_file)
         return total
     quarantine_beside(out).unlink(missing_ok=True)  # the report of an earlier run that wrote nothing
-    copied = _copied_views([f for _, f in finished], mapping)
+    facts = [f for _, f in finished]
+    copied = _copied_views(facts, mapping) if len(finished) > 1 else []  # one shard: see below
     tmp = staging_dir(out)
 
     def episodes() -> Iterator[dict[str, Any]]:
@@ -604,14 +611,16 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
                 side["quarantined"] = len(total.quarantined)
                 write_sidecar_doc(tmp, side)
         else:  # one shard of lerobot's writer
-            if copied:
+            from rhinovla_data.write.merge import shard_facts
+
+            if copied := _copied_views([shard_facts(tmp)], mapping):
                 mark_stream_copied(tmp / "meta" / "info.json", copied)
             write_language_columns(tmp, list(episodes()), mapping.fps)  # sub-tasks where lerobot's language tooling sees them
             side = write_sidecar(tmp, mapping, list(episodes()), len(total.quarantined))
         total.frames = sum(e["length"] for e in episodes())
         total.checks = summarize_checks(episodes())
     else:
-        side, total.frames, total.checks = _merge_parallel([f for _, f in finished], tmp, work, out.name, mapping, copied, len(total.quarantined), run)
+        side, total.frames, total.checks = _merge_parallel(facts, tmp, work, out.name, mapping, copied, len(total.quarantined), run)
     total.episodes = side["episode_count"]
     total.active_state_slots = side["active_state_slots"]
     total.active_action_slots = side["active_action_slots"]

@@ -592,15 +592,15 @@ class SlotDatasetWriter:
             shutil.rmtree(self._tmp, ignore_errors=True)  # a dataset of no episode is not written
             self._tmp.mkdir(parents=True)
         if self._ds is not None:
-            base = None
+            base = norm = None
             if self.engine == "lerobot":
                 self._ds.finalize()
                 if self._copied_views:
                     mark_stream_copied(self._tmp / "meta" / "info.json", sorted(self._copied_views))
             else:  # info.json and stats.json written once
                 self._ds.finalize(copied=sorted(self._copied_views), write_stats=False)
-                base = self._ds.stats_document()
-            sidecar = write_sidecar(self._tmp, self.mapping, self._episodes, len(s.quarantined), lerobot_stats=base)
+                base, norm = self._ds.stats_document(), self._ds.norm_stats()
+            sidecar = write_sidecar(self._tmp, self.mapping, self._episodes, len(s.quarantined), lerobot_stats=base, norm_stats=norm)
             s.active_state_slots = sidecar["active_state_slots"]
             s.active_action_slots = sidecar["active_action_slots"]
         write_quarantine(self._tmp, s.quarantined)

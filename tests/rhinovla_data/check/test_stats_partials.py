@@ -13,7 +13,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from rhinovla_data.check.stats import Partial, exact_stats, stream_masked_stats
+from rhinovla_data.check.stats import Partial, exact_stats, held_stats, stream_masked_stats
 
 
 def generated(seed: int, n: int, dtype=np.float32) -> tuple[np.ndarray, np.ndarray]:
@@ -100,6 +100,10 @@ def test_exact_and_the_same_whatever_the_parts_and_their_order(seed, dtype):
         parted(pieces, bins=4, cap=3),  # many levels of refinement, tiny collects
         parted(pieces, bins=2, cap=0),  # one bit per level, never a collect: every key bit fixed by histograms
     ]
+    first = Partial()
+    for a, b in zip([0, *cuts], [*cuts, 400], strict=True):
+        first.add({"state": (v[a:b], m[a:b])}, "episode", a)
+    runs.append(held_stats(first, [{"state": p} for p in pieces[::-1]], where="held", quantiles=q)["state"])  # held in memory: no pass
     for got in runs:
         for k in want:
             assert got[k] == want[k], k  # to the bit: mean and std are the correctly rounded exact values

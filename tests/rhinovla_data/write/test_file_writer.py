@@ -258,3 +258,26 @@ def test_the_kept_pixel_conversion_follows_a_change_of_frame_kind(tmp_path):
         want = np.concatenate([DownsampledRGB.full(f).transpose(1, 2, 0) for f in frames[3 * k : 3 * k + 3]])
         np.testing.assert_array_equal(batch, want)
     assert sample._exact is False  # the last kind, 4:4:4, was converted in full
+
+
+@pytest.mark.parametrize("held", [True, False], ids=["held", "past-the-cap"])
+def test_the_sidecar_statistics_fed_while_writing_equal_those_of_the_written_files(pair, tmp_path, monkeypatch, held):
+    """The writer's masked statistics (pass 1 per episode as it is added; the order statistics from
+    the episodes it holds, or past HELD_BYTES from passes over its files) are, to the bit, what
+    dataset_norm_stats computes from the finished files: the sidecar and meta/stats.json."""
+    import rhinovla_data.check.stats as stats
+
+    raw, _, ours = pair
+    if not held:
+        monkeypatch.setattr(stats, "HELD_BYTES", 10_000)  # 720 bytes a frame: the first 3 episodes fit, the 4th does not
+        finished = []
+        monkeypatch.setattr(stats.WrittenStats, "stats", lambda self, root, _f=stats.WrittenStats.stats: finished.append(self.held) or _f(self, root))
+        ours = tmp_path / "past_cap"
+        convert(raw, ours, options=RunOptions(progress=False))
+        assert finished == [None]
+    full = stats.dataset_norm_stats(ours)
+    side = json.loads((ours / "meta/rhinovla.json").read_text())
+    assert side["norm_stats"][str(side["instance_id"])] == json.loads(json.dumps(stats.sidecar_stats(full)))
+    lerobot = json.loads((ours / "meta/stats.json").read_text())
+    for kind, (values, _) in stats.KINDS.items():
+        assert lerobot[values] == json.loads(json.dumps(stats.lerobot_entry(full[kind], sum(LENGTHS))))
