@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -488,6 +489,24 @@ def robot_mappings(directory: str | None = None) -> dict[str, RobotMapping]:
     return out
 
 
+_TOP_LINE = re.compile(r"^(robot|instance_id):[ \t]*['\"]?([^'\"#\s]+)", re.MULTILINE)
+
+
+@functools.cache
+def shipped_ids(directory: str | None = None) -> dict[str, int]:
+    """{robot: instance_id} of the shipped robots, read from each file's top-level `robot:` and
+    `instance_id:` lines: the ids a user mapping is checked against without parsing 20 files
+    (~25 ms at every start). tests/rhinovla_data/contract checks it equals `robot_mappings()`."""
+    d = Path(directory) if directory else schema_dir() / "robots"
+    out: dict[str, int] = {}
+    for p in sorted(d.glob("*.yaml")):
+        top = dict(m.groups() for m in _TOP_LINE.finditer(p.read_text(encoding="utf-8")))
+        if set(top) != {"robot", "instance_id"} or not top["instance_id"].isdigit():  # not the shipped layout: parse them all
+            return {m.robot: m.instance_id for m in robot_mappings(directory).values()}
+        out[top["robot"]] = int(top["instance_id"])
+    return out
+
+
 def family_key(name: str) -> str:
     """A converter family as robot YAMLs name it (`agibot-g2` is written `agibot_g2`)."""
     return name.replace("-", "_")
@@ -511,21 +530,32 @@ def get_robot_mapping(name_or_path: str, family: str | None = None) -> RobotMapp
 def _robot_mapping(name_or_path: str) -> RobotMapping:
     if name_or_path.endswith((".yaml", ".yml")) or "/" in name_or_path or Path(name_or_path).exists():
         mapping = load_robot_mapping(name_or_path)  # a path (a directory or a typo'd file is named as such)
-        shipped = robot_mappings()
-        taken = {m.instance_id: m.robot for m in shipped.values()}
+        shipped = shipped_ids()
+        taken = {iid: robot for robot, iid in shipped.items()}
         rule = "one instance_id routes one robot's adapter"
         if taken.get(mapping.instance_id, mapping.robot) != mapping.robot:
             raise SchemaError(name_or_path, [
                 f"instance_id: {mapping.instance_id} is already robot {taken[mapping.instance_id]!r} (schemas/robots/); "
                 f"{rule}: give {mapping.robot!r} an unused id (free: >= {max(taken) + 1})"
             ])
-        if mapping.robot in shipped and shipped[mapping.robot].instance_id != mapping.instance_id:
+        if mapping.robot in shipped and shipped[mapping.robot] != mapping.instance_id:
             raise SchemaError(name_or_path, [
-                f"instance_id: robot {mapping.robot!r} is instance_id {shipped[mapping.robot].instance_id} in schemas/robots/, "
+                f"instance_id: robot {mapping.robot!r} is instance_id {shipped[mapping.robot]} in schemas/robots/, "
                 f"not {mapping.instance_id}; {rule}: keep its id or rename the robot"
             ])
+        return mapping
+    if (mapping := _shipped(name_or_path)) is not None:
         return mapping
     robots = robot_mappings()
     if name_or_path not in robots:
         raise KeyError(f"unknown robot {name_or_path!r}; known robots: {', '.join(sorted(robots))}")
     return robots[name_or_path]
+
+
+@functools.cache
+def _shipped(name: str) -> RobotMapping | None:
+    """The shipped robot `name` from its own file (robot_mappings() parses all of them), or None."""
+    if name not in shipped_ids():
+        return None
+    mapping = load_robot_mapping(schema_dir() / "robots" / f"{name}.yaml")
+    return mapping if mapping.robot == name else None

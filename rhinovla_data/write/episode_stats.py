@@ -183,20 +183,24 @@ class Edges:
             self.delta = np.subtract(self.stop, self.start, dtype=self.dtype)  # (D,)
         self.step = self.delta / BINS  # (D,)
         self.zero = self.step == 0  # (D,) numpy's any_step_zero, per column (one linspace call per kind)
+        self.any_zero = bool(self.zero.any())
 
     def at(self, idx: np.ndarray) -> np.ndarray:
         """(..., D) edges at integer indices (..., D) in [0, BINS]."""
         i = idx.astype(self.dtype)
         with np.errstate(invalid="ignore", over="ignore"):  # a range past the dtype's largest: lerobot's linspace gives inf / nan too
-            value = np.where(self.zero, i / BINS * self.delta + self.start, i * self.step + self.start)
+            value = i * self.step + self.start
+            if self.any_zero:
+                value = np.where(self.zero, i / BINS * self.delta + self.start, value)
         return np.where(idx == BINS, self.stop, value).astype(self.dtype, copy=False)
 
     def count_le(self, x: np.ndarray) -> np.ndarray:
         """(Q, D): how many edges of column d are <= x[:, d] (searchsorted side='right').
 
         The count the edge formula gives, checked against the two edges around it (all or none
-        where every edge is `start`); where that fails (x within a rounding of an edge, a step
-        lost to underflow), a binary search over [0, BINS + 1]."""
+        where every edge is `start`); where that fails (x within a rounding of an edge), a binary
+        search in a checked bracket of 4 around it, or over all of [0, BINS + 1] (a step lost to
+        underflow)."""
         regular = ~self.zero & np.isfinite(self.step)  # (D,) the edges follow i * step + start
         with np.errstate(all="ignore"):
             guess = (x.astype(np.float64) - self.start) / np.where(regular, self.step, 1).astype(np.float64)  # (Q, D)
@@ -208,7 +212,12 @@ class Edges:
         held |= flat
         if held.all():
             return count
-        lo, hi = np.where(held, count, 0), np.where(held, count, BINS + 1)  # (Q, D)
+        # elsewhere a bracket of 4 around the formula's count, checked the same way, else all of [0, BINS + 1]
+        below, above = np.clip(count - 2, 0, BINS + 1), np.clip(count + 2, 0, BINS + 1)
+        around = self.at(np.clip(np.stack([below - 1, above]), 0, BINS))  # (2, Q, D)
+        bracket = regular & ((below == 0) | (around[0] <= x)) & ((above == BINS + 1) | ~(around[1] <= x))
+        lo = np.where(held, count, np.where(bracket, below, 0))  # (Q, D)
+        hi = np.where(held, count, np.where(bracket, above, BINS + 1))
         while (open_ := lo < hi).any():
             mid = (lo + hi) // 2
             le = self.at(np.minimum(mid, BINS)) <= x

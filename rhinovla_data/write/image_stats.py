@@ -102,6 +102,8 @@ class DownsampledRGB:
         self._buffer: np.ndarray | None = None  # (batch*h, w, 3): the full conversion's batch
         self._frame: av.VideoFrame | None = None  # the kept-pixel path's 4:2:2 batch frame
         self._planes: list[np.ndarray] = []  # its planes: Y as (batch*h, w) little-endian pairs, U, V (batch*h, w)
+        self._slots: list[list[np.ndarray]] = []  # per plane, the rows of each frame of the batch
+        self._units: list[tuple[int, int]] = []  # per plane of the kind: (item read through, 0 if none; step)
 
     def add(self, frame: av.VideoFrame) -> None:
         kind = (frame.width, frame.height, frame.format.name, frame.color_range, frame.colorspace)
@@ -141,6 +143,10 @@ class DownsampledRGB:
             self._frame.color_range, self._frame.colorspace = frame.color_range, frame.colorspace
             luma, *chroma = (_plane(p) for p in self._frame.planes)
             self._planes = [luma.view("<u2"), *(c[:, : self._w] for c in chroma)]
+            h, steps = self._h, (self._step, self._step // 2, self._step // 2)
+            self._slots = [[dst[i * h : (i + 1) * h] for i in range(self.batch)] for dst in self._planes]  # each frame's rows
+            self._units = [(_unit(st, p.line_size, dst.itemsize) if k == 0 or self._step % 2 == 0 else 0, st)
+                           for k, (p, dst, st) in enumerate(zip(frame.planes, self._planes, steps, strict=True))]
             self._put_kept(frame, slice(0, self._h))
             kept = self._convert_kept(1)  # (h, w, 6)
             self._exact = bool(np.array_equal(kept[:, :, :3], first.transpose(1, 2, 0)))
@@ -151,12 +157,16 @@ class DownsampledRGB:
     def _put_kept(self, frame: av.VideoFrame, rows: slice) -> None:
         y, u, v = frame.planes
         step, h, w = self._step, self._h, self._w
-        _every(y, step, h, w, self._planes[0][rows])
-        for src, dst in ((u, self._planes[1]), (v, self._planes[2])):
-            if step % 2 == 0:
-                _every(src, step // 2, h, w, dst[rows])
+        slot = rows.start // h
+        for plane, dst, k in ((y, self._planes[0], 0), (u, self._planes[1], 1), (v, self._planes[2], 2)):
+            unit, every = self._units[k]
+            if unit and plane.line_size % unit == 0:  # the view of the kind's first frame, made in one call: one strided copy
+                src = np.ndarray((h, w), _UNSIGNED[unit], plane, 0, (every * plane.line_size, every))  # items at (every*i, every*k)
+                np.copyto(self._slots[k][slot], src, casting="unsafe")
+            elif k == 0 or step % 2 == 0:
+                _every(plane, step if k == 0 else step // 2, h, w, dst[rows])
             else:  # chroma of the kept rows and columns f*i // 2 is no regular grid
-                c = _plane(src)
+                c = _plane(plane)
                 dst[rows] = c[np.arange(h) * step // 2][:, np.arange(w) * step // 2]
 
     def _convert_kept(self, n: int) -> np.ndarray:
@@ -165,17 +175,24 @@ class DownsampledRGB:
         return rgb[: n * self._h].reshape(n * self._h, self._w, 6)
 
 
+_UNSIGNED = {1: np.dtype("u1"), 2: np.dtype("<u2"), 4: np.dtype("<u4"), 8: np.dtype("<u8")}
+
+
+def _unit(step: int, line_size: int, itemsize: int) -> int:
+    """The widest unsigned item `_every` reads a plane through (0: none, it gathers bytes)."""
+    return next((u for u in (8, 4, 2, 1) if u >= itemsize and step % u == 0 and line_size % u == 0), 0)
+
+
 def _every(plane, step: int, rows: int, cols: int, out: np.ndarray) -> None:
     """out[i, k] = the plane's bytes at (step*i, step*k), as many as out's item holds (1 or 2).
 
     Read through the widest little-endian unsigned view whose item divides the step and the line,
     so numpy copies (and truncates) whole items instead of gathering single bytes."""
     lines = _lines(plane)
-    for unit in (8, 4, 2, 1):
-        if unit >= out.itemsize and step % unit == 0 and plane.line_size % unit == 0:
-            src = lines.view(f"<u{unit}")[::step, :: step // unit]
-            np.copyto(out, src[:rows, :cols], casting="unsafe")
-            return
+    unit = _unit(step, plane.line_size, out.itemsize)
+    if unit:
+        np.copyto(out, lines.view(_UNSIGNED[unit])[::step, :: step // unit][:rows, :cols], casting="unsafe")
+        return
     # an odd step into 2-byte items: the low byte is the kept sample, the high one is never read
     np.copyto(out.view(np.uint8)[:, ::2], lines[::step, ::step][:rows, :cols])
 

@@ -210,3 +210,19 @@ def test_broken_robot_files_are_schema_errors_naming_the_file(tmp_path, case, ex
     with pytest.raises(SchemaError, match=re.escape(expect)) as err:  # as --robot gives it, a directory with its slash too
         get_robot_mapping(str(path) + ("/" if case == "directory" else ""))
     assert str(path) in str(err.value)
+
+
+def test_the_shipped_ids_read_from_top_lines_equal_the_parsed_robots(tmp_path):
+    """shipped_ids (each file's top-level robot: / instance_id: lines) is what parsing every shipped
+    robot gives, and a shipped robot by name is the same mapping; a directory whose files do not
+    have those lines is parsed in full instead."""
+    from rhinovla_data.contract.mapping import shipped_ids
+
+    robots = robot_mappings()
+    assert shipped_ids() == {m.robot: m.instance_id for m in robots.values()}
+    for name, m in robots.items():
+        assert get_robot_mapping(name) == m
+    src = Path(robots["agibot_g1"].path).read_text(encoding="utf-8")
+    assert "\nrobot:" in src
+    (tmp_path / "agibot_g1.yaml").write_text(src.replace("\nrobot:", "\nrobot :"), encoding="utf-8")  # valid YAML, another spelling
+    assert shipped_ids(str(tmp_path)) == {"agibot_g1": robots["agibot_g1"].instance_id}
