@@ -280,6 +280,13 @@ def _h5_getter(f: h5py.File, refused: dict[str, str]):
     """
     frames = sorted((k for k in f if k.isdigit() and isinstance(f[k], h5py.Group)), key=int)
     size = Path(f.filename).stat().st_size
+    nodes: dict[str, Any] = {}  # path -> h5py object or None: one lookup each (~0.1 ms in HDF5)
+
+    def node_at(key: str):
+        if key not in nodes:
+            nodes[key] = f.get(key)
+        return nodes[key]
+
     cap = max(H5_MIN_CAP, H5_EXPANSION * size)
     limit_rows: list[int] = []  # [n] once the episode length is known
 
@@ -297,7 +304,7 @@ def _h5_getter(f: h5py.File, refused: dict[str, str]):
 
     def declared_rows(key: str) -> int | None:
         """The rows a field declares (its shape, nothing read); None when absent or not a dataset."""
-        node = f.get(key)
+        node = node_at(key)
         if isinstance(node, h5py.Dataset):
             return int(node.shape[0]) if node.shape else 1
         if frames and key in f[frames[0]]:
@@ -305,7 +312,7 @@ def _h5_getter(f: h5py.File, refused: dict[str, str]):
         return None
 
     def get(key: str) -> np.ndarray | None:
-        node = f.get(key)
+        node = node_at(key)
         if isinstance(node, h5py.Dataset):
             return node[()] if fits(key, [node], node.shape[0] if node.shape else 1) else None
         if not frames or key not in f[frames[0]]:

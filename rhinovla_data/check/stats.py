@@ -536,17 +536,23 @@ HELD_BYTES = 16 << 20  # the state / action arrays a writer keeps for its finish
 
 
 class WrittenStats:
-    """`dataset_norm_stats` of a dataset as it is written: pass 1 of each episode's batch as it is
-    added, and the batches themselves while they fit in `held_bytes`; `stats(root)` then selects
-    every order statistic from them (`held_stats`), else in passes over the finished data files."""
+    """`dataset_norm_stats` of a dataset as it is written: pass 1 over the episodes as they are added
+    (in batches of BATCH_ROWS or more: a pass-1 call costs ~1 ms whatever its rows), and the episodes
+    themselves while they fit in `held_bytes`; `stats(root)` then selects every order statistic from
+    them (`held_stats`), else in passes over the finished data files."""
 
     def __init__(self, held_bytes: int | None = None):
         self.first = Partial()
         self.held: list[dict[str, tuple[np.ndarray, np.ndarray]]] | None = []
-        self._bytes, self._cap = 0, HELD_BYTES if held_bytes is None else held_bytes
+        self._pending: list[tuple[str, dict[str, tuple[np.ndarray, np.ndarray]]]] = []
+        self._rows = self._bytes = 0
+        self._cap = HELD_BYTES if held_bytes is None else held_bytes
 
     def add(self, data: dict[str, tuple[np.ndarray, np.ndarray]], where: str) -> None:
-        self.first.add(data, where)
+        self._pending.append((where, data))
+        self._rows += max((len(v) for v, _ in data.values()), default=0)
+        if self._rows >= BATCH_ROWS:
+            self._flush()
         if self.held is not None:
             self._bytes += sum(v.nbytes + m.nbytes for v, m in data.values())
             if self._bytes > self._cap:
@@ -554,7 +560,15 @@ class WrittenStats:
             else:
                 self.held.append(data)
 
+    def _flush(self) -> None:
+        if self._pending:
+            kinds = self._pending[0][1].keys()
+            batch = {k: tuple(np.concatenate([d[k][i] for _, d in self._pending]) for i in (0, 1)) for k in kinds}
+            self.first.add(batch, self._pending[0][0] if len(self._pending) == 1 else f"{self._pending[0][0]} to {self._pending[-1][0]}")
+        self._pending, self._rows = [], 0
+
     def stats(self, root: Path) -> dict[str, Any]:
+        self._flush()
         if self.held is not None:
             return held_stats(self.first, self.held, where=str(root), quantiles=LEROBOT_QUANTILES)
         batches = dataset_batches(root)
