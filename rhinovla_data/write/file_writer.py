@@ -180,7 +180,7 @@ class FileLevelDataset:
         from rhinovla_data.write.frame_columns import hf_metadata
 
         self.root = Path(root)
-        self.meta = lf.DatasetMeta.create(self.root, fps, features, robot_type)
+        self.meta = lf.DatasetMeta.create(self.root, fps, features, robot_type, write=False)  # info.json: written by finalize
         self.encoders = encoders
         self._schema = lf.hf_schema(self.meta.features)
         if self._schema is None:  # a feature our writer does not type (not one of the slot contract's): lerobot's own

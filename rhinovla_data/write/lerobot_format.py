@@ -146,7 +146,9 @@ class DatasetMeta:
 
     @classmethod
     def create(cls, root: Path, fps: int, features: dict, robot_type: str | None = None, chunks_size: int | None = None,
-               data_files_size_in_mb: float | None = None, video_files_size_in_mb: float | None = None) -> DatasetMeta:
+               data_files_size_in_mb: float | None = None, video_files_size_in_mb: float | None = None, write: bool = True) -> DatasetMeta:
+        """lerobot's create: the directory and its info.json (`write=False`: for a writer that writes
+        info.json once, when it finalizes)."""
         root = Path(root)
         root.mkdir(parents=True, exist_ok=False)
         features = {**copy.deepcopy(features), **copy.deepcopy(DEFAULT_FEATURES)}
@@ -156,7 +158,8 @@ class DatasetMeta:
         info = Info(CODEBASE_VERSION, fps, features, robot_type=robot_type, chunks_size=chunks_size or DEFAULT_CHUNK_SIZE,
                     data_files_size_in_mb=data_files_size_in_mb or DEFAULT_DATA_FILE_SIZE_IN_MB,
                     video_files_size_in_mb=video_files_size_in_mb or DEFAULT_VIDEO_FILE_SIZE_IN_MB)
-        write_info(info, root)
+        if write:
+            write_info(info, root)
         return cls(root, info)
 
     @property

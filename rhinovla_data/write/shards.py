@@ -165,6 +165,7 @@ class ShardTask:
     exclude: dict[str, str] = field(default_factory=dict)  # source id -> quarantine reason
     prefetch: bool = False  # load the next episode on a thread while this one is written (see convert_sharded)
     merged: bool = True  # other shards join it in the merge, which plans from its facts (else it is the dataset)
+    marked: bool = True  # each episode's id in `marker` first (a worker process: its parent names what crashed it)
 
     @property
     def marker(self) -> Path:
@@ -200,7 +201,8 @@ def _run_shard(task: ShardTask) -> WriteSummary:
             if sid in task.exclude:
                 writer.quarantine(EpisodeError(sid, [task.exclude[sid]]))
                 continue
-            task.marker.write_text(sid)  # read by the parent if this process dies
+            if task.marked:
+                task.marker.write_text(sid)  # read by the parent if this process dies
             convert_one(writer, ahead.next, sid)
     task.marker.unlink(missing_ok=True)
     heap.trim()  # what the shard freed, so the next shard in this process starts low (contract/heap.py)
@@ -416,7 +418,7 @@ def _convert_locked(pool, refs, load, mapping: RobotMapping, out_dir, options: R
         heap.trim()  # the episode it loaded
     tasks = [
         ShardTask(i, list(refs[s : s + shard_size]), str(shards_dir / f"shard-{i:05d}"), load, mapping, describe, reencode, writer=options.writer,
-                  prefetch=prefetch, merged=len(refs) > shard_size)
+                  prefetch=prefetch, merged=len(refs) > shard_size, marked=options.sharded)
         for i, s in enumerate(range(0, len(refs), shard_size))
     ]
     results: dict[int, WriteSummary] = {}
