@@ -35,6 +35,7 @@ from rhinovla_data.contract.atomic import write_json_atomic
 MANIFEST = "meta/rhinovla_manifest.json"
 MANIFEST_FORMAT = "rhinovla-manifest/1"
 HASH_THREADS = max(1, min(4, os.cpu_count() or 1))
+THREADED_BYTES = 16 << 20  # below this many bytes to read, files are hashed on the calling thread
 SCOPE = ("meta", "data", "videos")  # the folders of a dataset's files
 
 
@@ -112,6 +113,9 @@ def _entries(root: Path, rels: list[str], known: dict | None = None) -> dict[str
         digest = known.get(ident) or file_sha256(path)
         return rel, {"size": ident[2], "sha256": digest}
 
+    unread = sum((root / rel).stat().st_size for rel in rels)  # an upper bound of what is read (known files are not)
+    if unread < THREADED_BYTES:  # a few MB hash in milliseconds: starting the threads would cost more
+        return dict(map(one, rels))
     with ThreadPoolExecutor(HASH_THREADS) as pool:
         return dict(pool.map(one, rels))
 

@@ -99,6 +99,13 @@ def presentation_start(stream, first_packet) -> int:
     return int(first_packet.pts if first_packet.pts is not None else first_packet.dts)
 
 
+def stream_duration(stream, container) -> Fraction:
+    """Seconds of a video stream, as lerobot's `get_video_duration_in_s` reads them."""
+    if stream.duration is not None:
+        return Fraction(stream.duration) * stream.time_base
+    return Fraction(container.duration, 1_000_000)
+
+
 def remux(src: str | Path, dst: str | Path | BinaryIO, packets: range | None = None) -> None:
     """Copy the first video stream of `src` into a new mp4 at `dst`, the first frame shown at time 0.
 
@@ -138,10 +145,27 @@ def check_threads(views: int) -> int:
     return 1 if views >= core_share() else 0
 
 
+@dataclass
+class Demuxed:
+    """The packets of a checked mp4's video stream, in file order (the demuxer's flush packet left
+    out), and what muxing them after other files needs: its time base, when its first frame is
+    shown (`presentation_start`) and its duration (lerobot's `get_video_duration_in_s`)."""
+
+    packets: list
+    time_base: Fraction
+    start: int
+    duration: Fraction
+
+
+KEEP_PACKETS_BYTES = 64 << 20  # a checked mp4 up to this size hands its packets to the muxer (not demuxed twice)
+
+
 class CopiedStreamCheck:
     """Decode every frame of a copied mp4: count them, and accumulate their image statistics.
 
-    `start()` runs it on one of the run's check threads (threads.submit), `join()` waits for it."""
+    `start()` runs it on one of the run's check threads (threads.submit), `join()` waits for it.
+    A check that passes keeps the stream's packets (`demuxed`) when the file is at most
+    KEEP_PACKETS_BYTES, so the muxer copies them without opening and demuxing it again."""
 
     BATCH = 32  # frames per swscale and histogram call (a few MB of kept pixels)
 
@@ -149,6 +173,7 @@ class CopiedStreamCheck:
         self.path, self.n_frames, self.threads = path, n_frames, threads
         self.stats: dict[str, np.ndarray] | None = None
         self.error: str | None = None
+        self.demuxed: Demuxed | None = None
         self._done: cf.Future | None = None
 
     def start(self) -> None:
@@ -167,20 +192,25 @@ class CopiedStreamCheck:
             self.error = str(err)
             return
         try:
+            packets = [] if Path(self.path).stat().st_size <= KEEP_PACKETS_BYTES else None
             with av.open(self.path) as c:
                 stream = c.streams.video[0]
                 stream.thread_type = "AUTO"
                 stream.codec_context.thread_count = self.threads  # 0: the decoder's own choice
                 size = (stream.codec_context.height, stream.codec_context.width)  # what the container declares, and the dataset records
                 with settled(stream):  # a corrupt packet stops the loop: drain the frame threads before the free (deadlock)
-                    for frame in c.decode(stream):
-                        size = size if all(size) else (frame.height, frame.width)  # a container that declares none
-                        if (frame.height, frame.width) != size:  # a mid-file change (any codec): copied as is, it would reach training
-                            self.error = (f"{self.path}: frame {n} is {frame.height}x{frame.width}, the stream declares {size[0]}x{size[1]} "
-                                          "(rule: one frame size per video; a mid-file change is never copied or rescaled silently)")
-                            return
-                        sample.add(frame)
-                        n += 1
+                    for packet in c.demux(stream):  # (what c.decode(stream) does, keeping the packets)
+                        if packets is not None and packet.dts is not None:
+                            packets.append(packet)
+                        for frame in packet.decode():
+                            size = size if all(size) else (frame.height, frame.width)  # a container that declares none
+                            if (frame.height, frame.width) != size:  # a mid-file change (any codec): copied as is, it would reach training
+                                self.error = (f"{self.path}: frame {n} is {frame.height}x{frame.width}, the stream declares {size[0]}x{size[1]} "
+                                              "(rule: one frame size per video; a mid-file change is never copied or rescaled silently)")
+                                return
+                            sample.add(frame)
+                            n += 1
+                demuxed = Demuxed(packets, stream.time_base, presentation_start(stream, packets[0]), stream_duration(stream, c)) if packets else None
             sample.flush()
         except (av.error.FFmpegError, OSError, ValueError) as err:
             self.error = f"{self.path}: corrupt video, decoding frame {n} failed ({err})"
@@ -188,7 +218,7 @@ class CopiedStreamCheck:
         if n != self.n_frames:
             self.error = f"{self.path}: corrupt or truncated video: {n} frames decode, the episode has {self.n_frames}"
         else:  # lerobot's encoder thread gives none for a 1-frame episode; its count is pixels, so one frame is enough
-            self.stats = tracker.get_statistics()
+            self.stats, self.demuxed = tracker.get_statistics(), demuxed
 
 
 class ConversionEncoder(StreamingEncoder):
@@ -203,6 +233,7 @@ class ConversionEncoder(StreamingEncoder):
         self._early_lock = threading.Lock()
         self._temp_dir: Path | None = None
         self._first: dict[str, np.ndarray | None] = {}  # frame 0 of each encoded view, while it is the only one
+        self.demuxed: dict[str, Demuxed] = {}  # the copied views of the episode finish_episode gave last: their checked packets
         # True: copied views come back as their source mp4 (the file-level writer muxes them once);
         # False: as a remuxed temp copy (lerobot's writer moves or concatenates it)
         self.copy_in_place = False
@@ -273,10 +304,13 @@ class ConversionEncoder(StreamingEncoder):
             frame = self._first.get(key)
             if stats is None and isinstance(frame, np.ndarray):  # a 1-frame episode: lerobot's thread gives no stats
                 results[key] = (path, single_frame_stats(frame))
+        self.demuxed = {}
         for key, src in self._remux.items():
             stats = self._checks[key].stats if key in self._checks else None
             if self.copy_in_place:
                 results[key] = (Path(src), stats)
+                if key in self._checks and self._checks[key].demuxed is not None:
+                    self.demuxed[key] = self._checks[key].demuxed
                 continue
             d = Path(tempfile.mkdtemp(dir=self._temp_dir))
             dst = d / f"{key}_remux.mp4"

@@ -93,37 +93,42 @@ class Mp4Concat:
         self._stream = None
         self._offset = Fraction(0)  # seconds of the files appended so far
 
-    def append(self, path: Path) -> float:
+    def append(self, path: Path, demuxed: Any = None) -> float:
         """Mux one file's packets after the others'; returns its duration as lerobot's
-        `get_video_duration_in_s` reads it (its from/to timestamps)."""
+        `get_video_duration_in_s` reads it (its from/to timestamps). `demuxed`: the file's packets
+        as its copy check read them (encoding.Demuxed), muxed without reading the file again
+        (the first file of each output is opened all the same: its stream is the template)."""
         import av
 
-        from rhinovla_data.write.encoding import presentation_start
+        from rhinovla_data.write.encoding import Demuxed, presentation_start, stream_duration
 
         if self._out is None:
             self.dst.parent.mkdir(parents=True, exist_ok=True)
             self._out = av.open(str(self._tmp), "w", format="mp4")
+        if demuxed is not None and self._stream is not None:
+            return self._mux(demuxed)
         with av.open(str(path)) as inp:
             s_in = inp.streams.video[0]
-            tb = s_in.time_base
             if self._stream is None:
                 self._stream = self._out.add_stream_from_template(s_in, opaque=True)
-                self._stream.time_base = tb
-            first, shift = None, 0
-            for packet in inp.demux(s_in):
-                if packet.dts is None:  # the demuxer's flush packet
-                    continue
-                if first is None:  # shown first, not decoded first (B-frames: see encoding.remux)
-                    first = presentation_start(s_in, packet)
-                    shift = round(self._offset / tb) - first
-                packet.dts += shift
-                if packet.pts is not None:
-                    packet.pts += shift
-                packet.stream = self._stream
-                self._out.mux(packet)
-            seconds = _stream_duration(s_in, inp)
-            self._offset += seconds
-            return float(seconds)  # lerobot's float of the same quotient (int * Fraction, or int / 10**6)
+                self._stream.time_base = s_in.time_base
+            packets = [p for p in inp.demux(s_in) if p.dts is not None]  # (the demuxer's flush packet left out)
+            if not packets:
+                return self._mux(Demuxed([], s_in.time_base, 0, stream_duration(s_in, inp)))
+            return self._mux(Demuxed(packets, s_in.time_base, presentation_start(s_in, packets[0]), stream_duration(s_in, inp)))
+
+    def _mux(self, d: Any) -> float:
+        """d: encoding.Demuxed. Its first frame shown where the stream so far ends (see the class doc)."""
+        shift = round(self._offset / d.time_base) - d.start
+        for packet in d.packets:
+            packet.dts += shift
+            if packet.pts is not None:
+                packet.pts += shift
+            packet.stream = self._stream
+            self._out.mux(packet)
+        d.packets = []  # muxed (the muxer took their data)
+        self._offset += d.duration
+        return float(d.duration)  # lerobot's float of the same quotient (int * Fraction, or int / 10**6)
 
     def close(self) -> None:
         if self._out is None:
@@ -151,13 +156,6 @@ def concat_mp4(segments: list[Path], dst: Path) -> None:
         cat.abort()
         raise
     cat.close()
-
-
-def _stream_duration(stream, container) -> Fraction:
-    """Seconds of a video stream, as lerobot's `get_video_duration_in_s` reads them."""
-    if stream.duration is not None:
-        return Fraction(stream.duration) * stream.time_base
-    return Fraction(container.duration, 1_000_000)
 
 
 class FileLevelDataset:
@@ -248,7 +246,8 @@ class FileLevelDataset:
 
         tasks: the task of every frame; columns: every user feature that is not a video, (length, ...)
         arrays; videos: key -> (episode mp4, its image statistics from the encoder or the copy
-        check (lerobot's streaming-encoder format), True when the mp4 is a temp file to remove);
+        check (lerobot's streaming-encoder format), True when the mp4 is a temp file to remove[,
+        its packets as the copy check read them: encoding.Demuxed or None]);
         prepared: `prepare(length, tasks, columns)`, used when nothing was added since.
         """
         flatten_dict = lf.flatten_dict
@@ -264,8 +263,8 @@ class FileLevelDataset:
         self._norm.add({kind: (prepared.data[v], prepared.data[m]) for kind, (v, m) in KINDS.items() if v in prepared.data},
                        f"{self.root}: episode {index}")
         for key in meta.video_keys:
-            path, _, temporary = videos[key]
-            row.update(self._place_video(key, Path(path), temporary))
+            path, _, temporary, *demuxed = videos[key]
+            row.update(self._place_video(key, Path(path), temporary, *demuxed))
         row.update(flatten_dict({"stats": self._episode_stats(prepared.stats, videos)}))
         self._add_meta_row(row, length)
         self._frames += length
@@ -314,7 +313,7 @@ class FileLevelDataset:
             self._data_writer.close()
             self._data_writer = None
 
-    def _place_video(self, key: str, path: Path, temporary: bool) -> dict[str, Any]:
+    def _place_video(self, key: str, path: Path, temporary: bool, demuxed: Any = None) -> dict[str, Any]:
         if not path.is_file():
             raise RhinoVLAError(f"{path}: the episode's video disappeared before it was written into the dataset")
         size = path.stat().st_size
@@ -327,7 +326,7 @@ class FileLevelDataset:
         if cur.mux is None:
             cur.mux = Mp4Concat(self.root / self.meta.video_path.format(video_key=key, chunk_index=cur.chunk, file_index=cur.file))
         start = cur.duration
-        duration = cur.mux.append(path)  # now, while the next episode's copies are still being checked
+        duration = cur.mux.append(path, demuxed)  # now, while the next episode's copies are still being checked
         if temporary:  # the encoder's own temp directory
             shutil.rmtree(path.parent, ignore_errors=True)
         cur.size += size

@@ -557,7 +557,8 @@ class SlotDatasetWriter:
                 with _no_noop_image_embedding(), _masked_episode_stats():
                     ds.save_episode(episode_data=buf)
             else:
-                videos = {k: (path, stats, k not in copies) for k, (path, stats) in self._encoder.finish_episode().items()}
+                finished = self._encoder.finish_episode()
+                videos = {k: (path, stats, k not in copies, self._encoder.demuxed.get(k)) for k, (path, stats) in finished.items()}
                 ds.add_episode(n, buf["task"], columns, videos, prepared=prepared)
         except FrameSourceError as err:
             self._encoder.cancel_episode()

@@ -281,3 +281,25 @@ def test_the_sidecar_statistics_fed_while_writing_equal_those_of_the_written_fil
     lerobot = json.loads((ours / "meta/stats.json").read_text())
     for kind, (values, _) in stats.KINDS.items():
         assert lerobot[values] == json.loads(json.dumps(stats.lerobot_entry(full[kind], sum(LENGTHS))))
+
+
+def test_the_packets_a_copy_check_read_are_muxed_to_the_same_bytes(pair, tmp_path, monkeypatch):
+    """The copy checks hand their packets to the muxer (the file is not opened and demuxed again);
+    with none handed over (past KEEP_PACKETS_BYTES) every video file is the same byte for byte."""
+    import rhinovla_data.write.encoding as encoding
+    from rhinovla_data.write.file_writer import Mp4Concat
+
+    raw, _, ours = pair
+    handed = []
+    append = Mp4Concat.append
+    monkeypatch.setattr(Mp4Concat, "append", lambda self, path, demuxed=None: handed.append(demuxed is not None) or append(self, path, demuxed))
+    convert(raw, tmp_path / "again", options=RunOptions(progress=False))
+    assert len(handed) == 4 * len(EPISODES) and handed.count(True) == 3 * len(EPISODES)  # the 3 copied views of every episode (depth is encoded)
+    monkeypatch.setattr(encoding, "KEEP_PACKETS_BYTES", -1)
+    handed.clear()
+    convert(raw, tmp_path / "reread", options=RunOptions(progress=False))
+    assert len(handed) == 4 * len(EPISODES) and not any(handed)
+    videos = [p.relative_to(ours) for p in sorted((ours / "videos").rglob("*.mp4"))]
+    assert videos
+    for rel in videos:
+        assert (tmp_path / "again" / rel).read_bytes() == (tmp_path / "reread" / rel).read_bytes() == (ours / rel).read_bytes(), rel
