@@ -302,7 +302,7 @@ def main() -> None:
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--methods", default="a,b,l1,f1,f2,floor,dfloor,cfloor")
     p.add_argument("--no-demo", action="store_true", help="do not time the README demo command")
-    p.add_argument("--repeat", type=int, default=3, help="rounds of every method but the lerobot loop (its time: the best round)")
+    p.add_argument("--repeat", type=int, default=5, help="rounds of every method but the lerobot loop (its time: the best round; 5: this machine's slow spells last seconds)")
     p.add_argument("--results", default=str(ROOT / "bench" / "results" / "convert.md"))
     p.add_argument("--child", help=argparse.SUPPRESS)
     p.add_argument("--raw", help=argparse.SUPPRESS)
@@ -350,7 +350,7 @@ def main() -> None:
         "# Conversion benchmark",
         "",
         f"Command: `uv run python bench/convert.py --episodes {args.episodes} --frames {args.frames}{extra}"
-        f"{'' if args.repeat == 3 else f' --repeat {args.repeat}'}` (run {started}).",
+        f"{'' if args.repeat == 5 else f' --repeat {args.repeat}'}` (run {started}).",
         "",
         f"Raw tree: {args.episodes} AgiBot episodes x {args.frames} frames x 3 colour cameras {args.height}x{args.width} AV1 "
         f"({total_frames} frames per camera, {3 * total_frames} images); generated in {gen_s:.1f} s.",

@@ -157,7 +157,7 @@ class Demuxed:
     duration: Fraction
 
 
-KEEP_PACKETS_BYTES = 64 << 20  # a checked mp4 up to this size hands its packets to the muxer (not demuxed twice)
+KEEP_PACKETS_BYTES = 16 << 20  # a checked mp4 up to this size hands its packets to the muxer (not demuxed twice); held: <= 2 episodes of them
 
 
 class CopiedStreamCheck:
