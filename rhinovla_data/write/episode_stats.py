@@ -45,17 +45,35 @@ def episode_stats(episode_data: dict[str, np.ndarray], features: dict, masks: di
     fast = {k for k, v in episode_data.items() if _vectorizable(v, features[k])}
     others = {k: v for k, v in episode_data.items() if k not in fast}
     rest = compute_stats.compute_episode_stats(others, features) if others else {}
+    together = _exact_together({k: v for k, v in episode_data.items() if k in fast and k not in masks and len(v) >= 2})
     out = {}
     for key, values in episode_data.items():
         if key in masks:
             out[key] = masked_column_stats(values, masks[key], quantiles)
         elif key in fast and len(values) < 2:
             out[key] = basic_stats(values)
+        elif key in together:
+            out[key] = together[key]
         elif key in fast:
             out[key] = column_stats(values.reshape(len(values), -1), quantiles)  # (N,) as lerobot's (N, 1): (1,) stats
         elif key in rest:
             out[key] = rest[key]
     return out
+
+
+def _exact_together(columns: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
+    """`column_stats` of the one-dimension integer columns (frame and episode indices, ids) in one
+    call, each column's stats as its own call gives them. Alone, a (N, 1) column's mean is a
+    pairwise sum and beside others a running one; they agree only where every partial sum is
+    exact, so integers whose squares summed stay below 2^53 join (all float64 once promoted, so
+    the dtype rule of the quantiles, per row, cannot differ either). Fewer than 2: none."""
+    ints = {k: v.reshape(len(v)) for k, v in columns.items() if v.ndim == 1 or v.shape[1] == 1}
+    ints = {k: v for k, v in ints.items() if v.dtype.kind in "iu" and np.result_type(v.dtype, np.float32) == np.float64}
+    ints = {k: v for k, v in ints.items() if float(np.abs(v.astype(np.float64)).max()) ** 2 * len(v) < 2.0**53}
+    if len(ints) < 2 or len({len(v) for v in ints.values()}) != 1:
+        return {}
+    stats = column_stats(np.stack(list(ints.values()), axis=1), list(DEFAULT_QUANTILES))  # (N, k)
+    return {k: {s: v.copy() if s == "count" else v[i : i + 1].copy() for s, v in stats.items()} for i, k in enumerate(ints)}
 
 
 def _vectorizable(values, feature: dict) -> bool:

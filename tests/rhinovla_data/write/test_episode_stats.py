@@ -188,3 +188,22 @@ def test_counts_below_values_come_out_the_same_in_several_parts(monkeypatch):
     assert np.array_equal(es._count_lt(ordered, queries), want)
     monkeypatch.setattr(es, "_COMPARISONS", 300 * 9 * 3)  # 3 queries per part: 4 parts
     assert np.array_equal(es._count_lt(ordered, queries), want)
+
+
+@pytest.mark.parametrize("scale", [1, 2**24], ids=["small", "past-exact-squares"])
+def test_one_dimension_integer_columns_computed_together_equal_lerobots(scale):
+    """Frame and episode indices, ids (1-D or (N, 1) integers) share one column_stats call where
+    their sums are exact in any order; past that (squares summing beyond 2^53) each goes alone.
+    Either way every statistic is lerobot's, to the bit (dtype and shape too)."""
+    rng = np.random.default_rng(11)
+    n = 300
+    data = {
+        "frame_index": np.arange(n, dtype=np.int64),
+        "episode_index": np.full(n, 7, dtype=np.int64),
+        "index": (np.arange(n, dtype=np.int64) + 12_345) * scale,
+        "task_index": rng.integers(0, 4, n),
+        "instance_id": np.full((n, 1), 3, dtype=np.int64),
+        "timestamp": np.arange(n, dtype=np.float32) / 30,
+        "small_ints": rng.integers(-5, 5, n).astype(np.int16),  # promoted to float32: never joins
+    }
+    _assert_same(data)
