@@ -16,7 +16,9 @@ Measured in ONE run, each configuration in its own process on the same generated
           for rgb + head depth (PNG frames -> lerobot's depth encoder), the merge's share, peak
           RSS, output bytes per frame; they feed the AgiBot World Beta projection.
   depth   the rgb + head depth tree converted with 1 and with 2 workers (depth is encoded in the
-          workers, shard by shard, so it spreads over cores like the rest).
+          workers, shard by shard, so it spreads over cores like the rest), and with 1 worker held
+          to 1 core: on 2 cores one worker's x265 frame threads already fill both, so scaling with
+          cores shows as 2 workers on 2 cores against 1 worker on 1.
   finish  bench/merge.py's finish of --finish-shards shards (serial, a 2-worker pool, a 2-node Ray
           cluster) and its projection to AgiBot World Beta, in this run, beside the conversion's:
           target (issue 27) the finish <= 10% of the wall time on 64 nodes x 32 cores.
@@ -152,9 +154,11 @@ def child_cli(method: str, argv: list[str]) -> dict:
     return {"exit": main(argv)}
 
 
-def run_child(*args: str) -> dict:
+def run_child(*args: str, cores: set[int] | None = None) -> dict:
+    """One child process (`cores`: the CPUs it may run on, its threads and workers included)."""
     t0 = time.perf_counter()
-    r = subprocess.run([sys.executable, __file__, "--child", *args], capture_output=True, text=True, env={**os.environ, "SVT_LOG": "1"})
+    r = subprocess.run([sys.executable, __file__, "--child", *args], capture_output=True, text=True, env={**os.environ, "SVT_LOG": "1"},
+                       preexec_fn=(lambda: os.sched_setaffinity(0, cores)) if cores else None)
     wall = time.perf_counter() - t0
     if r.returncode != 0:
         raise SystemExit(f"child {args} failed:\n{r.stderr[-3000:]}")
@@ -225,6 +229,9 @@ def main() -> None:
         depth2 = run_child("convert", str(depth_tree), str(tmp / "out_depth2"), str(dep), "2", "auto", str(args.depth_episodes))
         depth2["valid"] = validate_dataset(tmp / "out_depth2").ok
         print("depth, 2 workers", depth2, flush=True)
+        depth1c = run_child("convert", str(depth_tree), str(tmp / "out_depth1c"), str(dep), "1", "auto", str(args.depth_episodes), cores={0})
+        print("depth, 1 worker on 1 core", depth1c, flush=True)
+        depth2["one_core"] = depth1c
         from bench.merge import finish_rates, project_finish
 
         finish = finish_rates(tmp / "finish", args.finish_shards, 2, args.frames, args.finish_data_mb, tuple(args.finish_methods.split(",")))
@@ -293,7 +300,9 @@ def report(args, gen_s: float, start: dict, rows: list, depth: dict, depth2: dic
         "",
         f"Depth over workers (rgb + head depth, {args.depth_episodes} episodes, one shard per episode with 2 workers): 1 worker "
         f"{depth['frames'] / depth['seconds']:.1f} frames/s, 2 workers {depth2['frames'] / depth2['seconds']:.1f} frames/s "
-        f"({depth['seconds'] / depth2['seconds']:.2f}x; {depth2['shards']} shards; validates: {'yes' if depth2['valid'] else 'NO'}). "
+        f"({depth['seconds'] / depth2['seconds']:.2f}x; {depth2['shards']} shards; validates: {'yes' if depth2['valid'] else 'NO'}); "
+        f"with cores: 1 worker held to 1 core (CPU affinity) {depth2['one_core']['frames'] / depth2['one_core']['seconds']:.1f} frames/s, "
+        f"the 2 workers on 2 cores {depth2['one_core']['seconds'] / depth2['seconds']:.2f}x that. "
         "Each worker encodes its own shards' depth views (x265 also runs frame threads of its own inside one encode); the "
         "projection below assumes the per-core rate of the 1-worker run holds on every core of a node.",
         "",
