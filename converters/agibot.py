@@ -280,12 +280,7 @@ def _h5_getter(f: h5py.File, refused: dict[str, str]):
     """
     frames = sorted((k for k in f if k.isdigit() and isinstance(f[k], h5py.Group)), key=int)
     size = Path(f.filename).stat().st_size
-    nodes: dict[str, Any] = {}  # path -> h5py object or None: one lookup each (~0.1 ms in HDF5)
-
-    def node_at(key: str):
-        if key not in nodes:
-            nodes[key] = f.get(key)
-        return nodes[key]
+    node_at = functools.cache(f.get)  # path -> h5py object or None: one lookup each (~0.1 ms in HDF5)
 
     cap = max(H5_MIN_CAP, H5_EXPANSION * size)
     limit_rows: list[int] = []  # [n] once the episode length is known

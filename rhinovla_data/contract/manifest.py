@@ -106,14 +106,14 @@ def _known_hashes(roots: Iterable[str | Path]) -> dict[tuple[int, int, int, int]
 
 def _entries(root: Path, rels: list[str], known: dict | None = None) -> dict[str, dict[str, Any]]:
     known = known or {}
+    idents = {rel: _identity(root / rel) for rel in rels}
 
     def one(rel: str) -> tuple[str, dict[str, Any]]:
-        path = root / rel
-        ident = _identity(path)
-        digest = known.get(ident) or file_sha256(path)
+        ident = idents[rel]
+        digest = known.get(ident) or file_sha256(root / rel)
         return rel, {"size": ident[2], "sha256": digest}
 
-    unread = sum((root / rel).stat().st_size for rel in rels)  # an upper bound of what is read (known files are not)
+    unread = sum(ident[2] for ident in idents.values() if ident not in known)
     if unread < THREADED_BYTES:  # a few MB hash in milliseconds: starting the threads would cost more
         return dict(map(one, rels))
     with ThreadPoolExecutor(HASH_THREADS) as pool:

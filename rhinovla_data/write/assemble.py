@@ -25,6 +25,7 @@ Findings of the last two are returned in `SlotArrays.checks` (kept per episode i
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -373,19 +374,6 @@ def _check_action_copies(mapping: RobotMapping, space: SlotSpace, converted: Con
     return out
 
 
-def _read_once(get: FieldGetter) -> FieldGetter:
-    """`get`, each field read once per episode (entries often read two parts of one field; an HDF5
-    lookup costs ~0.1-0.3 ms). Callers never write into what it returns."""
-    seen: dict[str, np.ndarray | None] = {}
-
-    def once(name: str) -> np.ndarray | None:
-        if name not in seen:
-            seen[name] = get(name)
-        return seen[name]
-
-    return once
-
-
 def assemble(
     mapping: RobotMapping,
     get: FieldGetter,
@@ -404,7 +392,7 @@ def assemble(
     the caller raises it as one EpisodeError so every problem is reported at once.
     """
     space = space or slot_space()
-    get = _read_once(get)
+    get = functools.cache(get)  # each field read once per episode: entries often read two parts of one field
     out = {
         "state": (np.zeros((n, SLOT_DIM), np.float32), np.zeros((n, SLOT_DIM), bool)),
         "action": (np.zeros((n, SLOT_DIM), np.float32), np.zeros((n, SLOT_DIM), bool)),

@@ -156,6 +156,12 @@ class Demuxed:
     start: int
     duration: Fraction
 
+    @classmethod
+    def of(cls, stream, container, packets: list) -> Demuxed:
+        """`packets` of `stream` with its facts, read while `container` is open."""
+        start = presentation_start(stream, packets[0]) if packets else 0
+        return cls(packets, stream.time_base, start, stream_duration(stream, container))
+
 
 KEEP_PACKETS_BYTES = 16 << 20  # a checked mp4 up to this size hands its packets to the muxer (not demuxed twice); held: <= 2 episodes of them
 
@@ -210,7 +216,7 @@ class CopiedStreamCheck:
                                 return
                             sample.add(frame)
                             n += 1
-                demuxed = Demuxed(packets, stream.time_base, presentation_start(stream, packets[0]), stream_duration(stream, c)) if packets else None
+                demuxed = Demuxed.of(stream, c, packets) if packets else None
             sample.flush()
         except (av.error.FFmpegError, OSError, ValueError) as err:
             self.error = f"{self.path}: corrupt video, decoding frame {n} failed ({err})"

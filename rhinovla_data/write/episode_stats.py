@@ -151,7 +151,7 @@ def masked_column_stats(values: np.ndarray, mask: np.ndarray, quantiles: list[fl
 def column_stats(values: np.ndarray, quantiles: list[float]) -> dict[str, np.ndarray]:
     """RunningQuantileStats().update(values); get_statistics() for one (N, D) batch."""
     batch = values.astype(np.result_type(values.dtype, np.float32), copy=False)  # lerobot's promotion
-    n, d = batch.shape
+    n = len(batch)
     lo, hi = np.min(batch, axis=0), np.max(batch, axis=0)  # (D,)
     mean = np.mean(batch, axis=0)  # (D,)
     mean_sq = np.mean(batch**2, axis=0)  # (D,)
@@ -223,8 +223,7 @@ class Edges:
         with np.errstate(all="ignore"):
             guess = (x.astype(np.float64) - self.start) / np.where(regular, self.step, 1).astype(np.float64)  # (Q, D)
         count = np.floor(np.clip(np.nan_to_num(guess, nan=0.0), -1, BINS)).astype(np.int64) + 1  # (Q, D) in [0, BINS + 1]
-        around = self.at(np.clip(np.stack([count - 1, count]), 0, BINS))  # (2, Q, D) the edges before and at the count
-        held = regular & ((count == 0) | (around[0] <= x)) & ((count == BINS + 1) | ~(around[1] <= x))
+        held = regular & self._brackets(count, count, x)
         flat = self.delta == 0  # (D,) every edge is start: all of them or none are <= x
         count = np.where(flat, np.where(self.start <= x, BINS + 1, 0), count)
         held |= flat
@@ -232,8 +231,7 @@ class Edges:
             return count
         # elsewhere a bracket of 4 around the formula's count, checked the same way, else all of [0, BINS + 1]
         below, above = np.clip(count - 2, 0, BINS + 1), np.clip(count + 2, 0, BINS + 1)
-        around = self.at(np.clip(np.stack([below - 1, above]), 0, BINS))  # (2, Q, D)
-        bracket = regular & ((below == 0) | (around[0] <= x)) & ((above == BINS + 1) | ~(around[1] <= x))
+        bracket = regular & self._brackets(below, above, x)
         lo = np.where(held, count, np.where(bracket, below, 0))  # (Q, D)
         hi = np.where(held, count, np.where(bracket, above, BINS + 1))
         while (open_ := lo < hi).any():
@@ -242,6 +240,12 @@ class Edges:
             lo = np.where(open_ & le, mid + 1, lo)
             hi = np.where(open_ & ~le, mid, hi)
         return lo
+
+    def _brackets(self, lo: np.ndarray, hi: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """(Q, D): whether count_le(x) lies in [lo, hi]: every edge before `lo` is <= x and edge `hi` is not
+        (edges never decrease; lo = 0 and hi = BINS + 1 hold by themselves)."""
+        around = self.at(np.clip(np.stack([lo - 1, hi]), 0, BINS))  # (2, Q, D)
+        return ((lo == 0) | (around[0] <= x)) & ((hi == BINS + 1) | ~(around[1] <= x))
 
 
 _COMPARISONS = 1 << 22  # booleans of one comparison in _count_lt (4 MB)

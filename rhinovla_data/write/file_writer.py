@@ -100,7 +100,7 @@ class Mp4Concat:
         (the first file of each output is opened all the same: its stream is the template)."""
         import av
 
-        from rhinovla_data.write.encoding import Demuxed, presentation_start, stream_duration
+        from rhinovla_data.write.encoding import Demuxed
 
         if self._out is None:
             self.dst.parent.mkdir(parents=True, exist_ok=True)
@@ -112,10 +112,7 @@ class Mp4Concat:
             if self._stream is None:
                 self._stream = self._out.add_stream_from_template(s_in, opaque=True)
                 self._stream.time_base = s_in.time_base
-            packets = [p for p in inp.demux(s_in) if p.dts is not None]  # (the demuxer's flush packet left out)
-            if not packets:
-                return self._mux(Demuxed([], s_in.time_base, 0, stream_duration(s_in, inp)))
-            return self._mux(Demuxed(packets, s_in.time_base, presentation_start(s_in, packets[0]), stream_duration(s_in, inp)))
+            return self._mux(Demuxed.of(s_in, inp, [p for p in inp.demux(s_in) if p.dts is not None]))  # (the demuxer's flush packet left out)
 
     def _mux(self, d: Any) -> float:
         """d: encoding.Demuxed. Its first frame shown where the stream so far ends (see the class doc)."""

@@ -161,8 +161,7 @@ class DownsampledRGB:
         for plane, dst, k in ((y, self._planes[0], 0), (u, self._planes[1], 1), (v, self._planes[2], 2)):
             unit, every = self._units[k]
             if unit and plane.line_size % unit == 0:  # the view of the kind's first frame, made in one call: one strided copy
-                src = np.ndarray((h, w), _UNSIGNED[unit], plane, 0, (every * plane.line_size, every))  # items at (every*i, every*k)
-                np.copyto(self._slots[k][slot], src, casting="unsafe")
+                np.copyto(self._slots[k][slot], _grid(plane, unit, every, h, w), casting="unsafe")
             elif k == 0 or step % 2 == 0:
                 _every(plane, step if k == 0 else step // 2, h, w, dst[rows])
             else:  # chroma of the kept rows and columns f*i // 2 is no regular grid
@@ -183,18 +182,22 @@ def _unit(step: int, line_size: int, itemsize: int) -> int:
     return next((u for u in (8, 4, 2, 1) if u >= itemsize and step % u == 0 and line_size % u == 0), 0)
 
 
+def _grid(plane, unit: int, step: int, rows: int, cols: int) -> np.ndarray:
+    """(rows, cols) view of the plane's `unit`-byte items at bytes (step*i, step*k), made in one call."""
+    return np.ndarray((rows, cols), _UNSIGNED[unit], plane, 0, (step * plane.line_size, step))
+
+
 def _every(plane, step: int, rows: int, cols: int, out: np.ndarray) -> None:
     """out[i, k] = the plane's bytes at (step*i, step*k), as many as out's item holds (1 or 2).
 
     Read through the widest little-endian unsigned view whose item divides the step and the line,
     so numpy copies (and truncates) whole items instead of gathering single bytes."""
-    lines = _lines(plane)
     unit = _unit(step, plane.line_size, out.itemsize)
     if unit:
-        np.copyto(out, lines.view(_UNSIGNED[unit])[::step, :: step // unit][:rows, :cols], casting="unsafe")
+        np.copyto(out, _grid(plane, unit, step, rows, cols), casting="unsafe")
         return
     # an odd step into 2-byte items: the low byte is the kept sample, the high one is never read
-    np.copyto(out.view(np.uint8)[:, ::2], lines[::step, ::step][:rows, :cols])
+    np.copyto(out.view(np.uint8)[:, ::2], _lines(plane)[::step, ::step][:rows, :cols])
 
 
 def _lerobot_step(height: int, width: int) -> int:

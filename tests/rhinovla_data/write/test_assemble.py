@@ -242,7 +242,7 @@ def test_each_field_is_read_once_per_episode_with_the_same_slots(monkeypatch):
         return fields(key)
 
     once, _ = assemble(get_robot_mapping("agibot_g1"), counted, N)
-    monkeypatch.setattr(assemble_module, "_read_once", lambda get: get)
+    monkeypatch.setattr(assemble_module.functools, "cache", lambda get: get)  # every read reaches the getter
     again, _ = assemble(get_robot_mapping("agibot_g1"), fields, N)
     assert sorted(calls) == sorted(set(calls)) and "state/joint/position" in calls
     for name in ("state", "action", "state_mask", "action_mask"):
