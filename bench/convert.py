@@ -27,8 +27,9 @@ and its conversion by the seconds its summary prints (issue 27: <= 2 s on 2 idle
 
 Targets (issue 27, the decisions on issue 14: copies stay verified by decoding, lerobot's image
 statistics stay exact, so f1 is measured against the verified floors of the same run):
-f1 <= 1.3x cfloor, f1 <= 2.2x dfloor, bytes written <= 1.5x the output. The issue-14 targets
-against the lerobot loop, any4lerobot and the unverified floor are printed as references.
+f1 <= 1.3x cfloor, f1 <= 2.2x dfloor, bytes written <= 1.5x the output, on the best rounds; the
+ratios of each round's back-to-back runs are printed beside them (this machine's speed drifts). The
+issue-14 targets against the lerobot loop, any4lerobot and the unverified floor are printed as references.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ import os
 import platform
 import resource
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -220,9 +222,17 @@ def _frames(mp4: Path) -> int:
 
 def child(args: argparse.Namespace) -> None:
     raw, out, mapping = Path(args.raw), Path(args.out), Path(args.mapping)
+    import h5py  # noqa: F401
     import lerobot.datasets.lerobot_dataset  # noqa: F401
 
-    import converters.agibot  # noqa: F401  (imports are not what is measured; they cost the same for all)
+    # imports are not what is measured (bench/startup.py and the demo row are): every module a method
+    # imports lazily is imported here, before its clock starts (ours: the writer's ~20 modules, 30-40 ms)
+    import converters.agibot  # noqa: F401
+    import rhinovla_data.check.validate  # noqa: F401
+    import rhinovla_data.write.encoding  # noqa: F401  (PyAV, cv2: the copy checks)
+    import rhinovla_data.write.file_writer  # noqa: F401
+    import rhinovla_data.write.merge  # noqa: F401
+    import rhinovla_data.write.writer  # noqa: F401
 
     t0 = time.perf_counter()
     if args.child == "a":
@@ -300,7 +310,8 @@ def main() -> None:
     p.add_argument("--frames", type=int, default=150)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--width", type=int, default=640)
-    p.add_argument("--methods", default="a,b,l1,f1,f2,floor,dfloor,cfloor")
+    # f1 and the verified floors back to back in every round: this machine's speed drifts over tens of seconds
+    p.add_argument("--methods", default="a,b,l1,f1,cfloor,dfloor,floor,f2")
     p.add_argument("--no-demo", action="store_true", help="do not time the README demo command")
     p.add_argument("--repeat", type=int, default=5, help="rounds of every method but the lerobot loop (its time: the best round; 5: this machine's slow spells last seconds)")
     p.add_argument("--results", default=str(ROOT / "bench" / "results" / "convert.md"))
@@ -388,6 +399,11 @@ def main() -> None:
             checks.append(("the demo's conversion (its summary seconds) <= 2 s", demo["summary_s"], 2.0))
         for what, got, want in checks:
             lines.append(f"| {what} | {got:.2f} | {want:g} | {got / want:.2f} | {'met' if got <= want else 'MISSED'} |")
+        paired = [(m, [a / b for a, b in zip(f1["runs"], rows[m]["runs"])]) for m in ("cfloor", "dfloor") if m in rows]
+        if paired:
+            lines += ["", "The same ratios round by round (each round runs f1 and the floors back to back; the target rows above "
+                      "divide the best rounds): " + "; ".join(f"f1 / {m} {' / '.join(f'{r:.2f}' for r in rs)}, median {statistics.median(rs):.2f}"
+                                                              for m, rs in paired) + "."]
         lines += ["", "References (issue 14's targets, restated by issue 27 against the verified floors above):", ""]
         if base:
             lines.append(f"- f1 vs the lerobot loop: {base['seconds'] / f1['seconds']:.1f}x faster (issue 14 asked 100x)")

@@ -16,8 +16,8 @@ writes each file once:
   k-1 ends (what lerobot's concat demuxer does); the file is closed when full or at the end,
   with lerobot's roll-over rule (size so far + episode size >= video_files_size_in_mb) and its
   from/to timestamps (the running sum of each episode mp4's stream duration);
-- meta/episodes/chunk-XXX/file-YYY.parquet: lerobot's rows (the same columns, built with
-  `pa.Table.from_pydict` as lerobot does) written once per file;
+- meta/episodes/chunk-XXX/file-YYY.parquet: lerobot's rows (the same columns and table as
+  `pa.Table.from_pydict` builds for lerobot: `rows_table`) written once per file;
 - meta/tasks.parquet, meta/info.json (lerobot's own `create_empty_dataset_info` and
   `update_video_info`) and meta/stats.json (lerobot's `aggregate_stats`, folded per episode
   in the same order as lerobot) once, at `finalize`.
@@ -357,14 +357,10 @@ class FileLevelDataset:
     def _flush_meta(self) -> None:
         if not self._meta_rows:
             return
-        combined: dict[str, list] = {}
-        for r in self._meta_rows:
-            for k, v in r.items():
-                combined.setdefault(k, []).append(v.tolist() if isinstance(v, np.ndarray) else v)
         chunk, file = self._meta_at
         path = self.root / lf.DEFAULT_EPISODES_PATH.format(chunk_index=chunk, file_index=file)
         path.parent.mkdir(parents=True, exist_ok=True)
-        pq.write_table(pa.Table.from_pydict(combined), path, compression="snappy", use_dictionary=True)
+        pq.write_table(rows_table(self._meta_rows), path, compression="snappy", use_dictionary=True)
         self._meta_rows, self._meta_bytes = [], 0
 
     # -- finish ----------------------------------------------------------------------------
@@ -410,6 +406,34 @@ class FileLevelDataset:
             if vf.mux is not None:
                 vf.mux.abort()
                 vf.mux = None
+
+
+def rows_table(rows: list[dict[str, Any]]) -> pa.Table:
+    """lerobot's meta/episodes table: `pa.Table.from_pydict` of the rows' values as python lists
+    (numpy arrays `.tolist()`ed), the same table. A column of numeric arrays of one shape and dtype
+    is built from them directly: inferring its nested python lists cost ~1.5 ms a row."""
+    combined: dict[str, list] = {}
+    for r in rows:
+        for k, v in r.items():
+            combined.setdefault(k, []).append(v)
+    return pa.Table.from_arrays([_inferred(vals) for vals in combined.values()], names=list(combined))
+
+
+_AS_INFERRED = {"f": np.float64, "i": np.int64, "u": np.int64, "b": np.bool_}  # what pa.array infers from .tolist()'s python values
+
+
+def _inferred(vals: list) -> pa.Array:
+    """pa.array([v.tolist() if ndarray else v for v in vals]) (a uint64 past int64 or an empty
+    dimension takes that path: their inference differs)."""
+    first = vals[0]
+    kind = first.dtype.kind if isinstance(first, np.ndarray) else None
+    if (kind in _AS_INFERRED and first.ndim and first.size and not (kind == "u" and first.dtype.itemsize == 8)
+            and all(isinstance(v, np.ndarray) and v.shape == first.shape and v.dtype == first.dtype for v in vals)):
+        arr = pa.array(np.stack(vals).reshape(-1).astype(_AS_INFERRED[kind], copy=False))
+        for d in reversed(first.shape):  # (n, d1, ..., dk): k nested lists, innermost first
+            arr = pa.ListArray.from_arrays(pa.array(np.arange(0, len(arr) + 1, d, dtype=np.int32)), arr)
+        return arr
+    return pa.array([v.tolist() if isinstance(v, np.ndarray) else v for v in vals])
 
 
 def _stats_view(values: np.ndarray, ft: dict) -> np.ndarray:

@@ -202,7 +202,8 @@ class DatasetMeta:
 
 def video_info(path: Path, video_encoder: Any = None) -> dict:
     """lerobot's get_video_info: the stream's `video.*` (and `audio.*`) keys, then the encoder's
-    settings for the keys not read from the stream, and `is_depth_map`."""
+    settings for the keys not read from the stream, and `is_depth_map` (the file opened once;
+    lerobot opens it again for the audio keys)."""
     import av
 
     info: dict[str, Any] = {}
@@ -216,7 +217,7 @@ def video_info(path: Path, video_encoder: Any = None) -> dict:
         info["video.pix_fmt"] = s.pix_fmt
         info["video.fps"] = int(s.base_rate)
         info["video.channels"] = len(av.VideoFormat(s.pix_fmt).components)
-    info.update(_audio_info(path))
+        info.update(_audio_info(c))
     if video_encoder is not None:
         for name, value in dataclasses.asdict(video_encoder).items():
             if name != "vcodec":  # read from the stream
@@ -225,15 +226,12 @@ def video_info(path: Path, video_encoder: Any = None) -> dict:
     return info
 
 
-def _audio_info(path: Path) -> dict:
-    import av
-
-    with av.open(str(path), "r") as c:
-        if not c.streams.audio:
-            return {"has_audio": False}
-        a = c.streams.audio[0]
-        return {"audio.channels": a.channels, "audio.codec": a.codec.canonical_name, "audio.bit_rate": a.bit_rate,
-                "audio.sample_rate": a.sample_rate, "audio.bit_depth": a.format.bits, "audio.channel_layout": a.layout.name, "has_audio": True}
+def _audio_info(c) -> dict:
+    if not c.streams.audio:
+        return {"has_audio": False}
+    a = c.streams.audio[0]
+    return {"audio.channels": a.channels, "audio.codec": a.codec.canonical_name, "audio.bit_rate": a.bit_rate,
+            "audio.sample_rate": a.sample_rate, "audio.bit_depth": a.format.bits, "audio.channel_layout": a.layout.name, "has_audio": True}
 
 
 def video_duration_s(path: Path) -> float:

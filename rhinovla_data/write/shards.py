@@ -35,6 +35,7 @@ recording the episode it is on, so a second crash names the episode.
 
 from __future__ import annotations
 
+import collections
 import concurrent.futures as cf
 import contextlib
 import dataclasses
@@ -225,23 +226,31 @@ def _with_facts(summary: WriteSummary, shard: Path, read: bool = True) -> WriteS
 class _Loader:
     """`next()` loads the shard's episodes in order, each handed to `loaded` as soon as it is
     loaded (the writer's `anticipate`: its copy checks start at once); with `task.prefetch`, the
-    one after it is loaded on the run's load thread meanwhile (HDF5 and media reads overlap the
+    AHEAD after it are loaded on the run's load thread meanwhile (HDF5 and media reads overlap the
     writing and the copy checks).
     Used inside a threads.run_scope, whose single load thread runs one load at a time, so a loader
     never runs concurrently with itself."""
 
+    # Episodes loaded ahead of the one being written (their copy checks running). Two kept the check
+    # threads from running dry while the next load ran, but measured no faster (bench/convert.py's f1
+    # on 2 cores, 6 interleaved rounds: best 0.773 s with one, 0.781 with two) and hold one more
+    # episode's packets.
+    AHEAD = 1
+
     def __init__(self, task: ShardTask, refs: list[Any], loaded: Callable[[SlotEpisode], None] | None = None):
         self.task, self.refs, self.at, self.loaded = task, refs, 0, loaded
         self._prefetch = task.prefetch and len(refs) > 1
-        self._ahead: cf.Future | None = None
+        self._ahead: collections.deque[cf.Future] = collections.deque()  # the loads of refs[at:submitted], in order
+        self._submitted = 0
 
     def __enter__(self) -> _Loader:
         return self
 
     def __exit__(self, *_exc) -> None:
-        if self._ahead is not None and not self._ahead.cancel():  # a load already running: let it end
-            with contextlib.suppress(Exception):
-                self._ahead.result()
+        for load in self._ahead:
+            if not load.cancel():  # a load already running: let it end
+                with contextlib.suppress(Exception):
+                    load.result()
 
     def _load(self, ref: Any) -> SlotEpisode:
         return self.task.load(ref, self.task.mapping)
@@ -257,12 +266,12 @@ class _Loader:
 
     def next(self) -> SlotEpisode:
         ref, self.at = self.refs[self.at], self.at + 1
-        current, self._ahead = self._ahead, None
-        if self._prefetch and self.at < len(self.refs):
-            if current is None:  # the first episode: its checks start as soon as it is loaded, too
-                current = submit("load", self._load_and_check, ref)
-            self._ahead = submit("load", self._load_and_check, self.refs[self.at])
-        return current.result() if current is not None else self._load_and_check(ref)
+        if not self._prefetch:
+            return self._load_and_check(ref)
+        while self._submitted < min(len(self.refs), self.at + self.AHEAD):  # this one (the first time) and AHEAD after it
+            self._ahead.append(submit("load", self._load_and_check, self.refs[self._submitted]))
+            self._submitted += 1
+        return self._ahead.popleft().result()
 
 
 def run_views(
@@ -602,6 +611,7 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
         """The one shard's sidecar entries (it is the dataset; see below)."""
         yield from iter_episodes(tmp)
 
+    sealed = False
     if len(finished) == 1:
         os.rename(finished[0][0], tmp)  # the work dir goes away anyway
         if has_language_columns(tmp):
@@ -612,6 +622,8 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
             if side.get("quarantined") != len(total.quarantined):
                 side["quarantined"] = len(total.quarantined)
                 write_sidecar_doc(tmp, side)
+            else:  # its quarantine report and manifest are the dataset's when no other shard or check quarantined any
+                sealed = len(summaries) == 1 and not pre
         else:  # one shard of lerobot's writer
             from rhinovla_data.write.merge import shard_facts
 
@@ -626,10 +638,11 @@ def _merge(out: Path, work: Path, summaries: list[WriteSummary], shards: list[Pa
     total.episodes = side["episode_count"]
     total.active_state_slots = side["active_state_slots"]
     total.active_action_slots = side["active_action_slots"]
-    write_quarantine(tmp, total.quarantined)
-    reuse = [tmp] if len(finished) == 1 else [p for p, _ in finished]  # the shards' hashes of the files linked from them
-    write_manifest(tmp, reuse=reuse, hashed=None if len(finished) == 1 else _hashed_on(run, tmp, reuse))  # last
-    heap.trim()  # the merge's and the statistics' buffers, before the validation gate (when OUT is replaced)
+    if not sealed:
+        write_quarantine(tmp, total.quarantined)
+        reuse = [tmp] if len(finished) == 1 else [p for p, _ in finished]  # the shards' hashes of the files linked from them
+        write_manifest(tmp, reuse=reuse, hashed=None if len(finished) == 1 else _hashed_on(run, tmp, reuse))  # last
+        heap.trim()  # the merge's and the statistics' buffers, before the validation gate (when OUT is replaced)
     total.validation = require_valid(tmp, out)  # an existing OUT_DIR is replaced only by a valid dataset
     swap_into_place(tmp, out)
     return total

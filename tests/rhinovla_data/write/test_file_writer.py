@@ -303,3 +303,46 @@ def test_the_packets_a_copy_check_read_are_muxed_to_the_same_bytes(pair, tmp_pat
     assert videos
     for rel in videos:
         assert (tmp_path / "again" / rel).read_bytes() == (tmp_path / "reread" / rel).read_bytes() == (ours / rel).read_bytes(), rel
+
+
+def _lerobots_table(rows):
+    """lerobot's DatasetMetadata._flush_metadata_buffer: .tolist() of every array, pa.Table.from_pydict."""
+    import pyarrow as pa
+
+    combined: dict[str, list] = {}
+    for r in rows:
+        for k, v in r.items():
+            combined.setdefault(k, []).append(v.tolist() if isinstance(v, np.ndarray) else v)
+    return pa.Table.from_pydict(combined)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_meta_episodes_table_is_the_one_lerobots_from_pydict_builds(tmp_path, seed):
+    """Every kind of column a row can hold, same-shape numeric arrays (the fast path) and the rest
+    (python values, mixed shapes or dtypes, empty dimensions, uint64, 0-d arrays; NaN and infinities): the same table,
+    schema and written bytes as lerobot's from_pydict of .tolist()'ed values."""
+    from rhinovla_data.write.file_writer import rows_table
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 6))
+    special = np.array([np.nan, np.inf, -np.inf, -0.0, 1e300, 5e-324])
+
+    def row(i: int) -> dict:
+        mean = rng.normal(size=72)
+        mean[:3] = special[[(i + seed + k) % len(special) for k in range(3)]]
+        return {
+            "episode_index": i, "tasks": ["pick", "place"][: 1 + i % 2], "length": int(rng.integers(1, 500)), "from_timestamp": i / 3,
+            "stats/a/mean": mean, "stats/a/count": np.array([150 + i]), "stats/img/std": rng.normal(size=(3, 1, 1)).astype(np.float32),
+            "stats/m/max": rng.random(7) > 0.5, "stats/u8": rng.integers(0, 255, 4, dtype=np.uint8),
+            "stats/i32": rng.integers(-9, 9, (2, 3), dtype=np.int32), "stats/f16": rng.normal(size=2).astype(np.float16),
+            "stats/u64": np.array([2**62 + i], dtype=np.uint64), "stats/empty": np.zeros((0,)), "stats/scalar": np.array(1.5 * i),
+            "stats/ragged": np.zeros(1 + i % 2), "stats/mixed": np.zeros(2, dtype=np.float32 if i % 2 else np.float64),
+        }
+
+    rows = [row(i) for i in range(n)]
+    got, want = rows_table(rows), _lerobots_table(rows)
+    assert got.schema == want.schema
+    assert str(got.to_pylist()) == str(want.to_pylist())  # (equals() is False on NaN; the reprs of the values are equal)
+    for name, table in (("got", got), ("want", want)):
+        pq.write_table(table, tmp_path / f"{name}.parquet", compression="snappy", use_dictionary=True)
+    assert (tmp_path / "got.parquet").read_bytes() == (tmp_path / "want.parquet").read_bytes()

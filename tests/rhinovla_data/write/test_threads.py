@@ -168,3 +168,38 @@ def test_the_next_episodes_copy_checks_start_before_this_one_is_saved(tmp_path, 
     first_saved = events.index(("saved", "0"))
     assert ("check", "7301") in events[:first_saved]  # episode 1's checks started before episode 0 was saved
     assert len(runs) == len(set(runs))  # no mp4 decoded twice
+
+
+def test_the_loader_keeps_its_ahead_episodes_loaded_and_checked_and_no_more():
+    """While episode k is written, the AHEAD episodes after it are loaded and handed to `loaded`
+    (their copy checks start), in order, one load at a time; the one after those waits for next()
+    (what a run holds stays bounded); a load that fails raises from the next() of its episode only."""
+    from rhinovla_data.write.shards import ShardTask, _Loader
+
+    ahead = _Loader.AHEAD
+    n = ahead + 3
+    loaded, started = [], []
+    seen = {i: threading.Event() for i in range(n)}
+
+    def load(ref, _mapping):
+        started.append(ref)
+        if ref == ahead + 2:
+            raise ValueError(f"episode {ref} is broken")
+        return ref
+
+    def handed(ep):
+        loaded.append(ep)
+        seen[ep].set()
+
+    task = ShardTask(0, list(range(n)), "unused", load, None, str, prefetch=True)
+    with threads.run_scope(), _Loader(task, list(range(n)), handed) as loader:
+        assert loader.next() == 0
+        assert all(seen[i].wait(10) for i in range(1, ahead + 1))  # the AHEAD after it, while 0 is written
+        assert started == list(range(ahead + 1))  # and no more
+        assert loader.next() == 1
+        assert seen[ahead + 1].wait(10) and started == list(range(ahead + 2))
+        for k in range(2, ahead + 2):
+            assert loader.next() == k
+        with pytest.raises(ValueError, match=f"episode {ahead + 2} is broken"):
+            loader.next()
+    assert loaded == list(range(ahead + 2)) and started == list(range(n))
