@@ -231,10 +231,9 @@ class _Loader:
     Used inside a threads.run_scope, whose single load thread runs one load at a time, so a loader
     never runs concurrently with itself."""
 
-    # Episodes loaded ahead of the one being written (their copy checks running). Two kept the check
-    # threads from running dry while the next load ran, but measured no faster (bench/convert.py's f1
-    # on 2 cores, 6 interleaved rounds: best 0.773 s with one, 0.781 with two) and hold one more
-    # episode's packets.
+    # Episodes loaded ahead of the one being written (their copy checks running). Two keep the check
+    # threads from running dry while the next load runs, but hold one more episode's packets and
+    # measured no faster on 2 cores (bench/results/pipeline.md: within this machine's noise)
     AHEAD = 1
 
     def __init__(self, task: ShardTask, refs: list[Any], loaded: Callable[[SlotEpisode], None] | None = None):
