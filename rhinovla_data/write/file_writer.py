@@ -411,7 +411,8 @@ class FileLevelDataset:
 def rows_table(rows: list[dict[str, Any]]) -> pa.Table:
     """lerobot's meta/episodes table: `pa.Table.from_pydict` of the rows' values as python lists
     (numpy arrays `.tolist()`ed), the same table. A column of numeric arrays of one shape and dtype
-    is built from them directly: inferring its nested python lists cost ~1.5 ms a row."""
+    is built from them directly: inferring its nested python lists cost ~1 ms a row (bench/convert.py's
+    rows, 151 columns: 0.95 against 0.14 ms a row at 512 rows; both ~5 ms for 8 rows)."""
     combined: dict[str, list] = {}
     for r in rows:
         for k, v in r.items():
