@@ -220,20 +220,23 @@ def _frames(mp4: Path) -> int:
         return c.streams.video[0].frames
 
 
-def child(args: argparse.Namespace) -> None:
-    raw, out, mapping = Path(args.raw), Path(args.out), Path(args.mapping)
+def import_methods() -> None:
+    """Every module a method imports lazily, imported before its clock starts: imports are not what
+    is measured (bench/startup.py and the demo row are; ours: the writer's ~20 modules, 30-40 ms)."""
     import h5py  # noqa: F401
     import lerobot.datasets.lerobot_dataset  # noqa: F401
 
-    # imports are not what is measured (bench/startup.py and the demo row are): every module a method
-    # imports lazily is imported here, before its clock starts (ours: the writer's ~20 modules, 30-40 ms)
     import converters.agibot  # noqa: F401
-    import rhinovla_data.check.validate  # noqa: F401
-    import rhinovla_data.write.encoding  # noqa: F401  (PyAV, cv2: the copy checks)
-    import rhinovla_data.write.file_writer  # noqa: F401
-    import rhinovla_data.write.merge  # noqa: F401
+    import rhinovla_data.check.validate
+    import rhinovla_data.write.encoding  # PyAV, cv2: the copy checks
+    import rhinovla_data.write.file_writer
+    import rhinovla_data.write.merge
     import rhinovla_data.write.writer  # noqa: F401
 
+
+def child(args: argparse.Namespace) -> None:
+    raw, out, mapping = Path(args.raw), Path(args.out), Path(args.mapping)
+    import_methods()
     t0 = time.perf_counter()
     if args.child == "a":
         frames = _lerobot_loop(raw, out, mapping, copy_videos=False)

@@ -86,15 +86,11 @@ def main() -> None:
     p.add_argument("--results", default=str(ROOT / "bench" / "results" / "pipeline.md"))
     args = p.parse_args()
 
-    import convert as bench  # and every module a variant imports lazily, before any clock
-    import h5py  # noqa: F401
+    import convert as bench
 
-    import converters.agibot  # noqa: F401
-    import rhinovla_data.write.encoding
-    import rhinovla_data.write.file_writer
-    import rhinovla_data.write.merge
-    import rhinovla_data.write.writer  # noqa: F401
     from converters.fixtures.agibot import RawEpisode, write_raw_tree
+
+    bench.import_methods()  # every module a variant imports lazily, before any clock
 
     variants = args.variants.split(",")
     unknown = [v for v in variants if v not in VARIANTS]
