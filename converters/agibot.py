@@ -23,6 +23,7 @@ import argparse
 import dataclasses
 import functools
 import logging
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -275,24 +276,37 @@ def _h5_getter(f: h5py.File, refused: dict[str, str]):
     Nothing is read whose declared size the file cannot hold (or, once `limit_rows` is set, that
     is longer than the episode): such a field reads as absent and `refused[key]` says why, so an
     optional one is masked and a required one quarantines the episode, never an allocation of GBs.
+    The same for a dataset without a dataspace (h5py.Empty) and, one group per frame, a field
+    some frame lacks or holds in another shape.
     `declared_rows(key)` gives a field's row count from its shape alone (to bound the timestamp,
     which defines the episode's length, by the state fields before it is read).
     """
-    frames = sorted((k for k in f if k.isdigit() and isinstance(f[k], h5py.Group)), key=int)
+    from rhinovla_data.sources import hdf5  # h5py's low-level reads; imported here, where h5py is (--help imports neither)
+
+    groups = {k: g for k in f if k.isdigit() and hdf5.is_group(g := hdf5.node(f.id, k))}  # the A2D layout: one group per frame
+    frames = sorted(groups, key=int)
     size = Path(f.filename).stat().st_size
-    node_at = functools.cache(f.get)  # path -> h5py object or None: one lookup each (~0.1 ms in HDF5)
+    node_at = functools.cache(functools.partial(hdf5.node, f.id))  # path -> low-level object or None: one lookup each
 
     cap = max(H5_MIN_CAP, H5_EXPANSION * size)
     limit_rows: list[int] = []  # [n] once the episode length is known
 
-    def fits(key: str, nodes: list[h5py.Dataset], rows: int) -> bool:
+    def fits(key: str, nodes: list, shapes: list, rows: int | None) -> bool:
         """May these datasets (one whole array, or one per frame group) be read as `rows` rows?"""
-        declared = sum(int(np.prod(n.shape, dtype=np.int64)) * n.dtype.itemsize for n in nodes)
+        if None in shapes:
+            refused[key] = "is an HDF5 dataset without a dataspace (h5py.Empty: no values); not read (rule: a field holds one row per frame)"
+            return False
+        odd = next((k for k, s in enumerate(shapes) if s != shapes[0]), None)  # (only frame groups can differ)
+        if odd is not None:
+            refused[key] = f"frame {frames[odd]} has shape {shapes[odd]}, frame {frames[0]} {shapes[0]}; not read (rule: one shape per field in every frame)"
+            return False
+        rows = rows if rows is not None else (shapes[0][0] if shapes[0] else 1)
+        declared = len(shapes) * math.prod(shapes[0]) * max(n.dtype.itemsize for n in nodes)
         if declared > cap:
-            shape = nodes[0].shape if len(nodes) == 1 else f"{len(nodes)} x {nodes[0].shape}"
-            refused[key] = f"declares shape {shape} ({declared / 2**20:.0f} MiB), more than the {size / 2**10:.0f} KiB file can hold; not read"
+            shape = shapes[0] if len(nodes) == 1 else f"{len(nodes)} x {shapes[0]}"
+            refused[key] = f"declares shape {shape} ({declared / 2**20:.0f} MiB), more than the {size / 2**10:.0f} KiB file can hold; not read (rule: declared shapes fit the file and the episode)"
         elif limit_rows and rows > 2 * limit_rows[0] + 16:
-            refused[key] = f"declares {rows} rows, the episode has {limit_rows[0]} frames; not read"
+            refused[key] = f"declares {rows} rows, the episode has {limit_rows[0]} frames; not read (rule: declared shapes fit the file and the episode)"
         else:
             return True
         return False
@@ -300,22 +314,27 @@ def _h5_getter(f: h5py.File, refused: dict[str, str]):
     def declared_rows(key: str) -> int | None:
         """The rows a field declares (its shape, nothing read); None when absent or not a dataset."""
         node = node_at(key)
-        if isinstance(node, h5py.Dataset):
+        if hdf5.is_dataset(node):
             return int(node.shape[0]) if node.shape else 1
-        if frames and key in f[frames[0]]:
+        if frames and node_at(f"{frames[0]}/{key}") is not None:
             return len(frames)
         return None
 
     def get(key: str) -> np.ndarray | None:
         node = node_at(key)
-        if isinstance(node, h5py.Dataset):
-            return node[()] if fits(key, [node], node.shape[0] if node.shape else 1) else None
-        if not frames or key not in f[frames[0]]:
+        if hdf5.is_dataset(node):  # one whole array
+            shape = node.shape
+            return hdf5.read(node, shape) if fits(key, [node], [shape], None) else None
+        if not frames or node_at(f"{frames[0]}/{key}") is None:
             return None
-        rows = [f[k].get(key) for k in frames]
-        if not all(isinstance(r, h5py.Dataset) for r in rows) or not fits(key, rows, len(rows)):
+        rows = [hdf5.node(groups[k], key) for k in frames]
+        if not hdf5.is_dataset(rows[0]):
             return None
-        return np.stack([r[()] for r in rows])
+        if lost := next((k for k, r in zip(frames, rows, strict=True) if not hdf5.is_dataset(r)), None):
+            refused[key] = f"frame {lost} has no dataset {key}, frame {frames[0]} has; not read (rule: every frame group holds the field)"
+            return None
+        shapes = [r.shape for r in rows]
+        return np.stack([hdf5.read(r, s) for r, s in zip(rows, shapes, strict=True)]) if fits(key, rows, shapes, len(rows)) else None
 
     return get, declared_rows, len(frames), limit_rows
 
@@ -370,7 +389,7 @@ def load_episode(raw_root: str | Path, ref: EpisodeRef, mapping: RobotMapping) -
         problems += slot_problems
         required = {s.field for e in (*mapping.state, *mapping.action) if e.required for s in e.sources}
         for key, why in refused.items():
-            (problems if slot_problems and key in required else warnings).append(f"field {key}: {why} (rule: declared shapes fit the file and the episode)")
+            (problems if slot_problems and key in required else warnings).append(f"field {key}: {why}")
     if problems:
         raise EpisodeError(ref.source_id, problems, file=str(h5_path))
     obs_dir = _obs_dir(root, ref)

@@ -102,3 +102,84 @@ def test_a_field_declaring_millions_of_rows_is_not_read(tmp_path, key):
 
         warnings = [w for e in read_sidecar(tmp_path / "out", episodes=True)["episodes"] for w in e.get("warnings", [])]
         assert any(f"declares {LONG} rows" in w or f"declares shape ({LONG}," in w for w in warnings), warnings
+
+
+def _a2d_pair(root, layout: str):
+    """Two A2D episodes (converters/fixtures/agibot.py), the second one's HDF5 file returned."""
+    from converters.fixtures.agibot import A2DEpisode, write_a2d_episode
+
+    for eid in (12052401, 12052402):
+        write_a2d_episode(root, A2DEpisode(eid, h5_layout=layout, action_copy=False, subtasks=()))
+    (h5,) = [p for p in root.rglob("aligned_joints.h5") if "12052402" in str(p)]
+    return h5
+
+
+def _null(f, key: str, frame: str | None) -> None:
+    g = f[frame] if frame else f
+    del g[key]
+    g.create_dataset(key, data=h5py.Empty("f8"))
+
+
+def _reshaped(f, key: str, frame: str | None) -> None:
+    old = f[frame][key][()]
+    del f[frame][key]
+    f[frame].create_dataset(key, data=np.zeros(np.shape(old) + (2,)))
+
+
+def _missing(f, key: str, frame: str | None) -> None:
+    del f[frame][key]
+
+
+MALFORMED = {  # fault -> (layouts, change, what the reason says)
+    "no dataspace": (("arrays", "frames"), _null, "is an HDF5 dataset without a dataspace (h5py.Empty: no values); not read"),
+    "a frame of another shape": (("frames",), _reshaped, "frame 3 has shape"),
+    "a frame without the field": (("frames",), _missing, "frame 3 has no dataset"),
+}
+
+
+@pytest.mark.parametrize("field", ["state/joint/position", "action/robot/velocity"], ids=["required", "optional"])
+@pytest.mark.parametrize("layout, fault", [(lay, k) for k, (lays, _, _) in MALFORMED.items() for lay in lays])
+def test_a_malformed_hdf5_field_is_refused_by_name_never_a_crash(tmp_path, field, layout, fault):
+    """Every member of the class, in both AgiBot HDF5 layouts: a required field quarantines its
+    episode only, an optional one is masked with a warning; the reason names field, fault and rule."""
+    _, change, says = MALFORMED[fault]
+    root = tmp_path / "a2d"
+    h5 = _a2d_pair(root, layout)
+    with h5py.File(h5, "a") as f:
+        change(f, field, "3" if layout == "frames" else None)  # frame 3 of one group per frame; the array itself
+    summary = convert(root, tmp_path / "out", options=QUIET)
+    assert _required("state/joint/position") and not _required("action/robot/velocity")
+    reasons = [r for q in summary.quarantined for r in q.reasons]
+    if field == "state/joint/position":
+        [q] = summary.quarantined
+        assert "12052402" in q.episode and summary.episodes == 1, q
+        assert any(f"field {field}: {says}" in r and "(rule: " in r for r in reasons), reasons
+    else:
+        from rhinovla_data.contract.sidecar import read_sidecar
+
+        assert summary.episodes == 2 and not summary.quarantined, reasons
+        warnings = [w for e in read_sidecar(tmp_path / "out", episodes=True)["episodes"] for w in e.get("warnings", [])]
+        assert any(f"field {field}: {says}" in w for w in warnings), warnings
+        assert any(field in w and "masked" in w for w in warnings), warnings
+
+
+@pytest.mark.parametrize("layout", ["arrays", "frames"])
+def test_the_getter_reads_the_arrays_h5pys_high_level_api_reads(tmp_path, layout):
+    """Every field of both AgiBot HDF5 layouts the getter serves (whole arrays; one group per
+    frame, A2D) equals the high-level read."""
+    from converters.agibot import _h5_getter
+    from converters.fixtures.agibot import A2DEpisode, write_a2d_episode
+
+    root = tmp_path / "a2d"
+    write_a2d_episode(root, A2DEpisode(12052353, h5_layout=layout))
+    (h5,) = root.rglob("*.h5")
+    with h5py.File(h5, "r") as f:
+        get = _h5_getter(f, {})[0]
+        frames = sorted((k for k in f if k.isdigit()), key=int)
+        fields = []
+        (f[frames[0]] if frames else f).visititems(lambda n, o: fields.append(n) if isinstance(o, h5py.Dataset) else None)
+        assert len(fields) >= 5
+        for key in fields:
+            want = np.stack([f[k][key][()] for k in frames]) if frames else f[key][()]
+            got = get(key)
+            assert got.dtype == want.dtype and got.shape == want.shape and got.tobytes() == want.tobytes(), key
