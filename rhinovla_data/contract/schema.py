@@ -47,6 +47,7 @@ class _StrictLoader(_BASE_LOADER):  # type: ignore[misc, valid-type]
 
 _SAFE_LOADER = _StrictLoader
 MAX_YAML_NODES = 100_000  # nodes after expanding aliases; a robot file has ~2,000, a mixture fewer
+SHORT_YAML = MAX_YAML_NODES // 2 - 1  # characters: a text this short without anchors holds fewer nodes (_load_bounded)
 
 
 def _expanded_nodes(root: yaml.Node) -> int:
@@ -70,13 +71,20 @@ def _expanded_nodes(root: yaml.Node) -> int:
 
 
 def _load_bounded(stream) -> Any:
-    """yaml.load with the strict loader, refusing documents whose aliases expand past MAX_YAML_NODES."""
+    """yaml.load with the strict loader, refusing documents whose aliases expand past MAX_YAML_NODES.
+
+    A text without an anchor (`&`) has no aliases, and a text of at most MAX_YAML_NODES / 2 - 1
+    characters cannot hold MAX_YAML_NODES nodes (each character adds at most two: a node and an
+    implicit empty value, `{a,b}`; tests/rhinovla_data/contract/test_schema.py checks the bound on
+    generated texts): such a text is not counted (a robot file: ~1 ms of the ~3 its load takes)."""
+    text = stream if isinstance(stream, str) else None
     loader = _SAFE_LOADER(stream)
     try:
         node = loader.get_single_node()
         if node is None:
             return None
-        if _expanded_nodes(node) > MAX_YAML_NODES:
+        bounded = text is not None and "&" not in text and len(text) <= SHORT_YAML
+        if not bounded and _expanded_nodes(node) > MAX_YAML_NODES:
             raise yaml.constructor.ConstructorError(
                 None, None, f"aliases expand to more than {MAX_YAML_NODES:,} nodes (rule: no alias bombs; write the values out)", node.start_mark
             )
@@ -85,9 +93,16 @@ def _load_bounded(stream) -> Any:
         loader.dispose()
 
 
+@functools.cache
 def schema_dir() -> Path:
-    """Directory of the shipped schema files (works from a checkout and from an installed wheel)."""
-    return Path(str(resources.files("schemas")))
+    """Directory of the shipped schema files (works from a checkout and from an installed wheel).
+
+    The package's own directory when it is one on disk (importlib.resources costs ~4 ms of imports
+    on every command's first call), else what importlib.resources gives."""
+    import schemas
+
+    here = Path(schemas.__file__).parent if getattr(schemas, "__file__", None) else None
+    return here if here is not None and (here / "slots72.yaml").is_file() else Path(str(resources.files("schemas")))
 
 
 def load_yaml(path: Path) -> Any:
@@ -99,7 +114,7 @@ def load_yaml(path: Path) -> Any:
         raise SchemaError(str(path), [kind if kind.startswith("unreadable") else f"is {kind}, not a YAML file ({INPUT_RULE})"])
     try:
         with open(path, encoding="utf-8") as f:
-            return _load_bounded(f)
+            return _load_bounded(f.read())
     except FileNotFoundError as err:
         raise SchemaError(str(path), ["file not found"]) from err
     except IsADirectoryError as err:

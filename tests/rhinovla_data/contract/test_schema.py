@@ -226,3 +226,41 @@ def test_the_shipped_ids_read_from_top_lines_equal_the_parsed_robots(tmp_path):
     assert "\nrobot:" in src
     (tmp_path / "agibot_g1.yaml").write_text(src.replace("\nrobot:", "\nrobot :"), encoding="utf-8")  # valid YAML, another spelling
     assert shipped_ids(str(tmp_path)) == {"agibot_g1": robots["agibot_g1"].instance_id}
+
+
+def test_an_anchorless_text_holds_at_most_two_nodes_a_character():
+    """The bound _load_bounded relies on to skip counting short texts without anchors: generated
+    texts of the densest constructs (flow and block collections of empty keys and values, nested
+    and mixed) never compose to more than 2 nodes per character (+1); a dense text longer than
+    SHORT_YAML is still counted, and refused past MAX_YAML_NODES."""
+    import random
+
+    import yaml
+
+    from rhinovla_data.contract.schema import _SAFE_LOADER, MAX_YAML_NODES, SHORT_YAML, _expanded_nodes, _load_bounded
+
+    rng = random.Random(27)
+    atoms = ["a", "{a}", "{a,b}", "{?}", "{? a}", "[a]", "[]", "{}", "[{a}]", "{a: [b]}", "?", "? ?", "- ?"]
+
+    def doc() -> str:
+        if rng.random() < 0.4:  # any string of YAML's indicators (those that parse)
+            return "".join(rng.choice("?-:,[]{} \na") for _ in range(rng.randint(1, 24)))
+        if rng.random() < 0.5:  # one flow collection
+            return "[" + ",".join(rng.choice(atoms[:10]) for _ in range(rng.randint(1, 40))) + "]"
+        return "\n".join(rng.choice([f"k{i}: {rng.choice(atoms)}", f"{rng.choice(atoms)}", "?", "? ? ?"]) for i in range(rng.randint(1, 30)))
+
+    counted = 0
+    for _ in range(3000):
+        text = doc()
+        try:
+            node = _SAFE_LOADER(text).get_single_node()
+        except yaml.YAMLError:
+            continue
+        if node is not None:
+            counted += 1
+            assert _expanded_nodes(node) <= 2 * len(text) + 1, text
+    assert counted > 500
+    dense = "[" + ",".join(["{a}"] * (SHORT_YAML // 4 + 10)) + "]"  # longer than SHORT_YAML: counted
+    assert len(dense) > SHORT_YAML and _load_bounded(dense) is not None
+    with pytest.raises(yaml.constructor.ConstructorError, match="more than"):
+        _load_bounded("[" + ",".join(["{a,b}"] * (MAX_YAML_NODES // 4)) + "]")
