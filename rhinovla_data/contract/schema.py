@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import io
 import math
 from dataclasses import dataclass
 from importlib import resources
@@ -70,14 +71,14 @@ def _expanded_nodes(root: yaml.Node) -> int:
     return sizes[id(root)]
 
 
-def _load_bounded(stream) -> Any:
+def _load_bounded(stream, text: str | None = None) -> Any:
     """yaml.load with the strict loader, refusing documents whose aliases expand past MAX_YAML_NODES.
 
     A text without an anchor (`&`) has no aliases, and a text of at most MAX_YAML_NODES / 2 - 1
     characters cannot hold MAX_YAML_NODES nodes (each character adds at most two: a node and an
     implicit empty value, `{a,b}`; tests/rhinovla_data/contract/test_schema.py checks the bound on
-    generated texts): such a text is not counted (a robot file: ~1 ms of the ~3 its load takes)."""
-    text = stream if isinstance(stream, str) else None
+    generated texts): such a `text` (the stream's, when the caller has it) is not counted (a robot
+    file: ~1 ms of the ~3 its load takes)."""
     loader = _SAFE_LOADER(stream)
     try:
         node = loader.get_single_node()
@@ -114,7 +115,9 @@ def load_yaml(path: Path) -> Any:
         raise SchemaError(str(path), [kind if kind.startswith("unreadable") else f"is {kind}, not a YAML file ({INPUT_RULE})"])
     try:
         with open(path, encoding="utf-8") as f:
-            return _load_bounded(f.read())
+            text = f.read()
+            f.seek(0)
+            return _load_bounded(f, text)  # (the file itself: error marks name it, as they did)
     except FileNotFoundError as err:
         raise SchemaError(str(path), ["file not found"]) from err
     except IsADirectoryError as err:
@@ -129,10 +132,8 @@ def load_yaml(path: Path) -> Any:
 
 def parse_yaml_text(text: str, where: str) -> Any:
     """Parse YAML text (e.g. a mapping recorded in a dataset) as `load_yaml` parses a file; errors name `where`."""
-    import io
-
     try:
-        return _load_bounded(io.StringIO(text))
+        return _load_bounded(io.StringIO(text), text)
     except yaml.YAMLError as err:
         raise SchemaError(where, [f"not valid YAML: {err}"]) from err
 
