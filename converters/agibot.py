@@ -325,11 +325,10 @@ def _h5_getter(f: h5py.File, refused: dict[str, str]):
         if hdf5.is_dataset(node):  # one whole array
             shape = node.shape
             return hdf5.read(node, shape) if fits(key, [node], [shape], None) else None
-        if not frames or node_at(f"{frames[0]}/{key}") is None:
+        first = hdf5.node(groups[frames[0]], key) if frames else None
+        if not hdf5.is_dataset(first):  # absent (or not a dataset) in frame 0: not a field of this file
             return None
-        rows = [hdf5.node(groups[k], key) for k in frames]
-        if not hdf5.is_dataset(rows[0]):
-            return None
+        rows = [first, *(hdf5.node(groups[k], key) for k in frames[1:])]
         if lost := next((k for k, r in zip(frames, rows, strict=True) if not hdf5.is_dataset(r)), None):
             refused[key] = f"frame {lost} has no dataset {key}, frame {frames[0]} has; not read (rule: every frame group holds the field)"
             return None
